@@ -1,0 +1,241 @@
+//! A run's configuration (what the CLI flags say) and its resolution into a ready
+//! controller: defaults from the plant preset, validation, PI training, trigger constants.
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::basis::Basis;
+use crate::controller::Controller;
+use crate::critic::{Critic, CriticGains, CriticLaw};
+use crate::error::ConfigError;
+use crate::plant::Plant;
+use crate::sim::SimOptions;
+use crate::train::{policy_iteration, InitPolicy, TrainOptions, TrainReport};
+use crate::trigger::{PaperConstants, Trigger, TriggerConfig, TriggerKind};
+
+/// Everything `kairos sim` (and every loop process) is configured by. `None` means: the
+/// plant's default (for presets, the paper's own value).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Preset name or plant-file path.
+    pub plant: String,
+    /// Trigger (default: `paper` for presets, `predictive` for plant files).
+    pub trigger: Option<TriggerKind>,
+    /// δ of eq. 35 (preset default: 0.7).
+    pub delta: Option<f64>,
+    /// λ of eq. 35 (pendulum 0.1, crane 0.4).
+    pub lambda: Option<f64>,
+    /// Periodic period and grid step, s (default 0.05).
+    pub period_s: Option<f64>,
+    /// σ of event/predictive (default 0.4).
+    pub sigma: f64,
+    /// ε of event/predictive (default 1e-3).
+    pub epsilon: f64,
+    /// Heartbeat Δ_max of event/predictive, s (default 2).
+    pub max_interval_s: f64,
+    /// Δ_min of predictive, s (default: one integration step).
+    pub min_interval_s: Option<f64>,
+    /// Check period of the event-triggered sensor, s (default 1 ms).
+    pub event_check_s: f64,
+    /// Critic law (default: nested for presets, pi for plant files).
+    pub critic: Option<CriticLaw>,
+    /// Run length, s (pendulum 50, crane 40).
+    pub t_end_s: Option<f64>,
+    /// Round eq. 35 intervals to the period (default on, as the paper did).
+    pub grid: bool,
+    /// Integration step, s (default 1 ms).
+    pub dt_s: f64,
+    /// Input saturation |u_i| ≤ u_max (default none).
+    pub u_max: Option<f64>,
+    /// Use the paper's 9-term crane basis.
+    pub paper_basis: bool,
+    /// Half-width of the box Ω for training and constants (default: |x0|).
+    pub region: Option<f64>,
+    /// Training states (default 1000).
+    pub states: usize,
+    /// Initial policy of `pi`.
+    pub init: InitPolicy,
+}
+
+impl RunConfig {
+    /// The defaults for a plant.
+    pub fn new(plant: impl Into<String>) -> RunConfig {
+        RunConfig {
+            plant: plant.into(),
+            trigger: None,
+            delta: None,
+            lambda: None,
+            period_s: None,
+            sigma: 0.4,
+            epsilon: 1e-3,
+            max_interval_s: 2.0,
+            min_interval_s: None,
+            event_check_s: 1e-3,
+            critic: None,
+            t_end_s: None,
+            grid: true,
+            dt_s: 1e-3,
+            u_max: None,
+            paper_basis: false,
+            region: None,
+            states: 1000,
+            init: InitPolicy::Auto,
+        }
+    }
+}
+
+/// A resolved run: the plant, the controller and how to simulate it.
+#[derive(Debug, Clone)]
+pub struct Setup {
+    /// The plant (model and, in the loop, the simulated physical plant).
+    pub plant: Arc<Plant>,
+    /// The controller, at W0 (or the PI weights).
+    pub controller: Controller,
+    /// Simulation length and step.
+    pub sim: SimOptions,
+    /// The resolved trigger configuration.
+    pub trigger: TriggerConfig,
+    /// The critic law.
+    pub critic: CriticLaw,
+    /// The basis.
+    pub basis: Basis,
+    /// The policy iteration result when the critic is `pi`.
+    pub train: Option<TrainReport>,
+    /// The box Ω used for training and constants.
+    pub region: Vec<f64>,
+}
+
+fn check(field: &str, v: f64, ok: bool, want: &str) -> Result<f64, ConfigError> {
+    if v.is_finite() && ok {
+        Ok(v)
+    } else {
+        Err(ConfigError::invalid(field, format!("must be {want}, got {v}")))
+    }
+}
+
+impl Setup {
+    /// Resolve and validate a configuration.
+    pub fn build(cfg: &RunConfig) -> Result<Setup, ConfigError> {
+        let plant = Plant::load(&cfg.plant)?;
+        Setup::build_with(cfg, plant)
+    }
+
+    /// Resolve a configuration against an already loaded plant.
+    pub fn build_with(cfg: &RunConfig, plant: Plant) -> Result<Setup, ConfigError> {
+        let d = plant.defaults.clone();
+        let dt = check("--dt", cfg.dt_s, cfg.dt_s > 0.0 && cfg.dt_s <= 0.1, "in (0, 0.1] s")?;
+        let delta = cfg.delta.unwrap_or(d.delta);
+        check("--delta", delta, delta > 0.0 && delta <= 1.0, "in (0, 1]")?;
+        let lambda = cfg.lambda.unwrap_or(d.lambda);
+        check("--lambda", lambda, lambda > 0.0, "> 0")?;
+        let period = cfg.period_s.unwrap_or(d.period_s);
+        check("--period", period, period >= dt, "≥ the integration step --dt")?;
+        check("--sigma", cfg.sigma, cfg.sigma >= 0.0, "≥ 0")?;
+        check("--epsilon", cfg.epsilon, cfg.epsilon >= 0.0, "≥ 0")?;
+        if cfg.sigma == 0.0 && cfg.epsilon == 0.0 {
+            return Err(ConfigError::invalid("--epsilon", "σ = ε = 0 would sample at every step; give σ > 0 or ε > 0"));
+        }
+        check("--max-interval", cfg.max_interval_s, cfg.max_interval_s >= dt, "≥ --dt")?;
+        let min_interval = cfg.min_interval_s.unwrap_or(dt);
+        check("--min-interval", min_interval, min_interval >= dt && min_interval <= cfg.max_interval_s, "in [--dt, --max-interval]")?;
+        check("--event-check", cfg.event_check_s, cfg.event_check_s >= dt, "≥ --dt")?;
+        let t_end = cfg.t_end_s.unwrap_or(d.t_end_s);
+        check("--t-end", t_end, t_end > 0.0 && t_end <= 1e6, "in (0, 1e6] s")?;
+        if let Some(u) = cfg.u_max {
+            check("--u-max", u, u > 0.0, "> 0")?;
+        }
+        if let Some(r) = cfg.region {
+            check("--region", r, r > 0.0, "> 0")?;
+        }
+        let basis = if cfg.paper_basis || d.paper_basis {
+            if plant.name != "crane" {
+                return Err(ConfigError::invalid("--basis", "the paper basis exists only for the crane"));
+            }
+            Basis::paper_crane()
+        } else {
+            Basis::quadratic(plant.n)
+        };
+        if cfg.states < basis.len() {
+            return Err(ConfigError::invalid(
+                "--states",
+                format!("needs at least {} states (basis terms), got {}", basis.len(), cfg.states),
+            ));
+        }
+        let w0 = if basis.len() == d.w0.len() {
+            d.w0.clone()
+        } else {
+            // The crane's full-basis W0 with x3² dropped gives the paper's 9-term W0.
+            basis.embed(&Basis::quadratic(plant.n), &d.w0)
+        };
+        let kind = cfg.trigger.unwrap_or(if plant.preset { TriggerKind::Paper } else { TriggerKind::Predictive });
+        let law = cfg.critic.unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi });
+        let region = match cfg.region {
+            Some(r) => vec![r; plant.n],
+            None => plant.default_region(),
+        };
+        let train = if law == CriticLaw::Pi {
+            let opts = TrainOptions {
+                half: region.clone(),
+                states: cfg.states,
+                max_iterations: 50,
+                tolerance: 1e-9,
+                seed: 1,
+                init: cfg.init,
+                w0: w0.clone(),
+            };
+            Some(policy_iteration(&plant, &basis, &opts).map_err(|e| {
+                let s = e.to_string();
+                match s.split_once(": ") {
+                    Some((field, rest)) if field.starts_with("--") => ConfigError::invalid(field, rest),
+                    _ => ConfigError::invalid("--critic pi", s),
+                }
+            })?)
+        } else {
+            None
+        };
+        let w_start = train.as_ref().map_or(w0, |t| t.weights.clone());
+        let tcfg = TriggerConfig {
+            kind,
+            period_s: period,
+            delta,
+            lambda,
+            grid: cfg.grid,
+            sigma: cfg.sigma,
+            epsilon: cfg.epsilon,
+            max_interval_s: cfg.max_interval_s,
+            min_interval_s: min_interval,
+            event_check_s: cfg.event_check_s,
+            dt_s: dt,
+        };
+        let constants = PaperConstants::estimate(&plant, &basis, &w_start, &plant.default_region(), &d.n_band);
+        let gains = CriticGains {
+            l_c: d.l_c,
+            l_eps: d.l_eps,
+            gamma: d.gamma,
+            dt_s: dt,
+        };
+        let plant = Arc::new(plant);
+        let critic = Critic::new(basis.clone(), law, gains, w_start);
+        let trigger = Trigger {
+            config: tcfg.clone(),
+            constants,
+        };
+        let controller = Controller::new(Arc::clone(&plant), critic, trigger, cfg.u_max);
+        Ok(Setup {
+            plant,
+            controller,
+            sim: SimOptions {
+                t_end_s: t_end,
+                dt_s: dt,
+                trace_every_steps: None,
+            },
+            trigger: tcfg,
+            critic: law,
+            basis,
+            train,
+            region,
+        })
+    }
+}

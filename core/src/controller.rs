@@ -1,0 +1,166 @@
+//! The controller: one type, one step. `on_sample(t_k, x_k)` learns from what happened
+//! since the previous sample, computes u_k = û(x_k) and predicts t_{k+1}. The simulator
+//! and the controller process call exactly this.
+
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use crate::critic::Critic;
+use crate::linalg::vnorm;
+use crate::plant::{Plant, MAX_M, MAX_N};
+use crate::trigger::Trigger;
+
+/// Why the controller refused to send an input (the actuator then goes safe).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Refusal {
+    /// x_k has a NaN or an infinity.
+    NonFiniteState,
+    /// ‖x_k‖ exceeded the divergence bound.
+    StateExploded,
+    /// The critic's weights went non-finite or exploded; the last good ones are kept.
+    CriticDiverged,
+    /// û(x_k) is not finite.
+    NonFiniteInput,
+}
+
+impl Refusal {
+    /// A one-line description for reports.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Refusal::NonFiniteState => "state is not finite",
+            Refusal::StateExploded => "state exploded",
+            Refusal::CriticDiverged => "critic weights diverged (non-finite or exploding)",
+            Refusal::NonFiniteInput => "control input is not finite",
+        }
+    }
+}
+
+/// What the controller decided at a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    /// u_k (first `m` entries); zero when refused.
+    pub u: [f64; MAX_M],
+    /// Input dimension.
+    pub m: usize,
+    /// Δ_k in integration steps.
+    pub interval_steps: u64,
+    /// Δ_k, s.
+    pub interval_s: f64,
+    /// t_{k+1} = t_k + Δ_k, s.
+    pub next_t_s: f64,
+    /// Set when no input may be applied.
+    pub refusal: Option<Refusal>,
+}
+
+/// ‖x‖ above `EXPLODE_FACTOR · max(1, ‖x0‖)` counts as diverged.
+pub const EXPLODE_FACTOR: f64 = 1e3;
+
+/// The self-triggered approximate optimal controller.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    plant: Arc<Plant>,
+    critic: Critic,
+    trigger: Trigger,
+    u_max: Option<f64>,
+    explode_norm: f64,
+    last: Option<(f64, [f64; MAX_N], [f64; MAX_M])>,
+}
+
+impl Controller {
+    /// A controller for `plant` with a critic, a trigger and an optional saturation |u_i| ≤ u_max.
+    pub fn new(plant: Arc<Plant>, critic: Critic, trigger: Trigger, u_max: Option<f64>) -> Controller {
+        let explode_norm = EXPLODE_FACTOR * vnorm(&plant.x0).max(1.0);
+        Controller {
+            plant,
+            critic,
+            trigger,
+            u_max,
+            explode_norm,
+            last: None,
+        }
+    }
+
+    /// The plant model.
+    pub fn plant(&self) -> &Arc<Plant> {
+        &self.plant
+    }
+
+    /// The critic.
+    pub fn critic(&self) -> &Critic {
+        &self.critic
+    }
+
+    /// The trigger.
+    pub fn trigger(&self) -> &Trigger {
+        &self.trigger
+    }
+
+    /// Current weights.
+    pub fn weights(&self) -> &[f64] {
+        self.critic.weights()
+    }
+
+    /// Resume from saved weights (a restarted controller process).
+    pub fn set_weights(&mut self, w: &[f64]) {
+        let law = self.critic.law();
+        let basis = self.critic.basis.clone();
+        let gains = self.critic_gains();
+        self.critic = Critic::new(basis, law, gains, w.to_vec());
+    }
+
+    fn critic_gains(&self) -> crate::critic::CriticGains {
+        self.critic.gains()
+    }
+
+    /// The step: at t_k with x_k, learn on the interval just ended, compute u_k, predict t_{k+1}.
+    pub fn on_sample(&mut self, t_k_s: f64, x_k: &[f64]) -> Decision {
+        let plant = Arc::clone(&self.plant);
+        let (n, m) = (plant.n, plant.m);
+        let mut d = Decision {
+            u: [0.0; MAX_M],
+            m,
+            interval_steps: 0,
+            interval_s: 0.0,
+            next_t_s: t_k_s,
+            refusal: None,
+        };
+        let x_k = &x_k[..n];
+        if !x_k.iter().all(|v| v.is_finite()) {
+            d.refusal = Some(Refusal::NonFiniteState);
+        } else if vnorm(x_k) > self.explode_norm {
+            d.refusal = Some(Refusal::StateExploded);
+        }
+        if d.refusal.is_none() {
+            if let Some((t_prev, x_prev, u_prev)) = self.last {
+                if !self.critic.learn(&plant, &x_prev[..n], &u_prev[..m], t_k_s - t_prev) {
+                    d.refusal = Some(Refusal::CriticDiverged);
+                }
+            }
+        }
+        if d.refusal.is_none() {
+            self.critic.control(&plant, x_k, &mut d.u[..m]);
+            if let Some(umax) = self.u_max {
+                for u in &mut d.u[..m] {
+                    *u = u.clamp(-umax, umax);
+                }
+            }
+            if !d.u[..m].iter().all(|v| v.is_finite()) {
+                d.refusal = Some(Refusal::NonFiniteInput);
+            }
+        }
+        if d.refusal.is_some() {
+            d.u = [0.0; MAX_M];
+        }
+        d.interval_steps = self.trigger.next_interval_steps(&plant, x_k, &d.u[..m]);
+        d.interval_s = d.interval_steps as f64 * self.trigger.config.dt_s;
+        d.next_t_s = t_k_s + d.interval_s;
+        let mut xs = [0.0; MAX_N];
+        if x_k.iter().all(|v| v.is_finite()) {
+            xs[..n].copy_from_slice(x_k);
+        }
+        self.last = Some((t_k_s, xs, d.u));
+        d
+    }
+}

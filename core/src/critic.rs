@@ -1,0 +1,161 @@
+//! The critic V̂(x) = Ŵᵀσ(x) and its update laws (paper eqs. 16–17), plus fixed weights
+//! from policy iteration (Algorithm 1).
+
+use serde::{Deserialize, Serialize};
+
+use crate::basis::{Basis, MAX_L};
+use crate::plant::{Plant, MAX_M, MAX_N};
+
+/// Which critic runs in the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CriticLaw {
+    /// The nested law with the usual normalisation θ/(1+θᵀθ)² (default of the online laws).
+    Nested,
+    /// The nested law exactly as printed (eqs. 16–17), no normalisation.
+    Faithful,
+    /// Policy iteration offline (Algorithm 1), then fixed weights in the loop.
+    Pi,
+    /// W0 held fixed: no learning (isolates the trigger).
+    Fixed,
+}
+
+impl std::str::FromStr for CriticLaw {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "nested" => Ok(CriticLaw::Nested),
+            "faithful" => Ok(CriticLaw::Faithful),
+            "pi" => Ok(CriticLaw::Pi),
+            "fixed" => Ok(CriticLaw::Fixed),
+            other => Err(format!("unknown critic '{other}' (nested, faithful, pi, fixed)")),
+        }
+    }
+}
+
+impl CriticLaw {
+    /// The name used on the CLI and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            CriticLaw::Nested => "nested",
+            CriticLaw::Faithful => "faithful",
+            CriticLaw::Pi => "pi",
+            CriticLaw::Fixed => "fixed",
+        }
+    }
+}
+
+/// Gains of the online laws.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CriticGains {
+    /// Learning rate l_c, 1/s.
+    pub l_c: f64,
+    /// Learning rate l_ε of ε̂_M, 1/s.
+    pub l_eps: f64,
+    /// Robust gain Γ (≥ 2 ε_M in Theorem 1).
+    pub gamma: f64,
+    /// Largest step of the critic's own Euler integration, s (default 1 ms).
+    pub dt_s: f64,
+}
+
+/// Weights above this norm count as exploding.
+pub const EXPLODE_NORM: f64 = 1e6;
+
+/// The critic: weights, ε̂_M, and what happened to them.
+#[derive(Debug, Clone)]
+pub struct Critic {
+    /// The basis σ.
+    pub basis: Basis,
+    law: CriticLaw,
+    gains: CriticGains,
+    w: Vec<f64>,
+    eps_m: f64,
+    diverged: bool,
+}
+
+impl Critic {
+    /// A critic starting from `w0`.
+    pub fn new(basis: Basis, law: CriticLaw, gains: CriticGains, w0: Vec<f64>) -> Critic {
+        Critic {
+            basis,
+            law,
+            gains,
+            w: w0,
+            eps_m: 0.0,
+            diverged: false,
+        }
+    }
+
+    /// The current (last good) weights.
+    pub fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// The gains.
+    pub fn gains(&self) -> CriticGains {
+        self.gains
+    }
+
+    /// The law.
+    pub fn law(&self) -> CriticLaw {
+        self.law
+    }
+
+    /// Whether the weights diverged (learning is then frozen at the last good weights).
+    pub fn diverged(&self) -> bool {
+        self.diverged
+    }
+
+    /// û(x) from the current weights.
+    pub fn control(&self, plant: &Plant, x: &[f64], u: &mut [f64]) {
+        self.basis.control(plant, &self.w, x, u);
+    }
+
+    /// Learn for `duration_s` on held data (x, u): the event-sampled critic sees the plant
+    /// only at samples, so between samples its data is held, like the input.
+    ///
+    /// Ŵ̇ = −l_c (e_c − ε̂_M − Γ sgn(W̃ᵀθ)) θ̄,  ε̂̇_M = −l_ε Ŵᵀθ, with e_c = U(x,u) + Ŵᵀθ,
+    /// θ = ∇σ(x) ẋ. W̃ = W − Ŵ is unknown, so sgn(W̃ᵀθ) is replaced by −sgn(e_c)
+    /// (e_c = ε − W̃ᵀθ with ε small). θ̄ = θ (faithful) or θ/(1+θᵀθ)² (nested).
+    /// Returns false (and keeps the last good weights) if the weights diverged.
+    pub fn learn(&mut self, plant: &Plant, x: &[f64], u: &[f64], duration_s: f64) -> bool {
+        if matches!(self.law, CriticLaw::Pi | CriticLaw::Fixed) || self.diverged || duration_s <= 0.0 {
+            return !self.diverged;
+        }
+        let l = self.basis.len();
+        let mut xd = [0.0; MAX_N];
+        plant.xdot(x, u, &mut xd);
+        let mut theta = [0.0; MAX_L];
+        self.basis.theta(x, &xd[..plant.n], &mut theta[..l]);
+        let theta = &theta[..l];
+        let tt: f64 = theta.iter().map(|t| t * t).sum();
+        let norm = match self.law {
+            CriticLaw::Nested => 1.0 / ((1.0 + tt) * (1.0 + tt)),
+            _ => 1.0,
+        };
+        let cost = plant.running_cost(x, &u[..plant.m.min(MAX_M)]);
+        let steps = (duration_s / self.gains.dt_s).ceil().max(1.0) as usize;
+        let h = duration_s / steps as f64;
+        let mut w = [0.0; MAX_L];
+        w[..l].copy_from_slice(&self.w);
+        let mut eps_m = self.eps_m;
+        for _ in 0..steps {
+            let wt: f64 = w[..l].iter().zip(theta).map(|(a, b)| a * b).sum();
+            let e_c = cost + wt;
+            let sgn = if e_c > 0.0 { 1.0 } else if e_c < 0.0 { -1.0 } else { 0.0 };
+            let gain = -self.gains.l_c * (e_c - eps_m + self.gains.gamma * sgn) * norm;
+            for (wp, tp) in w[..l].iter_mut().zip(theta) {
+                *wp += h * gain * tp;
+            }
+            eps_m += -h * self.gains.l_eps * wt;
+        }
+        let wn = w[..l].iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !wn.is_finite() || wn > EXPLODE_NORM || !eps_m.is_finite() {
+            self.diverged = true;
+            return false;
+        }
+        self.w.copy_from_slice(&w[..l]);
+        self.eps_m = eps_m;
+        true
+    }
+}

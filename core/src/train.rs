@@ -1,0 +1,231 @@
+//! Policy iteration (paper Algorithm 1, steps 2–4) over states drawn from a box.
+//!
+//! Evaluation: solve U(x_i, u_p(x_i)) + Wᵀ∇σ(x_i)(f(x_i) + g(x_i)u_p(x_i)) = 0 for W in least
+//! squares over the states x_i. Improvement: u_{p+1} = −½R⁻¹gᵀ∇σᵀW. Stop when
+//! ‖W_{p+1} − W_p‖ ≤ ξ. f and g are known (Assumptions 1–2), so the states are drawn from Ω.
+
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::basis::{Basis, MAX_L};
+use crate::linalg::is_hurwitz;
+use crate::plant::{Plant, MAX_M, MAX_N};
+use crate::riccati::care;
+use crate::rng::SplitMix64;
+
+/// How the first (admissible) policy is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InitPolicy {
+    /// LQR of the linearisation at the origin (where it is stabilisable), else zero if the
+    /// plant is stable there.
+    Auto,
+    /// u = −R⁻¹BᵀPx from the CARE of the linearisation.
+    Lqr,
+    /// u = 0 (only admissible for a stable plant).
+    Zero,
+    /// The critic's initial weights W0.
+    W0,
+}
+
+impl std::str::FromStr for InitPolicy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(InitPolicy::Auto),
+            "lqr" => Ok(InitPolicy::Lqr),
+            "zero" => Ok(InitPolicy::Zero),
+            "w0" => Ok(InitPolicy::W0),
+            o => Err(format!("unknown initial policy '{o}' (auto, lqr, zero, w0)")),
+        }
+    }
+}
+
+/// Options of [`policy_iteration`].
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// Half-widths of the box Ω the states are drawn from.
+    pub half: Vec<f64>,
+    /// Number of states.
+    pub states: usize,
+    /// Iteration limit.
+    pub max_iterations: usize,
+    /// ξ: stop when ‖W_{p+1} − W_p‖ ≤ ξ.
+    pub tolerance: f64,
+    /// Seed of the state draw.
+    pub seed: u64,
+    /// The first policy.
+    pub init: InitPolicy,
+    /// W0 (for `InitPolicy::W0`).
+    pub w0: Vec<f64>,
+}
+
+/// Why policy iteration failed.
+#[derive(Debug, Clone, Error, PartialEq)]
+pub enum TrainError {
+    /// No admissible initial policy could be found.
+    #[error("--init: no admissible initial policy: {0}")]
+    NoAdmissiblePolicy(String),
+    /// The evaluation's least-squares problem is rank deficient (too few or degenerate states).
+    #[error("--states: policy evaluation is rank deficient ({rank} of {terms} basis terms determined); use more states or a larger --region")]
+    RankDeficient {
+        /// Numerical rank.
+        rank: usize,
+        /// Basis terms.
+        terms: usize,
+    },
+    /// The weights went non-finite.
+    #[error("policy iteration diverged at iteration {0} (weights not finite): the initial policy is probably not admissible on this region")]
+    Diverged(usize),
+}
+
+/// What policy iteration produced.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    /// Final weights.
+    pub weights: Vec<f64>,
+    /// Evaluations performed.
+    pub iterations: usize,
+    /// RMS of the HJB residual H(x, û(x), W) over the states, relative to RMS xᵀQx.
+    pub hjb_residual: f64,
+    /// Whether ‖ΔW‖ ≤ ξ was reached.
+    pub converged: bool,
+    /// Which initial policy was used.
+    pub init: String,
+    /// The weights after every iteration.
+    pub history: Vec<Vec<f64>>,
+}
+
+enum Policy {
+    Linear(DMatrix<f64>),
+    Critic(Vec<f64>),
+}
+
+impl Policy {
+    fn eval(&self, plant: &Plant, basis: &Basis, x: &[f64], u: &mut [f64]) {
+        match self {
+            Policy::Linear(k) => {
+                for (i, ui) in u.iter_mut().enumerate().take(plant.m) {
+                    *ui = -(0..plant.n).map(|j| k[(i, j)] * x[j]).sum::<f64>();
+                }
+            }
+            Policy::Critic(w) => basis.control(plant, w, x, u),
+        }
+    }
+}
+
+/// The LQR gain K = R⁻¹BᵀP of the linearisation at the origin, if stabilisable.
+pub fn lqr_gain(plant: &Plant) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let (a, b) = plant.linearize();
+    let p = care(&a, &b, &plant.q, &plant.r).ok()?;
+    let k = &plant.r_inv * b.transpose() * &p;
+    Some((k, p))
+}
+
+fn initial_policy(plant: &Plant, opts: &TrainOptions) -> Result<(Policy, &'static str), TrainError> {
+    let (a, b) = plant.linearize();
+    let zero_ok = || is_hurwitz(&a);
+    match opts.init {
+        InitPolicy::Lqr => lqr_gain(plant)
+            .map(|(k, _)| (Policy::Linear(k), "lqr"))
+            .ok_or_else(|| TrainError::NoAdmissiblePolicy("the linearisation at the origin is not stabilisable".into())),
+        InitPolicy::Zero if zero_ok() => Ok((Policy::Linear(DMatrix::zeros(plant.m, plant.n)), "zero")),
+        InitPolicy::Zero => Err(TrainError::NoAdmissiblePolicy("u = 0 does not stabilise the linearisation".into())),
+        InitPolicy::W0 => Ok((Policy::Critic(opts.w0.clone()), "w0")),
+        InitPolicy::Auto => match lqr_gain(plant) {
+            Some((k, _)) => Ok((Policy::Linear(k), "lqr")),
+            None if zero_ok() => Ok((Policy::Linear(DMatrix::zeros(plant.m, b.ncols())), "zero")),
+            None => Err(TrainError::NoAdmissiblePolicy(
+                "the linearisation is neither stabilisable nor stable; give critic.w0 and --init w0".into(),
+            )),
+        },
+    }
+}
+
+/// The relative HJB residual of weights `w` over `states`.
+pub fn hjb_residual(plant: &Plant, basis: &Basis, w: &[f64], states: &[Vec<f64>]) -> f64 {
+    let (n, l) = (plant.n, basis.len());
+    let (mut num, mut den) = (0.0, 0.0);
+    let mut u = [0.0; MAX_M];
+    let mut xd = [0.0; MAX_N];
+    let mut th = [0.0; MAX_L];
+    for x in states {
+        basis.control(plant, w, x, &mut u);
+        plant.xdot(x, &u[..plant.m], &mut xd);
+        basis.theta(x, &xd[..n], &mut th[..l]);
+        let h = plant.running_cost(x, &u[..plant.m]) + w.iter().zip(&th[..l]).map(|(a, b)| a * b).sum::<f64>();
+        num += h * h;
+        let xq = crate::plant::quad(&plant.q, x);
+        den += xq * xq;
+    }
+    if den == 0.0 {
+        return num.sqrt();
+    }
+    (num / den).sqrt()
+}
+
+/// Draw the training states of `opts`.
+pub fn training_states(opts: &TrainOptions) -> Vec<Vec<f64>> {
+    SplitMix64::new(opts.seed).box_states(&opts.half, opts.states)
+}
+
+/// Run policy iteration.
+pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Result<TrainReport, TrainError> {
+    let (n, m, l) = (plant.n, plant.m, basis.len());
+    let states = training_states(opts);
+    let (mut policy, init) = initial_policy(plant, opts)?;
+    let mut w_prev: Option<Vec<f64>> = None;
+    let mut history = Vec::new();
+    let mut u = [0.0; MAX_M];
+    let mut xd = [0.0; MAX_N];
+    let mut th = [0.0; MAX_L];
+    let mut converged = false;
+    for it in 1..=opts.max_iterations {
+        let mut a = DMatrix::<f64>::zeros(states.len(), l);
+        let mut rhs = DVector::<f64>::zeros(states.len());
+        for (i, x) in states.iter().enumerate() {
+            policy.eval(plant, basis, x, &mut u);
+            plant.xdot(x, &u[..m], &mut xd);
+            basis.theta(x, &xd[..n], &mut th[..l]);
+            // Scale each row by 1/‖x‖² so small and large states weigh alike.
+            let s = 1.0 / x.iter().map(|v| v * v).sum::<f64>().max(1e-300);
+            for p in 0..l {
+                a[(i, p)] = th[p] * s;
+            }
+            rhs[i] = -plant.running_cost(x, &u[..m]) * s;
+        }
+        let svd = a.svd(true, true);
+        let smax = svd.singular_values.max();
+        let rank = svd.singular_values.iter().filter(|&&s| s > 1e-10 * smax).count();
+        if rank < l {
+            return Err(TrainError::RankDeficient { rank, terms: l });
+        }
+        let w = svd
+            .solve(&rhs, 1e-12 * smax)
+            .map_err(|_| TrainError::Diverged(it))?;
+        let w: Vec<f64> = w.iter().cloned().collect();
+        if !w.iter().all(|v| v.is_finite()) {
+            return Err(TrainError::Diverged(it));
+        }
+        history.push(w.clone());
+        let done = w_prev.as_ref().is_some_and(|p| {
+            p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() <= opts.tolerance
+        });
+        w_prev = Some(w.clone());
+        policy = Policy::Critic(w);
+        if done {
+            converged = true;
+            break;
+        }
+    }
+    let w = w_prev.unwrap_or_default();
+    Ok(TrainReport {
+        hjb_residual: hjb_residual(plant, basis, &w, &states),
+        weights: w,
+        iterations: history.len(),
+        converged,
+        init: init.into(),
+        history,
+    })
+}

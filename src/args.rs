@@ -1,0 +1,100 @@
+//! Command-line flags shared by `sim`, `sweep`, `demo` and the three loop processes.
+
+use clap::Args;
+use kairos_core::critic::CriticLaw;
+use kairos_core::train::InitPolicy;
+use kairos_core::trigger::TriggerKind;
+use kairos_core::RunConfig;
+
+/// Flags that configure a run (SPEC section 4). Unset values take the plant's defaults,
+/// which for the presets are the paper's own.
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    /// Preset (pendulum, crane) or path to a TOML plant file.
+    #[arg(long, default_value = "pendulum")]
+    pub plant: String,
+    /// periodic | paper | event | predictive (presets: paper; plant files: predictive).
+    #[arg(long)]
+    pub trigger: Option<TriggerKind>,
+    /// δ ∈ (0, 1] of the paper's rule (eq. 35); preset default 0.7.
+    #[arg(long)]
+    pub delta: Option<f64>,
+    /// λ > 0 of eq. 35 (pendulum 0.1, crane 0.4).
+    #[arg(long)]
+    pub lambda: Option<f64>,
+    /// Period of the periodic baseline and step of --grid, in s (default 0.05).
+    #[arg(long)]
+    pub period: Option<f64>,
+    /// Relative threshold σ of event/predictive: sample when ‖x − x_k‖ > σ‖x‖ + ε.
+    #[arg(long, default_value_t = 0.4)]
+    pub sigma: f64,
+    /// Absolute dead band ε of event/predictive.
+    #[arg(long, default_value_t = 1e-3)]
+    pub epsilon: f64,
+    /// Longest interval Δ_max (heartbeat) of event/predictive, in s.
+    #[arg(long, default_value_t = 2.0)]
+    pub max_interval: f64,
+    /// Shortest interval Δ_min of predictive, in s (default: one integration step).
+    #[arg(long)]
+    pub min_interval: Option<f64>,
+    /// How often the event-triggered sensor checks the state, in s.
+    #[arg(long, default_value_t = 1e-3)]
+    pub event_check: f64,
+    /// nested (normalised, default) | faithful (eqs. 16–17 as printed) | pi (policy iteration) | fixed (W0, no learning).
+    #[arg(long)]
+    pub critic: Option<CriticLaw>,
+    /// Run length in s (pendulum 50, crane 40).
+    #[arg(long)]
+    pub t_end: Option<f64>,
+    /// Round eq. 35's intervals to the period, as the paper did (the default).
+    #[arg(long, overrides_with = "no_grid")]
+    pub grid: bool,
+    /// Use eq. 35's intervals as computed (rounded to the integration step only).
+    #[arg(long)]
+    pub no_grid: bool,
+    /// Fixed RK4 integration step, in s.
+    #[arg(long, default_value_t = 1e-3)]
+    pub dt: f64,
+    /// Input saturation |u_i| ≤ U_MAX (default: none).
+    #[arg(long)]
+    pub u_max: Option<f64>,
+    /// Critic basis: full (all quadratic monomials) | paper (the 9-term crane basis).
+    #[arg(long, default_value = "full", value_parser = ["full", "paper"])]
+    pub basis: String,
+    /// Half-width R of the box [−R, R]ⁿ for policy iteration and the D_f/D_g/D_u estimates
+    /// (default: the box spanned by |x0|).
+    #[arg(long)]
+    pub region: Option<f64>,
+    /// States drawn for policy iteration.
+    #[arg(long, default_value_t = 1000)]
+    pub states: usize,
+    /// Initial admissible policy of pi: auto | lqr | zero | w0.
+    #[arg(long, default_value = "auto")]
+    pub init: InitPolicy,
+}
+
+impl RunArgs {
+    /// The run configuration these flags describe.
+    pub fn to_config(&self) -> RunConfig {
+        let mut c = RunConfig::new(self.plant.clone());
+        c.trigger = self.trigger;
+        c.delta = self.delta;
+        c.lambda = self.lambda;
+        c.period_s = self.period;
+        c.sigma = self.sigma;
+        c.epsilon = self.epsilon;
+        c.max_interval_s = self.max_interval;
+        c.min_interval_s = self.min_interval;
+        c.event_check_s = self.event_check;
+        c.critic = self.critic;
+        c.t_end_s = self.t_end;
+        c.grid = !self.no_grid;
+        c.dt_s = self.dt;
+        c.u_max = self.u_max;
+        c.paper_basis = self.basis == "paper";
+        c.region = self.region;
+        c.states = self.states;
+        c.init = self.init;
+        c
+    }
+}

@@ -1,0 +1,299 @@
+//! `kairos`: self-triggered approximate optimal neuro-control on a zero-copy three-process loop.
+
+mod args;
+mod report;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use kairos_core::{simulate, ConfigError, Setup};
+use serde_json::json;
+
+use args::RunArgs;
+
+/// kairos — self-triggered ADP control as a real multi-process loop.
+#[derive(Debug, Parser)]
+#[command(name = "kairos", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Simulate one run in a single process (fast, deterministic).
+    Sim {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Print one JSON object instead of the summary.
+        #[arg(long)]
+        json: bool,
+        /// Write CSV traces (trace.csv, samples.csv) and report.json to this directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Run `sim` over several δ (Table I) and print it beside the paper's numbers.
+    Sweep {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Comma-separated δ values.
+        #[arg(long, value_delimiter = ',', default_value = "0.1,0.3,0.5,0.7,0.9,1")]
+        deltas: Vec<f64>,
+        /// Print {"rows": [...]} instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write each row's traces to this directory (delta_<δ>_*.csv).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
+    Train {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// A user error: exit 2 with one line.
+#[derive(Debug)]
+struct UserError(String);
+
+impl std::fmt::Display for UserError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+impl std::error::Error for UserError {}
+
+fn user(e: ConfigError) -> anyhow::Error {
+    UserError(e.to_string()).into()
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            use clap::error::ErrorKind::*;
+            if matches!(e.kind(), DisplayHelp | DisplayVersion | DisplayHelpOnMissingArgumentOrSubcommand) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            let text = e.to_string();
+            let line = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("invalid arguments");
+            eprintln!("kairos: {}", line.trim_start_matches("error: "));
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            if e.downcast_ref::<UserError>().is_some() {
+                eprintln!("kairos: {e}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("kairos: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.cmd {
+        Cmd::Sim { run, json, out } => cmd_sim(&run, json, out),
+        Cmd::Sweep { run, deltas, json, out } => cmd_sweep(&run, &deltas, json, out),
+        Cmd::Train { run, json } => cmd_train(&run, json),
+    }
+}
+
+fn fmt_opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.prec$}"))
+}
+
+fn fmt_vec(v: &[f64]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:.4}")).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+fn cmd_sim(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
+    let mut setup = Setup::build(&run.to_config()).map_err(user)?;
+    let mut opts = setup.sim;
+    if out.is_some() {
+        opts.trace_every_steps = Some(10);
+    }
+    let mut ctl = setup.controller.clone();
+    let r = simulate(&mut ctl, opts);
+    setup.controller = ctl;
+    let report = report::sim_json(&setup, &r);
+    if let Some(dir) = &out {
+        report::write_traces(dir, "", &setup, &r, &report)?;
+    }
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        let c = &setup.controller.trigger().constants;
+        println!(
+            "kairos sim: plant {}, trigger {}, critic {}, {} s at dt {} s",
+            setup.plant.name,
+            setup.trigger.kind.name(),
+            setup.critic.name(),
+            setup.sim.t_end_s,
+            setup.sim.dt_s
+        );
+        println!(
+            "  constants over Ω: D_f = {:.4}, D_g = {:.4}, D_u = {:.4}, λmax(M) = {:.4}, N = {}",
+            c.d_f,
+            c.d_g,
+            c.d_u,
+            c.lambda_max_m,
+            fmt_vec(&c.n_diag)
+        );
+        println!(
+            "  samples {}   interval [{}, {}] s   settling {} s   cost {:.4}",
+            r.samples,
+            fmt_opt(r.interval_min_s, 3),
+            fmt_opt(r.interval_max_s, 3),
+            fmt_opt(r.settling_time_s, 3),
+            r.cost
+        );
+        println!("  weights {}   final state {}", fmt_vec(&r.weights), fmt_vec(&r.final_state));
+        println!("  trajectory_hash {}", r.trajectory_hash);
+        if r.status != "ok" {
+            println!(
+                "  DIVERGED at t = {} s: {}",
+                fmt_opt(r.diverged_at_s, 3),
+                r.diverged_reason.clone().unwrap_or_default()
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The paper's Table I (pendulum): δ, samples, Δmin, Δmax, settling.
+const TABLE_I: [(f64, u64, f64, f64, f64); 6] = [
+    (0.1, 862, 0.05, 0.1, 30.1),
+    (0.3, 303, 0.1, 0.25, 29.8),
+    (0.5, 182, 0.15, 0.45, 29.4),
+    (0.7, 131, 0.2, 0.6, 29.2),
+    (0.9, 102, 0.25, 0.75, 29.2),
+    (1.0, 92, 0.3, 0.85, 29.2),
+];
+
+fn cmd_sweep(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
+    let mut rows = Vec::new();
+    let mut table = Vec::new();
+    for &d in deltas {
+        let mut cfg = run.to_config();
+        cfg.delta = Some(d);
+        let setup = Setup::build(&cfg).map_err(user)?;
+        let mut opts = setup.sim;
+        if out.is_some() {
+            opts.trace_every_steps = Some(10);
+        }
+        let r = simulate(&mut setup.controller.clone(), opts);
+        let mut v = report::sim_json(&setup, &r);
+        v["delta"] = json!(d);
+        if let Some(dir) = &out {
+            report::write_traces(dir, &format!("delta_{d}"), &setup, &r, &v)?;
+        }
+        let band = setup.controller.trigger().paper_band_s();
+        table.push((d, r, band));
+        rows.push(v);
+    }
+    // The periodic baseline with the same critic, for reference.
+    let mut cfg = run.to_config();
+    cfg.trigger = Some(kairos_core::trigger::TriggerKind::Periodic);
+    let setup = Setup::build(&cfg).map_err(user)?;
+    let base = simulate(&mut setup.controller.clone(), setup.sim);
+    if json {
+        let mut b = report::sim_json(&setup, &base);
+        b["delta"] = serde_json::Value::Null;
+        println!("{}", serde_json::to_string(&json!({"rows": rows, "baseline": b}))?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let pendulum = setup.plant.name == "pendulum";
+    println!(
+        "Table I — {} ({}, critic {}): kairos | paper",
+        setup.plant.name,
+        run.trigger.map_or("paper", |t| t.name()),
+        setup.critic.name()
+    );
+    println!(
+        "{:>5} | {:>8} {:>7} {:>7} {:>11} {:>9} {:>8} {:>8} | {:>8} {:>7} {:>7} {:>9}",
+        "δ", "samples", "Δmin", "Δmax", "band", "settle_s", "cost", "status", "samples", "Δmin", "Δmax", "settle_s"
+    );
+    for (d, r, band) in &table {
+        let paper = TABLE_I.iter().find(|p| (p.0 - d).abs() < 1e-9 && pendulum);
+        let ps = paper.map_or("-".to_string(), |p| format!("{:>8} {:>7.2} {:>7.2} {:>9.1}", p.1, p.2, p.3, p.4));
+        println!(
+            "{:>5} | {:>8} {:>7} {:>7} {:>11} {:>9} {:>8.4} {:>8} | {}",
+            d,
+            r.samples,
+            fmt_opt(r.interval_min_s, 3),
+            fmt_opt(r.interval_max_s, 3),
+            format!("[{:.2},{:.2}]", band.0, band.1),
+            fmt_opt(r.settling_time_s, 2),
+            r.cost,
+            r.status,
+            ps
+        );
+    }
+    println!(
+        "Δmin/Δmax: realised intervals; band: the interval range eq. 35 can produce (rounded)\nperiodic h = {} s: {} samples, cost {:.4}{}",
+        setup.trigger.period_s,
+        base.samples,
+        base.cost,
+        if pendulum { " | paper: 1000 samples" } else { "" }
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn cmd_train(run: &RunArgs, json: bool) -> Result<ExitCode> {
+    let mut cfg = run.to_config();
+    cfg.critic = Some(kairos_core::critic::CriticLaw::Pi);
+    let setup = Setup::build(&cfg).map_err(user)?;
+    let tr = setup.train.as_ref().expect("pi trains");
+    let riccati = kairos_core::train::lqr_gain(&setup.plant).map(|(_, p)| setup.basis.weights_of(&p));
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&json!({
+                "plant": setup.plant.name,
+                "weights": tr.weights,
+                "iterations": tr.iterations,
+                "converged": tr.converged,
+                "hjb_residual": tr.hjb_residual,
+                "init": tr.init,
+                "region": setup.region,
+                "states": cfg.states,
+                "basis": setup.basis.names(),
+                "riccati_weights": riccati,
+                "history": tr.history,
+            }))?
+        );
+    } else {
+        println!(
+            "kairos train: plant {}, {} states in ±{}, initial policy {}",
+            setup.plant.name,
+            cfg.states,
+            fmt_vec(&setup.region),
+            tr.init
+        );
+        println!("  basis        {}", setup.basis.names().join(" "));
+        println!("  weights      {}", fmt_vec(&tr.weights));
+        if let Some(w) = &riccati {
+            println!("  CARE (lin.)  {}", fmt_vec(w));
+        }
+        println!(
+            "  iterations {}{}   hjb_residual {:.3e}",
+            tr.iterations,
+            if tr.converged { "" } else { " (not converged)" },
+            tr.hjb_residual
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

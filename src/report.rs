@@ -1,0 +1,88 @@
+//! JSON reports and CSV traces of single-process runs.
+
+use std::fs;
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use kairos_core::sim::SimReport;
+use kairos_core::train::{hjb_residual, training_states, TrainOptions};
+use kairos_core::Setup;
+use serde_json::{json, Value};
+
+/// The HJB residual of `w` over the run's region (2000 states, fixed seed).
+pub fn residual_of(setup: &Setup, w: &[f64]) -> f64 {
+    let states = training_states(&TrainOptions {
+        half: setup.region.clone(),
+        states: 2000,
+        max_iterations: 0,
+        tolerance: 0.0,
+        seed: 7,
+        init: kairos_core::train::InitPolicy::Auto,
+        w0: Vec::new(),
+    });
+    hjb_residual(&setup.plant, &setup.basis, w, &states)
+}
+
+/// The `sim` JSON object (SPEC section 4 keys).
+pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
+    let t = &setup.trigger;
+    let c = &setup.controller.trigger().constants;
+    let mut v = serde_json::to_value(r).unwrap_or(Value::Null);
+    let obj = v.as_object_mut().expect("report is an object");
+    obj.insert("plant".into(), json!(setup.plant.name));
+    obj.insert("trigger".into(), json!(t.kind.name()));
+    obj.insert("critic".into(), json!(setup.critic.name()));
+    obj.insert("basis".into(), json!(setup.basis.names()));
+    obj.insert("t_end_s".into(), json!(setup.sim.t_end_s));
+    obj.insert("dt_s".into(), json!(setup.sim.dt_s));
+    obj.insert(
+        "trigger_params".into(),
+        json!({
+            "delta": t.delta, "lambda": t.lambda, "period_s": t.period_s, "grid": t.grid,
+            "sigma": t.sigma, "epsilon": t.epsilon, "max_interval_s": t.max_interval_s,
+            "min_interval_s": t.min_interval_s,
+        }),
+    );
+    obj.insert(
+        "constants".into(),
+        json!({"d_f": c.d_f, "d_g": c.d_g, "d_u": c.d_u, "lambda_max_m": c.lambda_max_m,
+               "rho_coef": c.rho_coef, "n_diag": c.n_diag}),
+    );
+    let (lo, hi) = setup.controller.trigger().paper_band_s();
+    obj.insert("band_min_s".into(), json!(lo));
+    obj.insert("band_max_s".into(), json!(hi));
+    obj.insert("hjb_residual".into(), json!(residual_of(setup, &r.weights)));
+    if let Some(tr) = &setup.train {
+        obj.insert("train".into(), json!({"iterations": tr.iterations, "init": tr.init, "hjb_residual": tr.hjb_residual}));
+    }
+    v
+}
+
+fn header(prefix: &str, k: usize) -> String {
+    (1..=k).map(|i| format!(",{prefix}{i}")).collect()
+}
+
+fn row(vals: &[f64]) -> String {
+    vals.iter().map(|v| format!(",{v}")).collect()
+}
+
+/// Write `trace.csv` (states), `samples.csv` (samples with weights) and `report.json`.
+pub fn write_traces(dir: &Path, tag: &str, setup: &Setup, r: &SimReport, report: &Value) -> Result<()> {
+    fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
+    let (n, m, l) = (setup.plant.n, setup.plant.m, setup.basis.len());
+    let tr = r.traces.as_ref().context("no traces recorded")?;
+    let name = |f: &str| dir.join(if tag.is_empty() { f.to_string() } else { format!("{tag}_{f}") });
+    let mut f = fs::File::create(name("trace.csv"))?;
+    writeln!(f, "t_s{}{}", header("x", n), header("u", m))?;
+    for s in &tr.states {
+        writeln!(f, "{}{}{}", s.t_s, row(&s.x), row(&s.u))?;
+    }
+    let mut f = fs::File::create(name("samples.csv"))?;
+    writeln!(f, "t_s{}{},interval_s{}", header("x", n), header("u", m), header("w", l))?;
+    for s in &tr.samples {
+        writeln!(f, "{}{}{},{}{}", s.t_s, row(&s.x), row(&s.u), s.planned_interval_s, row(&s.weights))?;
+    }
+    fs::write(name("report.json"), serde_json::to_string_pretty(report)?)?;
+    Ok(())
+}
