@@ -40,7 +40,11 @@ fn kairos(args: &[&str]) -> Output {
 
 fn json_of(args: &[&str]) -> Value {
     let out = kairos(args);
-    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     assert_eq!(text.trim_end().lines().count(), 1, "{args:?}: JSON is not one line");
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{args:?}: not JSON ({e}): {text}"))
@@ -56,24 +60,59 @@ fn plant_file(body: &str) -> String {
 fn bad_input_exits_2_with_one_line_naming_the_field() {
     let dir = TempDir::new("bad");
     let file = |name: &str, text: String| dir.write(name, &text);
-    let unknown_field = file("unknown_field.toml", plant_file(&format!("colour = \"red\"\n{GOOD_DYNAMICS}")));
-    let f_len = file("f_len.toml", plant_file("[dynamics]\nf = [\"x2\"]\ng = [[\"0\"], [\"1\"]]\n"));
-    let g_shape = file("g_shape.toml", plant_file("[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"]]\n"));
-    let g_ragged = file("g_ragged.toml", plant_file("[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\", \"1\"], [\"1\"]]\n"));
-    let unparsable = file("unparsable.toml", plant_file("[dynamics]\nf = [\"x2\", \"sin(x1 +\"]\ng = [[\"0\"], [\"1\"]]\n"));
-    let x3 = file("x3.toml", plant_file("[dynamics]\nf = [\"x2\", \"-x1 + x3\"]\ng = [[\"0\"], [\"1\"]]\n"));
-    let q_not_spd = file("q.toml", plant_file(&format!("{GOOD_DYNAMICS}[cost]\nq = [[1.0, 2.0], [2.0, 1.0]]\n")));
-    let q_asym = file("q_asym.toml", plant_file(&format!("{GOOD_DYNAMICS}[cost]\nq = [[1.0, 0.5], [0.0, 1.0]]\n")));
+    let unknown_field = file(
+        "unknown_field.toml",
+        plant_file(&format!("colour = \"red\"\n{GOOD_DYNAMICS}")),
+    );
+    let f_len = file(
+        "f_len.toml",
+        plant_file("[dynamics]\nf = [\"x2\"]\ng = [[\"0\"], [\"1\"]]\n"),
+    );
+    let g_shape = file(
+        "g_shape.toml",
+        plant_file("[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"]]\n"),
+    );
+    let g_ragged = file(
+        "g_ragged.toml",
+        plant_file("[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\", \"1\"], [\"1\"]]\n"),
+    );
+    let unparsable = file(
+        "unparsable.toml",
+        plant_file("[dynamics]\nf = [\"x2\", \"sin(x1 +\"]\ng = [[\"0\"], [\"1\"]]\n"),
+    );
+    let x3 = file(
+        "x3.toml",
+        plant_file("[dynamics]\nf = [\"x2\", \"-x1 + x3\"]\ng = [[\"0\"], [\"1\"]]\n"),
+    );
+    let q_not_spd = file(
+        "q.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[cost]\nq = [[1.0, 2.0], [2.0, 1.0]]\n")),
+    );
+    let q_asym = file(
+        "q_asym.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[cost]\nq = [[1.0, 0.5], [0.0, 1.0]]\n")),
+    );
     let r_neg = file("r.toml", plant_file(&format!("{GOOD_DYNAMICS}[cost]\nr = [-1.0]\n")));
     let x0_nan = file("x0_nan.toml", format!("name = \"t\"\nx0 = [nan, 1.0]\n{GOOD_DYNAMICS}"));
-    let a_dims = file("a_dims.toml", plant_file("[linear]\na = [[0.0, 1.0]]\nb = [[0.0], [1.0]]\n"));
-    let b_dims = file("b_dims.toml", plant_file("[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[1.0]]\n"));
+    let a_dims = file(
+        "a_dims.toml",
+        plant_file("[linear]\na = [[0.0, 1.0]]\nb = [[0.0], [1.0]]\n"),
+    );
+    let b_dims = file(
+        "b_dims.toml",
+        plant_file("[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[1.0]]\n"),
+    );
     let both = file(
         "both.toml",
-        plant_file(&format!("[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[0.0], [1.0]]\n{GOOD_DYNAMICS}")),
+        plant_file(&format!(
+            "[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[0.0], [1.0]]\n{GOOD_DYNAMICS}"
+        )),
     );
     let neither = file("neither.toml", plant_file(""));
-    let w0_len = file("w0.toml", plant_file(&format!("{GOOD_DYNAMICS}[critic]\nw0 = [1.0, 2.0]\n")));
+    let w0_len = file(
+        "w0.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[critic]\nw0 = [1.0, 2.0]\n")),
+    );
     let not_toml = file("not_toml.toml", "name = \"t\"\nx0 = [1.0,\n".into());
     let missing = dir.path().join("missing.toml").display().to_string();
 
@@ -130,10 +169,18 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
         let code = out.status.code();
         let lines = stderr.lines().count();
         if code != Some(2) || lines != 1 || !stderr.contains(want) || !out.stdout.is_empty() {
-            failures.push(format!("{args:?}: code {code:?}, {lines} stderr lines, want '{want}' in: {stderr}"));
+            failures.push(format!(
+                "{args:?}: code {code:?}, {lines} stderr lines, want '{want}' in: {stderr}"
+            ));
         }
     }
-    assert!(failures.is_empty(), "{} of {} rows failed:\n{}", failures.len(), table.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} of {} rows failed:\n{}",
+        failures.len(),
+        table.len(),
+        failures.join("\n")
+    );
     // Nothing is left behind: a rejected run creates no --out directory.
     let out_dir = dir.path().join("never");
     let out = kairos(&["sim", "--delta", "2", "--out", out_dir.to_str().unwrap()]);
@@ -185,14 +232,20 @@ fn sim_json_has_the_spec_keys() {
     assert!(v["diverged_at_s"].is_null());
     let samples = v["samples"].as_u64().unwrap();
     assert!((50..=196).contains(&samples), "samples {samples}");
-    let (lo, hi) = (v["interval_min_s"].as_f64().unwrap(), v["interval_max_s"].as_f64().unwrap());
+    let (lo, hi) = (
+        v["interval_min_s"].as_f64().unwrap(),
+        v["interval_max_s"].as_f64().unwrap(),
+    );
     assert!(lo >= 0.2 - 1e-9 && hi <= 0.6 + 1e-9 && lo <= hi, "[{lo}, {hi}]");
     assert!(v["cost"].as_f64().unwrap() > 1.0 && v["cost"].as_f64().unwrap() < 3.0);
     assert_eq!(v["weights"].as_array().unwrap().len(), 3);
     assert_eq!(v["final_state"].as_array().unwrap().len(), 2);
     assert!(v["settling_time_s"].as_f64().unwrap() > 0.0);
     let hash = v["trajectory_hash"].as_str().unwrap();
-    assert!(hash.len() == 16 && hash.chars().all(|c| c.is_ascii_hexdigit()), "{hash}");
+    assert!(
+        hash.len() == 16 && hash.chars().all(|c| c.is_ascii_hexdigit()),
+        "{hash}"
+    );
     assert!(v["hjb_residual"].as_f64().unwrap().is_finite());
     // The trigger constants are printed (SPEC: estimate D_f, D_g, D_u and print them).
     for k in ["d_f", "d_g", "d_u", "lambda_max_m", "n_diag"] {
@@ -207,7 +260,11 @@ fn sim_json_has_the_spec_keys() {
 fn sim_json_reports_divergence() {
     let v = json_of(&["sim", "--critic", "pi", "--delta", "0.7", "--json"]);
     assert_eq!(v["status"], "diverged");
-    assert!(v["diverged_at_s"].as_f64().is_some_and(|t| t > 0.0 && t < 50.0), "{}", v["diverged_at_s"]);
+    assert!(
+        v["diverged_at_s"].as_f64().is_some_and(|t| t > 0.0 && t < 50.0),
+        "{}",
+        v["diverged_at_s"]
+    );
 }
 
 #[test]
@@ -220,7 +277,12 @@ fn periodic_sim_has_1000_samples() {
 #[test]
 fn train_json_matches_the_riccati_weights() {
     let v = json_of(&["train", "--plant", "pendulum", "--region", "0.05", "--json"]);
-    let w: Vec<f64> = v["weights"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let w: Vec<f64> = v["weights"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
     let want = [2.1078, 0.0864, 0.1701];
     for (g, r) in w.iter().zip(want) {
         assert!(((g - r) / r).abs() < 0.01, "weights {w:?}, Riccati {want:?}");
@@ -259,10 +321,27 @@ fn sim_out_writes_csv_traces_with_headers() {
     assert_eq!(samples.lines().next(), Some("t_s,x1,x2,u1,interval_s,w1,w2,w3"));
     // One row per sample, matching the reported count; the trace covers the whole run.
     let report: Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("report.json")).unwrap()).unwrap();
-    assert_eq!((samples.lines().count() - 1) as u64, report["samples"].as_u64().unwrap());
-    let first: Vec<f64> = samples.lines().nth(1).unwrap().split(',').map(|s| s.parse().unwrap()).collect();
+    assert_eq!(
+        (samples.lines().count() - 1) as u64,
+        report["samples"].as_u64().unwrap()
+    );
+    let first: Vec<f64> = samples
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .map(|s| s.parse().unwrap())
+        .collect();
     assert_eq!(&first[..3], &[0.0, 1.0, -1.0]);
-    let last_t: f64 = trace.lines().last().unwrap().split(',').next().unwrap().parse().unwrap();
+    let last_t: f64 = trace
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
     assert!(last_t > 49.0, "trace ends at {last_t}");
     for line in trace.lines().skip(1) {
         assert_eq!(line.split(',').count(), 4, "{line}");

@@ -67,7 +67,11 @@ impl Basis {
     /// θ = ∇σ(x) v for a direction v (v = ẋ gives the paper's θ).
     pub fn theta(&self, x: &[f64], v: &[f64], out: &mut [f64]) {
         for (o, &(i, j)) in out.iter_mut().zip(&self.pairs) {
-            *o = if i == j { 2.0 * x[i] * v[i] } else { x[j] * v[i] + x[i] * v[j] };
+            *o = if i == j {
+                2.0 * x[i] * v[i]
+            } else {
+                x[j] * v[i] + x[i] * v[j]
+            };
         }
     }
 
@@ -123,7 +127,10 @@ mod tests {
 
     #[test]
     fn order_is_lexicographic() {
-        assert_eq!(Basis::quadratic(3).names(), ["x1^2", "x1*x2", "x1*x3", "x2^2", "x2*x3", "x3^2"]);
+        assert_eq!(
+            Basis::quadratic(3).names(),
+            ["x1^2", "x1*x2", "x1*x3", "x2^2", "x2*x3", "x3^2"]
+        );
         assert_eq!(Basis::paper_crane().len(), 9);
         assert!(!Basis::paper_crane().names().contains(&"x3^2".to_string()));
     }

@@ -135,11 +135,19 @@ impl Setup {
         check("--sigma", cfg.sigma, cfg.sigma >= 0.0, "≥ 0")?;
         check("--epsilon", cfg.epsilon, cfg.epsilon >= 0.0, "≥ 0")?;
         if cfg.sigma == 0.0 && cfg.epsilon == 0.0 {
-            return Err(ConfigError::invalid("--epsilon", "σ = ε = 0 would sample at every step; give σ > 0 or ε > 0"));
+            return Err(ConfigError::invalid(
+                "--epsilon",
+                "σ = ε = 0 would sample at every step; give σ > 0 or ε > 0",
+            ));
         }
         check("--max-interval", cfg.max_interval_s, cfg.max_interval_s >= dt, "≥ --dt")?;
         let min_interval = cfg.min_interval_s.unwrap_or(dt);
-        check("--min-interval", min_interval, min_interval >= dt && min_interval <= cfg.max_interval_s, "in [--dt, --max-interval]")?;
+        check(
+            "--min-interval",
+            min_interval,
+            min_interval >= dt && min_interval <= cfg.max_interval_s,
+            "in [--dt, --max-interval]",
+        )?;
         check("--event-check", cfg.event_check_s, cfg.event_check_s >= dt, "≥ --dt")?;
         let t_end = cfg.t_end_s.unwrap_or(d.t_end_s);
         check("--t-end", t_end, t_end > 0.0 && t_end <= 1e6, "in (0, 1e6] s")?;
@@ -151,7 +159,10 @@ impl Setup {
         }
         let basis = if cfg.paper_basis || d.paper_basis {
             if plant.name != "crane" {
-                return Err(ConfigError::invalid("--basis", "the paper basis exists only for the crane"));
+                return Err(ConfigError::invalid(
+                    "--basis",
+                    "the paper basis exists only for the crane",
+                ));
             }
             Basis::paper_crane()
         } else {
@@ -160,7 +171,11 @@ impl Setup {
         if cfg.states < basis.len() {
             return Err(ConfigError::invalid(
                 "--states",
-                format!("needs at least {} states (basis terms), got {}", basis.len(), cfg.states),
+                format!(
+                    "needs at least {} states (basis terms), got {}",
+                    basis.len(),
+                    cfg.states
+                ),
             ));
         }
         let w0 = if basis.len() == d.w0.len() {
@@ -169,8 +184,14 @@ impl Setup {
             // The crane's full-basis W0 with x3² dropped gives the paper's 9-term W0.
             basis.embed(&Basis::quadratic(plant.n), &d.w0)
         };
-        let kind = cfg.trigger.unwrap_or(if plant.preset { TriggerKind::Paper } else { TriggerKind::Predictive });
-        let law = cfg.critic.unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi });
+        let kind = cfg.trigger.unwrap_or(if plant.preset {
+            TriggerKind::Paper
+        } else {
+            TriggerKind::Predictive
+        });
+        let law = cfg
+            .critic
+            .unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi });
         let region = match cfg.region {
             Some(r) => vec![r; plant.n],
             None => plant.default_region(),

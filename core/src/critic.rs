@@ -142,7 +142,13 @@ impl Critic {
         for _ in 0..steps {
             let wt: f64 = w[..l].iter().zip(theta).map(|(a, b)| a * b).sum();
             let e_c = cost + wt;
-            let sgn = if e_c > 0.0 { 1.0 } else if e_c < 0.0 { -1.0 } else { 0.0 };
+            let sgn = if e_c > 0.0 {
+                1.0
+            } else if e_c < 0.0 {
+                -1.0
+            } else {
+                0.0
+            };
             let gain = -self.gains.l_c * (e_c - eps_m + self.gains.gamma * sgn) * norm;
             for (wp, tp) in w[..l].iter_mut().zip(theta) {
                 *wp += h * gain * tp;

@@ -67,10 +67,7 @@ impl CompiledExpr {
                 .and_then(|d| d.parse::<usize>().ok())
                 .filter(|&i| i >= 1 && i <= n)
                 .ok_or_else(|| {
-                    ConfigError::invalid(
-                        field,
-                        format!("unknown variable '{name}' in '{text}' (use x1..x{n})"),
-                    )
+                    ConfigError::invalid(field, format!("unknown variable '{name}' in '{text}' (use x1..x{n})"))
                 })?;
             gather.push(idx - 1);
         }
@@ -82,9 +79,7 @@ impl CompiledExpr {
         for (k, &i) in self.gather.iter().enumerate() {
             vars[k] = x[i];
         }
-        self.expr
-            .eval(&vars[..self.gather.len()])
-            .unwrap_or(f64::NAN)
+        self.expr.eval(&vars[..self.gather.len()]).unwrap_or(f64::NAN)
     }
 }
 
@@ -513,13 +508,19 @@ impl PlantFile {
         finite("x0", &self.x0)?;
         let (dynamics, m) = match (self.dynamics, self.linear) {
             (Some(_), Some(_)) => {
-                return Err(ConfigError::invalid("dynamics", "give either [dynamics] or [linear], not both"))
+                return Err(ConfigError::invalid(
+                    "dynamics",
+                    "give either [dynamics] or [linear], not both",
+                ))
             }
             (None, None) => return Err(ConfigError::invalid("dynamics", "missing: give [dynamics] or [linear]")),
             (None, Some(lin)) => {
                 let m = lin.b.first().map_or(0, Vec::len);
                 if m == 0 || m > MAX_M {
-                    return Err(ConfigError::invalid("linear.b", format!("needs 1..={MAX_M} input columns, got {m}")));
+                    return Err(ConfigError::invalid(
+                        "linear.b",
+                        format!("needs 1..={MAX_M} input columns, got {m}"),
+                    ));
                 }
                 let a = matrix("linear.a", &lin.a, n, n)?;
                 let b = matrix("linear.b", &lin.b, n, m)?;
@@ -539,26 +540,27 @@ impl PlantFile {
                         format!("expected {n} rows of 1..={MAX_M} equal columns, got {} rows", d.g.len()),
                     ));
                 }
-                let f = d
-                    .f
-                    .iter()
-                    .enumerate()
-                    .map(|(i, s)| CompiledExpr::compile(s, n, &format!("dynamics.f[{i}]")))
-                    .collect::<Result<Vec<_>, _>>()?;
-                let g = d
-                    .g
-                    .iter()
-                    .enumerate()
-                    .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, s)| (i, j, s)))
-                    .map(|(i, j, s)| CompiledExpr::compile(s, n, &format!("dynamics.g[{i}][{j}]")))
-                    .collect::<Result<Vec<_>, _>>()?;
+                let f =
+                    d.f.iter()
+                        .enumerate()
+                        .map(|(i, s)| CompiledExpr::compile(s, n, &format!("dynamics.f[{i}]")))
+                        .collect::<Result<Vec<_>, _>>()?;
+                let g =
+                    d.g.iter()
+                        .enumerate()
+                        .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, s)| (i, j, s)))
+                        .map(|(i, j, s)| CompiledExpr::compile(s, n, &format!("dynamics.g[{i}][{j}]")))
+                        .collect::<Result<Vec<_>, _>>()?;
                 (Dynamics::Expr(Box::new(ExprDynamics { f, g })), m)
             }
         };
         let cost = self.cost.unwrap_or(CostFile { q: None, r: None });
         let q = weight("cost.q", cost.q.as_ref(), n)?;
         let r = weight("cost.r", cost.r.as_ref(), m)?;
-        let r_inv = r.clone().try_inverse().ok_or_else(|| ConfigError::invalid("cost.r", "not invertible"))?;
+        let r_inv = r
+            .clone()
+            .try_inverse()
+            .ok_or_else(|| ConfigError::invalid("cost.r", "not invertible"))?;
         let l = n * (n + 1) / 2;
         let critic = self.critic.unwrap_or(CriticFile {
             w0: None,
@@ -582,7 +584,10 @@ impl PlantFile {
         let positive = |field: &str, v: Option<f64>, default: f64| -> Result<f64, ConfigError> {
             let v = v.unwrap_or(default);
             if !(v.is_finite() && v > 0.0) {
-                return Err(ConfigError::invalid(field, format!("must be a positive number, got {v}")));
+                return Err(ConfigError::invalid(
+                    field,
+                    format!("must be a positive number, got {v}"),
+                ));
             }
             Ok(v)
         };

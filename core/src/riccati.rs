@@ -23,12 +23,7 @@ pub enum CareError {
 }
 
 /// The stabilising solution P (symmetric) of the CARE.
-pub fn care(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<DMatrix<f64>, CareError> {
+pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>, CareError> {
     let n = a.nrows();
     let m = b.ncols();
     if !a.is_square() || b.nrows() != n || q.shape() != (n, n) || r.shape() != (m, m) {
@@ -78,15 +73,12 @@ pub fn care(
     let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
     let mut rhs = DMatrix::<f64>::zeros(2 * n, n);
     lhs.view_mut((0, 0), (n, n)).copy_from(&z.view((0, n), (n, n)));
-    lhs.view_mut((n, 0), (n, n))
-        .copy_from(&(z.view((n, n), (n, n)) + &eye));
+    lhs.view_mut((n, 0), (n, n)).copy_from(&(z.view((n, n), (n, n)) + &eye));
     rhs.view_mut((0, 0), (n, n))
         .copy_from(&(-(z.view((0, 0), (n, n)) + &eye)));
     rhs.view_mut((n, 0), (n, n)).copy_from(&(-z.view((n, 0), (n, n))));
     let svd = lhs.svd(true, true);
-    let mut p = svd
-        .solve(&rhs, 1e-13)
-        .map_err(|_| CareError::NotStabilisable)?;
+    let mut p = svd.solve(&rhs, 1e-13).map_err(|_| CareError::NotStabilisable)?;
     p = (&p + p.transpose()) * 0.5;
 
     // Newton–Kleinman polish: K = R⁻¹BᵀP; (A−BK)ᵀP' + P'(A−BK) + Q + KᵀRK = 0.
@@ -110,13 +102,7 @@ pub fn care(
 }
 
 /// The CARE residual ‖AᵀP + PA − PBR⁻¹BᵀP + Q‖_F.
-pub fn care_residual(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-    p: &DMatrix<f64>,
-) -> f64 {
+pub fn care_residual(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>, p: &DMatrix<f64>) -> f64 {
     let r_inv = r.clone().try_inverse().unwrap_or_else(|| r.clone());
     (a.transpose() * p + p * a - p * b * r_inv * b.transpose() * p + q).norm()
 }
@@ -135,7 +121,11 @@ mod tests {
         for &(a, b, q, r) in &[(1.0, 1.0, 1.0, 1.0), (-2.0, 0.5, 3.0, 2.0), (0.3, 2.0, 0.1, 5.0)] {
             let p = care(&m(1, 1, &[a]), &m(1, 1, &[b]), &m(1, 1, &[q]), &m(1, 1, &[r])).unwrap();
             let want = r * (a + (a * a + b * b * q / r).sqrt()) / (b * b);
-            assert!((p[(0, 0)] - want).abs() < 1e-10 * want.abs().max(1.0), "{} vs {want}", p[(0, 0)]);
+            assert!(
+                (p[(0, 0)] - want).abs() < 1e-10 * want.abs().max(1.0),
+                "{} vs {want}",
+                p[(0, 0)]
+            );
         }
     }
 
@@ -159,7 +149,9 @@ mod tests {
         let a = m(
             4,
             4,
-            &[0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 3.0, -0.5],
+            &[
+                0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 3.0, -0.5,
+            ],
         );
         let b = m(4, 2, &[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
         let q = DMatrix::identity(4, 4);

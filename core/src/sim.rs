@@ -65,7 +65,9 @@ impl Divergence {
     /// One line for reports.
     pub fn describe(self) -> String {
         match self {
-            Divergence::State => format!("state or cost blew up (‖x‖ > {EXPLODE_FACTOR:.0e}·max(1, ‖x0‖) or not finite)"),
+            Divergence::State => {
+                format!("state or cost blew up (‖x‖ > {EXPLODE_FACTOR:.0e}·max(1, ‖x0‖) or not finite)")
+            }
             Divergence::Controller(r) => r.describe().to_string(),
         }
     }
@@ -346,7 +348,11 @@ pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
         let next = (step + d.interval_steps).min(end);
         let mut ok = true;
         while integ.step() < next && ok {
-            let chunk = if kind == TriggerKind::Event { check.min(next - integ.step()) } else { 1 };
+            let chunk = if kind == TriggerKind::Event {
+                check.min(next - integ.step())
+            } else {
+                1
+            };
             ok = integ.advance(&d.u[..m], chunk);
             record_states(&mut traces, &integ, &d.u[..m]);
             if kind == TriggerKind::Event && threshold_violated(sigma, eps, integ.x(), &x_k[..n]) {
@@ -364,7 +370,11 @@ pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
         interval_min_s: imin,
         interval_max_s: imax,
         interval_mean_s: imean,
-        settling_time_s: if divergence.is_some() { None } else { integ.settling_time_s() },
+        settling_time_s: if divergence.is_some() {
+            None
+        } else {
+            integ.settling_time_s()
+        },
         cost: integ.cost(),
         weights: controller.weights().to_vec(),
         final_state: integ.x().to_vec(),

@@ -29,6 +29,18 @@ pub enum InitPolicy {
     W0,
 }
 
+impl InitPolicy {
+    /// The name used on the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            InitPolicy::Auto => "auto",
+            InitPolicy::Lqr => "lqr",
+            InitPolicy::Zero => "zero",
+            InitPolicy::W0 => "w0",
+        }
+    }
+}
+
 impl std::str::FromStr for InitPolicy {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
@@ -127,11 +139,13 @@ fn initial_policy(plant: &Plant, opts: &TrainOptions) -> Result<(Policy, &'stati
     let (a, b) = plant.linearize();
     let zero_ok = || is_hurwitz(&a);
     match opts.init {
-        InitPolicy::Lqr => lqr_gain(plant)
-            .map(|(k, _)| (Policy::Linear(k), "lqr"))
-            .ok_or_else(|| TrainError::NoAdmissiblePolicy("the linearisation at the origin is not stabilisable".into())),
+        InitPolicy::Lqr => lqr_gain(plant).map(|(k, _)| (Policy::Linear(k), "lqr")).ok_or_else(|| {
+            TrainError::NoAdmissiblePolicy("the linearisation at the origin is not stabilisable".into())
+        }),
         InitPolicy::Zero if zero_ok() => Ok((Policy::Linear(DMatrix::zeros(plant.m, plant.n)), "zero")),
-        InitPolicy::Zero => Err(TrainError::NoAdmissiblePolicy("u = 0 does not stabilise the linearisation".into())),
+        InitPolicy::Zero => Err(TrainError::NoAdmissiblePolicy(
+            "u = 0 does not stabilise the linearisation".into(),
+        )),
         InitPolicy::W0 => Ok((Policy::Critic(opts.w0.clone()), "w0")),
         InitPolicy::Auto => match lqr_gain(plant) {
             Some((k, _)) => Ok((Policy::Linear(k), "lqr")),
@@ -201,17 +215,15 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
         if rank < l {
             return Err(TrainError::RankDeficient { rank, terms: l });
         }
-        let w = svd
-            .solve(&rhs, 1e-12 * smax)
-            .map_err(|_| TrainError::Diverged(it))?;
+        let w = svd.solve(&rhs, 1e-12 * smax).map_err(|_| TrainError::Diverged(it))?;
         let w: Vec<f64> = w.iter().cloned().collect();
         if !w.iter().all(|v| v.is_finite()) {
             return Err(TrainError::Diverged(it));
         }
         history.push(w.clone());
-        let done = w_prev.as_ref().is_some_and(|p| {
-            p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() <= opts.tolerance
-        });
+        let done = w_prev
+            .as_ref()
+            .is_some_and(|p| p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() <= opts.tolerance);
         w_prev = Some(w.clone());
         policy = Policy::Critic(w);
         if done {

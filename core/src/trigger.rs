@@ -30,7 +30,9 @@ impl std::str::FromStr for TriggerKind {
             "paper" => Ok(TriggerKind::Paper),
             "event" => Ok(TriggerKind::Event),
             "predictive" => Ok(TriggerKind::Predictive),
-            other => Err(format!("unknown trigger '{other}' (periodic, paper, event, predictive)")),
+            other => Err(format!(
+                "unknown trigger '{other}' (periodic, paper, event, predictive)"
+            )),
         }
     }
 }
@@ -76,7 +78,9 @@ impl PaperConstants {
             if n == 1 {
                 (0..k).map(|i| vec![axis(half[0], i)]).collect()
             } else {
-                (0..k * k).map(|i| vec![axis(half[0], i / k), axis(half[1], i % k)]).collect()
+                (0..k * k)
+                    .map(|i| vec![axis(half[0], i / k), axis(half[1], i % k)])
+                    .collect()
             }
         } else {
             crate::rng::SplitMix64::new(0x6b61_6972_6f73).box_states(half, 20_000)

@@ -36,7 +36,10 @@ fn pendulum_delta(delta: f64) -> (Setup, SimReport) {
 }
 
 fn intervals(r: &SimReport) -> (f64, f64) {
-    (r.interval_min_s.expect("≥ 2 samples"), r.interval_max_s.expect("≥ 2 samples"))
+    (
+        r.interval_min_s.expect("≥ 2 samples"),
+        r.interval_max_s.expect("≥ 2 samples"),
+    )
 }
 
 #[test]
@@ -44,7 +47,10 @@ fn paper_band_reproduces_table_i_exactly() {
     for (delta, _, lo, hi) in TABLE_I {
         let (setup, _) = pendulum_delta(delta);
         let (blo, bhi) = setup.controller.trigger().paper_band_s();
-        assert!((blo - lo).abs() < 1e-9 && (bhi - hi).abs() < 1e-9, "δ = {delta}: band [{blo}, {bhi}], Table I [{lo}, {hi}]");
+        assert!(
+            (blo - lo).abs() < 1e-9 && (bhi - hi).abs() < 1e-9,
+            "δ = {delta}: band [{blo}, {bhi}], Table I [{lo}, {hi}]"
+        );
     }
 }
 
@@ -72,7 +78,10 @@ fn realised_intervals_follow_table_i() {
         assert!((rmin - lo).abs() <= tol_lo, "δ = {delta}: Δmin {rmin}, Table I {lo}");
         assert!((rmax - hi).abs() <= tol_hi, "δ = {delta}: Δmax {rmax}, Table I {hi}");
         // Never outside the band eq. 35 can produce.
-        assert!(rmin >= lo - 1e-9 && rmax <= hi + 1e-9, "δ = {delta}: [{rmin}, {rmax}] outside [{lo}, {hi}]");
+        assert!(
+            rmin >= lo - 1e-9 && rmax <= hi + 1e-9,
+            "δ = {delta}: [{rmin}, {rmax}] outside [{lo}, {hi}]"
+        );
     }
 }
 
@@ -88,7 +97,10 @@ fn sampled_direction_locks_for_large_delta() {
         let tail: Vec<f64> = s.windows(2).skip(10).map(|w| w[1].t_s - w[0].t_s).collect();
         // The last interval is cut by t_end.
         for d in &tail[..tail.len() - 1] {
-            assert!((d - locked).abs() < 1e-9, "δ = {delta}: interval {d} after the transient, want {locked}");
+            assert!(
+                (d - locked).abs() < 1e-9,
+                "δ = {delta}: interval {d} after the transient, want {locked}"
+            );
         }
     }
 }
@@ -96,8 +108,16 @@ fn sampled_direction_locks_for_large_delta() {
 #[test]
 fn fewer_samples_for_larger_delta() {
     let counts: Vec<u64> = TABLE_I.iter().map(|row| pendulum_delta(row.0).1.samples).collect();
-    assert!(counts.windows(2).all(|w| w[1] < w[0]), "samples should fall with δ: {counts:?}");
-    assert!(counts[5] * 5 <= counts[0], "δ = 1: {} samples, δ = 0.1: {}", counts[5], counts[0]);
+    assert!(
+        counts.windows(2).all(|w| w[1] < w[0]),
+        "samples should fall with δ: {counts:?}"
+    );
+    assert!(
+        counts[5] * 5 <= counts[0],
+        "δ = 1: {} samples, δ = 0.1: {}",
+        counts[5],
+        counts[0]
+    );
     // δ = 0.7: no more than 1.5 × Table I's 131.
     assert!(counts[3] as f64 <= 1.5 * 131.0, "δ = 0.7: {} samples", counts[3]);
     // kairos (normalised nested critic) needs no more samples than the paper reports.
@@ -126,7 +146,10 @@ fn periodic_period_sets_the_sample_count() {
             c.dt_s = 1e-3;
         }));
         assert_eq!(r.samples, want, "period {period}");
-        let steps = setup.controller.trigger().next_interval_steps(&setup.plant, &[1.0, -1.0], &[0.0]);
+        let steps = setup
+            .controller
+            .trigger()
+            .next_interval_steps(&setup.plant, &[1.0, -1.0], &[0.0]);
         assert_eq!(steps, (period / 1e-3_f64).round() as u64);
     }
 }
@@ -141,7 +164,12 @@ fn crane_paper_trigger_saves_samples() {
     let (rmin, _) = intervals(&r);
     assert!((rmin - 0.05).abs() < 1e-9, "crane Δmin {rmin} (paper 0.05)");
     let (_, base) = run(&cfg("crane", |c| c.trigger = Some(TriggerKind::Periodic)));
-    assert!(r.cost <= 1.05 * base.cost, "crane cost {} vs periodic {}", r.cost, base.cost);
+    assert!(
+        r.cost <= 1.05 * base.cost,
+        "crane cost {} vs periodic {}",
+        r.cost,
+        base.cost
+    );
 }
 
 #[test]
@@ -157,10 +185,22 @@ fn predictive_with_the_trained_critic_beats_periodic_on_samples_at_equal_cost() 
     assert_eq!(pred.status, "ok");
     assert_eq!(per.samples, 1000);
     assert!(pred.samples <= 60, "predictive: {} samples in 50 s", pred.samples);
-    assert!(pred.cost <= 1.03 * per.cost, "predictive cost {} vs periodic {}", pred.cost, per.cost);
+    assert!(
+        pred.cost <= 1.03 * per.cost,
+        "predictive cost {} vs periodic {}",
+        pred.cost,
+        per.cost
+    );
     let (lo, hi) = intervals(&pred);
-    assert!(lo >= 1e-3 - 1e-12 && hi <= 2.0 + 1e-12, "[{lo}, {hi}] outside [dt, Δ_max]");
-    assert!(pred.settling_time_s.is_some_and(|t| t < 5.0), "settling {:?}", pred.settling_time_s);
+    assert!(
+        lo >= 1e-3 - 1e-12 && hi <= 2.0 + 1e-12,
+        "[{lo}, {hi}] outside [dt, Δ_max]"
+    );
+    assert!(
+        pred.settling_time_s.is_some_and(|t| t < 5.0),
+        "settling {:?}",
+        pred.settling_time_s
+    );
 }
 
 #[test]
@@ -174,7 +214,11 @@ fn paper_trigger_destabilises_the_trained_critic_and_says_so() {
     let at = r.diverged_at_s.expect("diverged_at_s");
     assert!(at > 0.0 && at < 50.0, "diverged at {at}");
     assert!(r.settling_time_s.is_none());
-    assert!(r.diverged_reason.as_deref().is_some_and(|s| s.contains("state")), "{:?}", r.diverged_reason);
+    assert!(
+        r.diverged_reason.as_deref().is_some_and(|s| s.contains("state")),
+        "{:?}",
+        r.diverged_reason
+    );
 }
 
 #[test]
@@ -185,7 +229,11 @@ fn faithful_critic_diverges_and_keeps_its_last_good_weights() {
     let why = r.diverged_reason.as_deref().unwrap_or("");
     assert!(why.contains("critic"), "reason: {why}");
     assert_eq!(r.weights.len(), 3);
-    assert!(r.weights.iter().all(|w| w.is_finite() && w.abs() < 1e6), "{:?}", r.weights);
+    assert!(
+        r.weights.iter().all(|w| w.is_finite() && w.abs() < 1e6),
+        "{:?}",
+        r.weights
+    );
     // The weights did move from W0 before the divergence.
     assert_ne!(r.weights, setup.controller.weights());
 }
@@ -195,14 +243,23 @@ fn nested_critic_stays_bounded() {
     let (setup, r) = pendulum_delta(0.7);
     assert_eq!(setup.critic, CriticLaw::Nested);
     assert_eq!(r.status, "ok");
-    assert!(r.weights.iter().all(|w| w.is_finite() && w.abs() < 10.0), "{:?}", r.weights);
+    assert!(
+        r.weights.iter().all(|w| w.is_finite() && w.abs() < 10.0),
+        "{:?}",
+        r.weights
+    );
     let nx: f64 = r.final_state.iter().map(|v| v * v).sum::<f64>().sqrt();
     assert!(nx < 1e-6, "final state {:?}", r.final_state);
 }
 
 #[test]
 fn runs_are_deterministic_and_triggers_distinguishable() {
-    let kinds = [TriggerKind::Periodic, TriggerKind::Paper, TriggerKind::Event, TriggerKind::Predictive];
+    let kinds = [
+        TriggerKind::Periodic,
+        TriggerKind::Paper,
+        TriggerKind::Event,
+        TriggerKind::Predictive,
+    ];
     let mut hashes = Vec::new();
     for kind in kinds {
         let c = cfg("pendulum", |c| c.trigger = Some(kind));

@@ -29,7 +29,10 @@ fn assert_close(what: &str, got: &[f64], want: &[f64], rel: f64, abs: f64) {
         } else {
             (g - w).abs() <= abs
         };
-        assert!(ok, "{what}: weight {k} is {g}, want {w} (rel {rel}, abs {abs})\n got  {got:?}\n want {want:?}");
+        assert!(
+            ok,
+            "{what}: weight {k} is {g}, want {w} (rel {rel}, abs {abs})\n got  {got:?}\n want {want:?}"
+        );
     }
 }
 
@@ -50,7 +53,12 @@ fn pendulum_small_region_recovers_the_riccati_weights() {
     let spec = [2.1078, 0.0864, 0.1701]; // SPEC section 1: [P11, 2 P12, P22]
     let riccati = care_weights(&plant);
     assert_close("CARE vs SPEC", &riccati, &spec, 5e-4, 0.0);
-    let r = policy_iteration(&plant, &basis, &opts(0.05, 2, InitPolicy::Auto, plant.defaults.w0.clone())).unwrap();
+    let r = policy_iteration(
+        &plant,
+        &basis,
+        &opts(0.05, 2, InitPolicy::Auto, plant.defaults.w0.clone()),
+    )
+    .unwrap();
     assert!(r.converged, "did not converge: {r:?}");
     assert!((2..=8).contains(&r.iterations), "iterations {}", r.iterations);
     assert_eq!(r.init, "lqr");
@@ -64,7 +72,12 @@ fn pendulum_from_the_paper_w0_reaches_the_same_optimum() {
     // The paper's W0 is an admissible (if poor) start; PI must still land on the optimum.
     let plant = Plant::pendulum();
     let basis = Basis::quadratic(2);
-    let r = policy_iteration(&plant, &basis, &opts(0.05, 2, InitPolicy::W0, plant.defaults.w0.clone())).unwrap();
+    let r = policy_iteration(
+        &plant,
+        &basis,
+        &opts(0.05, 2, InitPolicy::W0, plant.defaults.w0.clone()),
+    )
+    .unwrap();
     assert_eq!(r.init, "w0");
     assert!(r.converged);
     assert_close("PI from W0", &r.weights, &care_weights(&plant), 0.01, 0.0);
@@ -72,7 +85,10 @@ fn pendulum_from_the_paper_w0_reaches_the_same_optimum() {
     let states = training_states(&opts(0.05, 2, InitPolicy::Auto, vec![]));
     let bad = hjb_residual(&plant, &basis, &plant.defaults.w0, &states);
     let good = hjb_residual(&plant, &basis, &r.weights, &states);
-    assert!(bad > 0.1 && good < 1e-3 && good < bad / 100.0, "residual W0 {bad}, PI {good}");
+    assert!(
+        bad > 0.1 && good < 1e-3 && good < bad / 100.0,
+        "residual W0 {bad}, PI {good}"
+    );
 }
 
 #[test]
@@ -83,7 +99,11 @@ fn pendulum_wide_region_stays_near_the_riccati_weights() {
     let r = policy_iteration(&plant, &Basis::quadratic(2), &opts(1.0, 2, InitPolicy::Auto, vec![])).unwrap();
     assert!(r.converged);
     assert_close("PI [−1,1]²", &r.weights, &care_weights(&plant), 0.1, 0.0);
-    assert!(r.hjb_residual > 1e-3 && r.hjb_residual < 0.2, "hjb_residual {}", r.hjb_residual);
+    assert!(
+        r.hjb_residual > 1e-3 && r.hjb_residual < 0.2,
+        "hjb_residual {}",
+        r.hjb_residual
+    );
 }
 
 #[test]
@@ -208,7 +228,12 @@ fn linear_plants_match_the_care() {
         let plant = Plant::from_toml(case.toml).unwrap();
         assert_eq!(plant.n, case.n);
         let want = care_weights(&plant);
-        let r = policy_iteration(&plant, &Basis::quadratic(plant.n), &opts(1.0, plant.n, case.init, vec![])).unwrap();
+        let r = policy_iteration(
+            &plant,
+            &Basis::quadratic(plant.n),
+            &opts(1.0, plant.n, case.init, vec![]),
+        )
+        .unwrap();
         assert!(r.converged, "{}: not converged", plant.name);
         assert_close(&plant.name, &r.weights, &want, 5e-3, 1e-6);
         assert!(r.hjb_residual < 1e-8, "{}: hjb_residual {}", plant.name, r.hjb_residual);
@@ -225,7 +250,12 @@ fn linear_plants_match_the_care_from_a_detuned_start() {
         let want = care_weights(&plant);
         let w0: Vec<f64> = want.iter().map(|w| 2.0 * w).collect();
         let r = policy_iteration(&plant, &basis, &opts(1.0, plant.n, InitPolicy::W0, w0)).unwrap();
-        assert!(r.converged && r.iterations >= 3, "{}: {} iterations", plant.name, r.iterations);
+        assert!(
+            r.converged && r.iterations >= 3,
+            "{}: {} iterations",
+            plant.name,
+            r.iterations
+        );
         assert_close(&plant.name, &r.weights, &want, 5e-3, 1e-6);
     }
 }
@@ -305,9 +335,16 @@ fn nonlinear_plants_with_known_value_functions_are_recovered() {
         assert!(r.hjb_residual < 1e-9, "{}: hjb_residual {}", plant.name, r.hjb_residual);
         // The first evaluation (of a linear initial policy) is not yet the optimum: PI worked.
         let first = &r.history[0];
-        assert!((first[0] - 0.5).abs() > 0.01 || (first[2] - 1.0).abs() > 0.01, "{}: {first:?}", plant.name);
+        assert!(
+            (first[0] - 0.5).abs() > 0.01 || (first[2] - 1.0).abs() > 0.01,
+            "{}: {first:?}",
+            plant.name
+        );
         // And the exact weights satisfy the HJB equation on fresh states too.
-        let fresh = training_states(&TrainOptions { seed: 99, ..opts(1.0, 2, InitPolicy::Auto, vec![]) });
+        let fresh = training_states(&TrainOptions {
+            seed: 99,
+            ..opts(1.0, 2, InitPolicy::Auto, vec![])
+        });
         assert!(hjb_residual(&plant, &basis, &[0.5, 0.0, 1.0], &fresh) < 1e-12);
     }
 }
