@@ -6,6 +6,30 @@ use kairos_core::train::InitPolicy;
 use kairos_core::trigger::TriggerKind;
 use kairos_core::RunConfig;
 
+/// Flags of a loop process (and of `demo`, which passes them on).
+#[derive(Debug, Clone, Args)]
+pub struct LoopArgs {
+    /// Run id: names the run's iceoryx2 files (kairos_<ID>_… in /dev/shm). Processes of one
+    /// loop share it; different runs must not.
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Root path of the run's iceoryx2 files (default /tmp/kairos/<run id>).
+    #[arg(long)]
+    pub root: Option<std::path::PathBuf>,
+    /// realtime (plant time follows CLOCK_MONOTONIC × speed) | virtual (lockstep).
+    #[arg(long, default_value = "realtime")]
+    pub clock: kairos_link::ClockMode,
+    /// Plant seconds per wall second (realtime).
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// Seconds to wait for the other processes to connect.
+    #[arg(long, default_value_t = 10.0)]
+    pub startup_timeout: f64,
+    /// Seconds (wall) a process waits for an expected message before it gives up.
+    #[arg(long, default_value_t = 10.0)]
+    pub peer_timeout: f64,
+}
+
 /// Flags that configure a run (SPEC section 4). Unset values take the plant's defaults,
 /// which for the presets are the paper's own.
 #[derive(Debug, Clone, Args)]
@@ -74,6 +98,38 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
+    /// The flags again, as a child process's argv (only what differs from the defaults).
+    pub fn to_argv(&self) -> Vec<String> {
+        let mut v: Vec<String> = vec!["--plant".into(), self.plant.clone()];
+        let mut opt = |name: &str, val: Option<String>| {
+            if let Some(val) = val {
+                v.push(format!("--{name}"));
+                v.push(val);
+            }
+        };
+        opt("trigger", self.trigger.map(|t| t.name().to_string()));
+        opt("delta", self.delta.map(|x| x.to_string()));
+        opt("lambda", self.lambda.map(|x| x.to_string()));
+        opt("period", self.period.map(|x| x.to_string()));
+        opt("sigma", Some(self.sigma.to_string()));
+        opt("epsilon", Some(self.epsilon.to_string()));
+        opt("max-interval", Some(self.max_interval.to_string()));
+        opt("min-interval", self.min_interval.map(|x| x.to_string()));
+        opt("event-check", Some(self.event_check.to_string()));
+        opt("critic", self.critic.map(|c| c.name().to_string()));
+        opt("t-end", self.t_end.map(|x| x.to_string()));
+        opt("dt", Some(self.dt.to_string()));
+        opt("u-max", self.u_max.map(|x| x.to_string()));
+        opt("basis", Some(self.basis.clone()));
+        opt("region", self.region.map(|x| x.to_string()));
+        opt("states", Some(self.states.to_string()));
+        opt("init", Some(self.init.name().to_string()));
+        if self.no_grid {
+            v.push("--no-grid".into());
+        }
+        v
+    }
+
     /// The run configuration these flags describe.
     pub fn to_config(&self) -> RunConfig {
         let mut c = RunConfig::new(self.plant.clone());

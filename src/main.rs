@@ -1,6 +1,7 @@
 //! `kairos`: self-triggered approximate optimal neuro-control on a zero-copy three-process loop.
 
 mod args;
+mod demo;
 mod report;
 
 use std::path::PathBuf;
@@ -11,7 +12,8 @@ use clap::{Parser, Subcommand};
 use kairos_core::{simulate, ConfigError, Setup};
 use serde_json::json;
 
-use args::RunArgs;
+use args::{LoopArgs, RunArgs};
+use demo::Role;
 
 /// kairos — self-triggered ADP control as a real multi-process loop.
 #[derive(Debug, Parser)]
@@ -48,6 +50,42 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The three-process loop over iceoryx2: the chosen trigger, then the periodic baseline.
+    Demo {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+        /// Print one JSON object (its `baseline` key holds the periodic run).
+        #[arg(long)]
+        json: bool,
+        /// Write demo.json and latency histograms (CSV) to this directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// The sensor process. Run the three roles with the same flags and --run-id, one per
+    /// terminal (or under a supervisor), in any order: each waits for its peers. Prints its
+    /// report as one JSON line when the run ends.
+    Sensor {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+    },
+    /// The controller process (see `kairos sensor --help`).
+    Controller {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+    },
+    /// The actuator process: holds u and integrates the plant (see `kairos sensor --help`).
+    Actuator {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+    },
     /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
     Train {
         #[command(flatten)]
@@ -71,6 +109,11 @@ impl std::error::Error for UserError {}
 
 fn user(e: ConfigError) -> anyhow::Error {
     UserError(e.to_string()).into()
+}
+
+/// A user error from a message.
+fn user_msg(s: impl Into<String>) -> anyhow::Error {
+    UserError(s.into()).into()
 }
 
 fn main() -> ExitCode {
@@ -107,6 +150,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sim { run, json, out } => cmd_sim(&run, json, out),
         Cmd::Sweep { run, deltas, json, out } => cmd_sweep(&run, &deltas, json, out),
         Cmd::Train { run, json } => cmd_train(&run, json),
+        Cmd::Demo { run, lp, json, out } => demo::cmd_demo(&run, &lp, json, out),
+        Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),
+        Cmd::Controller { run, lp } => demo::cmd_role(Role::Controller, &run, &lp),
+        Cmd::Actuator { run, lp } => demo::cmd_role(Role::Actuator, &run, &lp),
     }
 }
 

@@ -1,0 +1,125 @@
+//! The messages, named by what flows. Fixed size, `#[repr(C)]`, `ZeroCopySend`, defined once.
+//! Each carries a `seq` and CLOCK_MONOTONIC timestamps (ns), comparable across processes.
+//! The `type_name` carries a wire version: a peer built from another kairos version fails to
+//! open the service (iceoryx2 reports incompatible types) instead of misreading bytes.
+
+use iceoryx2::prelude::*;
+use kairos_core::{MAX_M, MAX_N};
+
+/// Sentinel for "none" in u64 fields.
+pub const NONE_U64: u64 = u64::MAX;
+
+/// sensor → controller: the state x_k read at t_k.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kairos.sample.v1")]
+pub struct Sample {
+    /// k, from 0.
+    pub seq: u64,
+    /// t_k on the integration grid (steps of dt).
+    pub step: u64,
+    /// t_k, plant time, s.
+    pub t_s: f64,
+    /// x_k (first `n` entries).
+    pub x: [f64; MAX_N],
+    /// State dimension.
+    pub n: u32,
+    /// Reserved (0).
+    pub flags: u32,
+    /// When the sensor woke for this sample, ns.
+    pub t_wake_ns: u64,
+    /// When the sensor published it, ns.
+    pub t_pub_ns: u64,
+}
+
+/// controller → actuator: u_k, to hold until the next command.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kairos.command.v1")]
+pub struct Command {
+    /// Sequence of commands (equals the sample's k).
+    pub seq: u64,
+    /// t_k in steps.
+    pub step: u64,
+    /// Δ_k in steps.
+    pub interval_steps: u64,
+    /// t_{k+1}, s.
+    pub next_t_s: f64,
+    /// u_k (first `m` entries); zero when refused.
+    pub u: [f64; MAX_M],
+    /// Input dimension.
+    pub m: u32,
+    /// 0: ok; otherwise the controller refused (1 + kairos_core::controller::Refusal index).
+    pub refusal: u32,
+    /// The sample's publish time, ns (latency is measured from here).
+    pub t_sample_pub_ns: u64,
+    /// When the controller published this command, ns.
+    pub t_pub_ns: u64,
+}
+
+/// controller → sensor: when to wake next.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kairos.schedule.v1")]
+pub struct Schedule {
+    /// Equals the sample's k.
+    pub seq: u64,
+    /// t_{k+1} in steps.
+    pub next_step: u64,
+    /// t_{k+1}, s.
+    pub next_t_s: f64,
+    /// When the controller published it, ns.
+    pub t_pub_ns: u64,
+}
+
+/// actuator → sensor (latest value): the physical plant's state.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kairos.plant.v1")]
+pub struct PlantState {
+    /// Updates written.
+    pub seq: u64,
+    /// Plant time in steps.
+    pub step: u64,
+    /// State.
+    pub x: [f64; MAX_N],
+    /// State dimension.
+    pub n: u32,
+    /// Reserved (0).
+    pub flags: u32,
+    /// ∫ xᵀQx + uᵀRu so far.
+    pub cost: f64,
+    /// CLOCK_MONOTONIC ns of plant time 0 (realtime clock), 0 before the loop started.
+    pub epoch_ns: u64,
+    /// When it was written, ns.
+    pub t_pub_ns: u64,
+}
+
+/// sensor → actuator, virtual clock only: advance the plant to `to_step` and report.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("kairos.clock.v1")]
+pub struct Tick {
+    /// Ticks sent.
+    pub seq: u64,
+    /// Advance the plant to this step.
+    pub to_step: u64,
+    /// The command that must be in force first (its seq), or NONE_U64.
+    pub after_command: u64,
+}
+
+impl Sample {
+    /// A zeroed sample.
+    pub fn zeroed() -> Sample {
+        Sample {
+            seq: 0,
+            step: 0,
+            t_s: 0.0,
+            x: [0.0; MAX_N],
+            n: 0,
+            flags: 0,
+            t_wake_ns: 0,
+            t_pub_ns: 0,
+        }
+    }
+}
