@@ -65,16 +65,13 @@ fn realised_intervals_follow_table_i() {
     // δ = 0.9 and 1 the sampled direction locks onto a fixed point within a few samples (the
     // ZOH map x_k ↦ x_{k+1} preserves it, so Δ_k is then constant: 0.7 s and 0.8 s), and
     // the x1 direction that gives Δmin is passed only in the transient, between samples.
-    for (delta, _, lo, hi) in TABLE_I {
+    // Allowed deviation from Table I in 0.05 s steps, (Δmin, Δmax), row by row.
+    let steps_off = [(0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (1.0, 1.0)];
+    for ((delta, _, lo, hi), (off_lo, off_hi)) in TABLE_I.into_iter().zip(steps_off) {
         let (_, r) = pendulum_delta(delta);
         assert_eq!(r.status, "ok", "δ = {delta}");
         let (rmin, rmax) = intervals(&r);
-        let (tol_lo, tol_hi) = match delta {
-            d if d <= 0.5 => (1e-9, 1e-9),
-            d if d == 0.7 => (H + 1e-9, 1e-9),
-            d if d == 0.9 => (2.0 * H + 1e-9, 1e-9),
-            _ => (H + 1e-9, H + 1e-9),
-        };
+        let (tol_lo, tol_hi) = (off_lo * H + 1e-9, off_hi * H + 1e-9);
         assert!((rmin - lo).abs() <= tol_lo, "δ = {delta}: Δmin {rmin}, Table I {lo}");
         assert!((rmax - hi).abs() <= tol_hi, "δ = {delta}: Δmax {rmax}, Table I {hi}");
         // Never outside the band eq. 35 can produce.
