@@ -52,8 +52,10 @@ pub struct ActuatorReport {
     pub diverged_at_s: Option<f64>,
     /// Commands the controller marked as refused (applied as u = 0).
     pub refused_commands: u64,
-    /// user + sys CPU time, s.
+    /// user + sys CPU time of the loop (from the first message handled to the end), s.
     pub cpu_s: f64,
+    /// user + sys CPU time of the whole process, start-up included, s.
+    pub cpu_total_s: f64,
     /// Wall time of the run, s.
     pub wall_s: f64,
     /// Why the run ended early, if it did.
@@ -96,10 +98,15 @@ struct Hold {
     refused: u64,
     last: Option<u64>,
     latency: DurationHistogram,
+    cpu0: Option<f64>,
 }
 
 impl Hold {
     fn apply(&mut self, c: &Command) {
+        if self.cpu0.is_none() {
+            // CPU of the loop is counted from the first command applied on.
+            self.cpu0 = Some(cpu_time_s());
+        }
         self.latency.record_diff_ns(now_ns(), c.t_sample_pub_ns);
         self.u = [0.0; MAX_M];
         if c.refusal == 0 {
@@ -141,6 +148,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         refused: 0,
         last: None,
         latency: DurationHistogram::default(),
+        cpu0: None,
     };
 
     let result = (|| -> Result<(), LinkError> {
@@ -261,7 +269,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         settling_time_s: plant.integ.settling_time_s(),
         diverged_at_s: plant.integ.diverged_at().map(|s| s as f64 * dt),
         refused_commands: hold.refused,
-        cpu_s: cpu_time_s(),
+        cpu_s: cpu_time_s() - hold.cpu0.unwrap_or_else(cpu_time_s),
+        cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),
         error: result.err().map(|e| e.to_string()),
     })

@@ -44,8 +44,10 @@ pub struct ControllerReport {
     pub refusal: Option<String>,
     /// Wall time of one on_sample step (critic + trigger prediction).
     pub step_us: Percentiles,
-    /// user + sys CPU time, s.
+    /// user + sys CPU time of the loop (from the first message handled to the end), s.
     pub cpu_s: f64,
+    /// user + sys CPU time of the whole process, start-up included, s.
+    pub cpu_total_s: f64,
     /// Wall time of the run, s.
     pub wall_s: f64,
     /// Why the run ended early, if it did.
@@ -78,6 +80,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
     let (n, m) = (setup.plant.n, setup.plant.m);
     let event = setup.trigger.kind == TriggerKind::Event;
 
+    let cpu0 = std::cell::Cell::new(None);
     let result = (|| -> Result<(), LinkError> {
         let ws = waitset()?;
         let _g = attach(&ws, &samples.listener)?;
@@ -125,6 +128,10 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 }
                 // The heartbeat of `event` may be preempted by the sensor: only it knows
                 // when the run is over, and it says so by leaving.
+                if cpu0.get().is_none() {
+                    // CPU of the loop is counted from the first sample handled on.
+                    cpu0.set(Some(cpu_time_s()));
+                }
                 if !event && next_step >= end {
                     done = true;
                 }
@@ -167,7 +174,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
         refused_at_s: refused.map(|r| r.0),
         refusal: refused.map(|r| r.1.describe().to_string()),
         step_us: step_hist.percentiles(),
-        cpu_s: cpu_time_s(),
+        cpu_s: cpu_time_s() - cpu0.get().unwrap_or_else(cpu_time_s),
+        cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),
         error: result.err().map(|e| e.to_string()),
     })

@@ -36,8 +36,10 @@ pub struct SensorReport {
     pub stale_reads: u64,
     /// Actual wake-up minus planned deadline.
     pub wake_jitter_us: Percentiles,
-    /// user + sys CPU time, s.
+    /// user + sys CPU time of the loop (from the first round trip to the end), s.
     pub cpu_s: f64,
+    /// user + sys CPU time of the whole process, start-up included, s.
+    pub cpu_total_s: f64,
     /// Wall time of the run, s.
     pub wall_s: f64,
     /// Why the run ended early, if it did.
@@ -56,6 +58,7 @@ struct Sensor<'a> {
     overruns: Cell<u64>,
     stale: Cell<u64>,
     jitter: RefCell<DurationHistogram>,
+    cpu0: Cell<Option<f64>>,
 }
 
 fn bump(c: &Cell<u64>) {
@@ -81,9 +84,11 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<SensorR
         overruns: Cell::new(0),
         stale: Cell::new(0),
         jitter: RefCell::new(DurationHistogram::default()),
+        cpu0: Cell::new(None),
     };
     let error = s.run_loop().err().map(|e| e.to_string());
     let wake_jitter_us = s.jitter.borrow().percentiles();
+    let cpu0 = &s.cpu0;
     Ok(SensorReport {
         role: "sensor",
         sample_sent: s.samples.sent(),
@@ -94,7 +99,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<SensorR
         overruns: s.overruns.get(),
         stale_reads: s.stale.get(),
         wake_jitter_us,
-        cpu_s: cpu_time_s(),
+        cpu_s: cpu_time_s() - cpu0.get().unwrap_or_else(cpu_time_s),
+        cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),
         error,
     })
@@ -180,8 +186,10 @@ impl Sensor<'_> {
     fn run_loop(&self) -> Result<(), LinkError> {
         let ws = waitset()?;
         let _g1 = attach(&ws, &self.schedule.listener)?;
-        let _g2 = attach(&ws, &self.plant.listener)?;
         let virt = self.opts.clock == ClockMode::Virtual;
+        // Only the virtual clock waits for plant updates; in realtime the sensor reads the
+        // latest state when its own deadline wakes it, and must not be woken by the plant.
+        let _g2 = if virt { Some(attach(&ws, &self.plant.listener)?) } else { None };
         wait_for("the controller and actuator to connect", self.opts.startup_timeout, || {
             self.samples.subscribers() >= 1
                 && self.schedule.publishers() >= 1
@@ -195,7 +203,17 @@ impl Sensor<'_> {
         let check = ((self.setup.trigger.event_check_s / self.setup.sim.dt_s).round() as u64).max(1);
         let dt = self.setup.sim.dt_s;
 
-        let first = self.wait_plant(&ws, 0)?;
+        let first = if virt {
+            self.wait_plant(&ws, 0)?
+        } else {
+            wait_for("the first plant state", self.opts.startup_timeout, || {
+                if let Ok(Some(p)) = self.plant.latest() {
+                    self.latest.set(Some(p));
+                }
+                self.latest.get().is_some()
+            })?;
+            self.latest.get().expect("waited for it")
+        };
         let mut x_k = [0.0; MAX_N];
         x_k[..n].copy_from_slice(&first.x[..n]);
         let mut step = 0u64;
@@ -207,6 +225,11 @@ impl Sensor<'_> {
         loop {
             self.publish(k, step, &x_k[..n], now_ns())?;
             let sched = self.wait_schedule(&ws, k)?;
+            if k == 0 {
+                // The loop's CPU is counted from the first round trip on (first touches of
+                // the shared-memory segments are start-up).
+                self.cpu0.set(Some(cpu_time_s()));
+            }
             let next = sched.next_step.min(end);
             if kind != TriggerKind::Event {
                 if virt {
