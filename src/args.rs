@@ -13,7 +13,7 @@ pub struct LoopArgs {
     /// loop share it; different runs must not.
     #[arg(long)]
     pub run_id: Option<String>,
-    /// Root path of the run's iceoryx2 files (default /tmp/kairos/<run id>).
+    /// Root path of the run's iceoryx2 files (default /tmp/kairos; runs may share it).
     #[arg(long)]
     pub root: Option<std::path::PathBuf>,
     /// realtime (plant time follows CLOCK_MONOTONIC × speed) | virtual (lockstep).

@@ -43,8 +43,9 @@ fn link_err(e: LinkError) -> anyhow::Error {
     }
 }
 
-fn default_root(run_id: &str) -> PathBuf {
-    std::env::temp_dir().join("kairos").join(run_id)
+/// The default root path of iceoryx2's files; runs share it, their prefixes keep them apart.
+fn default_root() -> PathBuf {
+    std::env::temp_dir().join("kairos")
 }
 
 fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
@@ -52,7 +53,10 @@ fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
     if !(speed.is_finite() && speed > 0.0 && speed <= 1e4) {
         return Err(user_msg(format!("--speed: must be in (0, 1e4], got {speed}")));
     }
-    for (name, v) in [("--startup-timeout", lp.startup_timeout), ("--peer-timeout", lp.peer_timeout)] {
+    for (name, v) in [
+        ("--startup-timeout", lp.startup_timeout),
+        ("--peer-timeout", lp.peer_timeout),
+    ] {
         if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
             return Err(user_msg(format!("{name}: must be in (0, 3600] s, got {v}")));
         }
@@ -70,7 +74,7 @@ fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
 pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     let setup = Setup::build(&run.to_config()).map_err(crate::user)?;
     let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
-    let root = lp.root.clone().unwrap_or_else(|| default_root(&run_id));
+    let root = lp.root.clone().unwrap_or_else(default_root);
     let opts = loop_options(lp, 1.0)?;
     let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
     let (value, error) = match role {
@@ -124,7 +128,14 @@ fn spawn_loop(run: &RunArgs, lp: &LoopArgs, run_id: &str, root: &std::path::Path
             .args(["--run-id", run_id])
             .arg("--root")
             .arg(root)
-            .args(["--clock", if lp.clock == ClockMode::Virtual { "virtual" } else { "realtime" }])
+            .args([
+                "--clock",
+                if lp.clock == ClockMode::Virtual {
+                    "virtual"
+                } else {
+                    "realtime"
+                },
+            ])
             .args(["--speed", &speed.to_string()])
             .args(["--startup-timeout", &lp.startup_timeout.to_string()])
             .args(["--peer-timeout", &lp.peer_timeout.to_string()])
@@ -132,7 +143,9 @@ fn spawn_loop(run: &RunArgs, lp: &LoopArgs, run_id: &str, root: &std::path::Path
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        let child = cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))?;
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start the {}", role.name()))?;
         l.children.push((role, child));
     }
     Ok(l)
@@ -148,6 +161,7 @@ struct LoopResult {
 fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
     let t0 = Instant::now();
     let mut done = vec![false; l.children.len()];
+    let mut failed = vec![false; l.children.len()];
     let mut errors = Vec::new();
     while done.iter().any(|d| !d) {
         for (i, (role, c)) in l.children.iter_mut().enumerate() {
@@ -155,15 +169,20 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
                 if let Some(status) = c.try_wait()? {
                     done[i] = true;
                     if !status.success() {
+                        failed[i] = true;
                         errors.push(format!("{} exited with {status}", role.name()));
                     }
                 }
             }
         }
         if t0.elapsed() > timeout {
-            errors.push(format!("timed out after {:.0} s; killed the loop", timeout.as_secs_f64()));
+            errors.push(format!(
+                "timed out after {:.0} s; killed the loop",
+                timeout.as_secs_f64()
+            ));
             for (i, (_, c)) in l.children.iter_mut().enumerate() {
                 if !done[i] {
+                    failed[i] = true;
                     let _ = c.kill();
                     let _ = c.wait();
                 }
@@ -174,7 +193,7 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let mut reports = serde_json::Map::new();
-    for (role, c) in &mut l.children {
+    for (i, (role, c)) in l.children.iter_mut().enumerate() {
         let mut out = String::new();
         if let Some(mut s) = c.stdout.take() {
             let _ = s.read_to_string(&mut out);
@@ -183,10 +202,17 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
         if let Some(mut s) = c.stderr.take() {
             let _ = s.read_to_string(&mut err);
         }
-        for line in err.lines().filter(|l| !l.trim().is_empty()) {
-            errors.push(line.to_string());
+        // What a failed process said is an error; a healthy one's log lines are not.
+        if failed[i] {
+            for line in err.lines().filter(|l| !l.trim().is_empty()) {
+                errors.push(format!("{}: {line}", role.name()));
+            }
         }
-        match out.lines().rev().find_map(|line| serde_json::from_str::<Value>(line).ok()) {
+        match out
+            .lines()
+            .rev()
+            .find_map(|line| serde_json::from_str::<Value>(line).ok())
+        {
             Some(v) => {
                 if let Some(e) = v.get("error").and_then(Value::as_str) {
                     errors.push(format!("{}: {e}", role.name()));
@@ -197,7 +223,11 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
         }
     }
     errors.dedup();
-    Ok(LoopResult { reports, errors, wall_s })
+    Ok(LoopResult {
+        reports,
+        errors,
+        wall_s,
+    })
 }
 
 fn get(v: &Value, role: &str, key: &str) -> Value {
@@ -211,7 +241,7 @@ fn counter(v: &Value, role: &str, key: &str) -> u64 {
 /// One run of the loop (one trigger): its report object (SPEC section 4 keys).
 fn run_once(run: &RunArgs, lp: &LoopArgs, run_id: &str, speed: f64) -> Result<Value> {
     let setup = Setup::build(&run.to_config()).map_err(crate::user)?;
-    let root = lp.root.clone().map_or_else(|| default_root(run_id), |r| r.join(run_id));
+    let root = lp.root.clone().unwrap_or_else(default_root);
     let scope = RunScope::new(run_id, &root).map_err(link_err)?;
     let plant_s = setup.sim.t_end_s;
     let expected = match lp.clock {
@@ -297,23 +327,42 @@ pub fn cmd_demo(run: &RunArgs, lp: &LoopArgs, json_out: bool, out: Option<PathBu
     // Default speed: both runs in about 15 s of wall time.
     let speed_default = (2.0 * setup.sim.t_end_s / 14.0).max(1.0);
     let opts = loop_options(lp, speed_default)?;
-    let run_id = lp.run_id.clone().unwrap_or_else(|| format!("demo{}", std::process::id()));
-    RunScope::new(&format!("{run_id}-st"), &default_root("probe")).map_err(link_err)?;
-    let _ = std::fs::remove_dir_all(default_root("probe"));
+    let run_id = lp
+        .run_id
+        .clone()
+        .unwrap_or_else(|| format!("demo{}", std::process::id()));
+    if run_id.len() + 3 > kairos_link::MAX_RUN_ID {
+        return Err(user_msg(format!(
+            "--run-id: '{run_id}' must be at most {} characters for a demo",
+            kairos_link::MAX_RUN_ID - 3
+        )));
+    }
+    RunScope::new(&format!("{run_id}-st"), &lp.root.clone().unwrap_or_else(default_root)).map_err(link_err)?;
     if !json_out {
         eprintln!(
             "kairos demo: {} with {} then the periodic baseline, {} clock{} …",
             setup.plant.name,
             setup.trigger.kind.name(),
-            if opts.clock == ClockMode::Virtual { "virtual" } else { "realtime" },
-            if opts.clock == ClockMode::Realtime { format!(" at {:.2}× speed", opts.speed) } else { String::new() }
+            if opts.clock == ClockMode::Virtual {
+                "virtual"
+            } else {
+                "realtime"
+            },
+            if opts.clock == ClockMode::Realtime {
+                format!(" at {:.2}× speed", opts.speed)
+            } else {
+                String::new()
+            }
         );
     }
     let mut main = run_once(run, lp, &format!("{run_id}-st"), opts.speed)?;
     let baseline = run_once(&base, lp, &format!("{run_id}-pe"), opts.speed)?;
     if let Some(dir) = &out {
         std::fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
-        std::fs::write(dir.join("demo.json"), serde_json::to_string_pretty(&json!({"run": main, "baseline": baseline}))?)?;
+        std::fs::write(
+            dir.join("demo.json"),
+            serde_json::to_string_pretty(&json!({"run": main, "baseline": baseline}))?,
+        )?;
         for (tag, v) in [("latency_st", &main), ("latency_pe", &baseline)] {
             let mut s = String::from("latency_ns,count\n");
             for b in v["latency_buckets"].as_array().into_iter().flatten() {
@@ -357,29 +406,54 @@ fn print_table(r: &Value) {
         r["speed"].as_f64().map_or(String::new(), |s| format!(" at {s:.2}×"))
     );
     row("", r["trigger"].as_str().unwrap_or("").to_string(), "periodic".into());
-    row("status", r["status"].as_str().unwrap_or("").into(), b["status"].as_str().unwrap_or("").into());
+    row(
+        "status",
+        r["status"].as_str().unwrap_or("").into(),
+        b["status"].as_str().unwrap_or("").into(),
+    );
     row("samples", r["samples"].to_string(), b["samples"].to_string());
     for svc in ["sample", "command", "schedule"] {
         let m = |v: &Value| format!("{}/{}", v["messages"][svc]["sent"], v["messages"][svc]["received"]);
         row(&format!("{svc} sent/received"), m(r), m(b));
     }
     row("lost messages", r["lost"].to_string(), b["lost"].to_string());
-    row("sensor wake-ups", r["sensor_wakeups"].to_string(), b["sensor_wakeups"].to_string());
+    row(
+        "sensor wake-ups",
+        r["sensor_wakeups"].to_string(),
+        b["sensor_wakeups"].to_string(),
+    );
     let lat = |v: &Value, k: &str| f(&v["latency_us"][k], 1);
     row("latency p50 / µs", lat(r, "p50"), lat(b, "p50"));
     row("latency p99 / µs", lat(r, "p99"), lat(b, "p99"));
     row("latency max / µs", lat(r, "max"), lat(b, "max"));
-    row("latency count", r["latency_us"]["count"].to_string(), b["latency_us"]["count"].to_string());
+    row(
+        "latency count",
+        r["latency_us"]["count"].to_string(),
+        b["latency_us"]["count"].to_string(),
+    );
     let jit = |v: &Value, k: &str| f(&v["wake_jitter_us"][k], 1);
     row("wake jitter p50 / µs", jit(r, "p50"), jit(b, "p50"));
     row("wake jitter p99 / µs", jit(r, "p99"), jit(b, "p99"));
     for p in ["sensor", "controller", "actuator"] {
-        row(&format!("CPU {p} / ms"), f(&json!(r["cpu_s"][p].as_f64().map(|x| x * 1e3)), 1), f(&json!(b["cpu_s"][p].as_f64().map(|x| x * 1e3)), 1));
+        row(
+            &format!("CPU {p} / ms"),
+            f(&json!(r["cpu_s"][p].as_f64().map(|x| x * 1e3)), 1),
+            f(&json!(b["cpu_s"][p].as_f64().map(|x| x * 1e3)), 1),
+        );
     }
     row("cost", f(&r["cost"], 4), f(&b["cost"], 4));
-    row("settling time / s", f(&r["settling_time_s"], 3), f(&b["settling_time_s"], 3));
+    row(
+        "settling time / s",
+        f(&r["settling_time_s"], 3),
+        f(&b["settling_time_s"], 3),
+    );
     row("wall time / s", f(&r["duration_s"], 2), f(&b["duration_s"], 2));
-    for e in r["errors"].as_array().into_iter().flatten().chain(b["errors"].as_array().into_iter().flatten()) {
+    for e in r["errors"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .chain(b["errors"].as_array().into_iter().flatten())
+    {
         println!("  ! {}", e.as_str().unwrap_or(""));
     }
 }

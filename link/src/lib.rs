@@ -50,13 +50,15 @@ pub mod names {
 #[derive(Debug, Error)]
 pub enum LinkError {
     /// The run id cannot form an iceoryx2 prefix or path.
-    #[error("--run-id: '{0}' must be 1–40 characters of [A-Za-z0-9_-]")]
+    #[error("--run-id: '{0}' must be 1–24 characters of [A-Za-z0-9_-]")]
     BadRunId(String),
     /// The root path is unusable.
     #[error("--root: {0}")]
     BadRoot(String),
     /// A service exists with another payload type: a peer from a different kairos version.
-    #[error("service {service}: incompatible payload type on the wire (a peer built from a different kairos version?)")]
+    #[error(
+        "service {service}: incompatible payload type on the wire (a peer built from a different kairos version?)"
+    )]
     Incompatible {
         /// The service name.
         service: String,
@@ -81,6 +83,9 @@ fn ipc_err(what: impl Into<String>, e: impl Debug) -> LinkError {
     }
 }
 
+/// Longest run id (the prefix and root path must fit Unix socket paths).
+pub const MAX_RUN_ID: usize = 24;
+
 /// A run's iceoryx2 scope: its own file prefix and root path.
 #[derive(Debug, Clone)]
 pub struct RunScope {
@@ -94,23 +99,36 @@ impl RunScope {
     /// Files of the run are named `kairos_<run_id>_…` in /dev/shm and live under `root`.
     pub fn new(run_id: &str, root: &Path) -> Result<RunScope, LinkError> {
         if run_id.is_empty()
-            || run_id.len() > 40
-            || !run_id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            || run_id.len() > MAX_RUN_ID
+            || !run_id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
         {
             return Err(LinkError::BadRunId(run_id.into()));
         }
         let prefix = format!("kairos_{run_id}_");
         let mut config = Config::default();
-        config.global.prefix =
-            FileName::new(prefix.as_bytes()).map_err(|e| ipc_err("prefix", e))?;
-        let mut root_s = root.to_str().ok_or_else(|| LinkError::BadRoot("not UTF-8".into()))?.to_string();
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ipc_err("prefix", e))?;
+        let mut root_s = root
+            .to_str()
+            .ok_or_else(|| LinkError::BadRoot("not UTF-8".into()))?
+            .to_string();
         if !root.is_absolute() {
             return Err(LinkError::BadRoot(format!("'{root_s}' must be an absolute path")));
         }
         if !root_s.ends_with('/') {
             root_s.push('/');
         }
-        std::fs::create_dir_all(root).map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", root.display())))?;
+        // iceoryx2's event sockets live at <root><prefix><30 digits>.event, and a Unix
+        // socket path has at most 107 bytes.
+        if root_s.len() + prefix.len() + 37 > 107 {
+            return Err(LinkError::BadRoot(format!(
+                "'{root_s}' is too long: with the run's prefix '{prefix}' it must stay within {} bytes (Unix socket paths)",
+                70 - prefix.len()
+            )));
+        }
+        std::fs::create_dir_all(root)
+            .map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", root.display())))?;
         // Owner-only: nothing of the run is readable by others.
         {
             use std::os::unix::fs::PermissionsExt;
@@ -146,8 +164,10 @@ impl RunScope {
         &self.config
     }
 
-    /// A node of this run.
+    /// A node of this run. iceoryx2's own log is set to errors only: kairos reports what
+    /// matters in its JSON.
     pub fn node(&self, name: &str) -> Result<Node<Ipc>, LinkError> {
+        iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
         let node_name = NodeName::new(name).map_err(|e| ipc_err("node name", e))?;
         NodeBuilder::new()
             .name(&node_name)
@@ -157,7 +177,7 @@ impl RunScope {
             .map_err(|e| ipc_err(format!("create node {name}"), e))
     }
 
-    /// Files of this run in /dev/shm and under the root path.
+    /// Files of this run (named with its prefix) in /dev/shm and under the root path.
     pub fn leftovers(&self) -> Vec<PathBuf> {
         let mut out = Vec::new();
         if let Ok(rd) = std::fs::read_dir("/dev/shm") {
@@ -167,19 +187,19 @@ impl RunScope {
                 }
             }
         }
-        fn walk(p: &Path, out: &mut Vec<PathBuf>) {
+        fn walk(p: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
             if let Ok(rd) = std::fs::read_dir(p) {
                 for e in rd.flatten() {
                     let path = e.path();
                     if path.is_dir() {
-                        walk(&path, out);
-                    } else {
+                        walk(&path, prefix, out);
+                    } else if e.file_name().to_string_lossy().starts_with(prefix) {
                         out.push(path);
                     }
                 }
             }
         }
-        walk(&self.root, &mut out);
+        walk(&self.root, &self.prefix, &mut out);
         out
     }
 
@@ -190,7 +210,18 @@ impl RunScope {
         for f in &files {
             let _ = std::fs::remove_file(f);
         }
-        let _ = std::fs::remove_dir_all(&self.root);
+        // Remove directories left empty (the root may be shared by other runs).
+        fn prune(p: &Path) {
+            if let Ok(rd) = std::fs::read_dir(p) {
+                for e in rd.flatten() {
+                    if e.path().is_dir() {
+                        prune(&e.path());
+                    }
+                }
+            }
+            let _ = std::fs::remove_dir(p);
+        }
+        prune(&self.root);
         files.len()
     }
 }
@@ -301,7 +332,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             .loan_uninit()
             .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?;
         let sample = sample.write_payload(value);
-        sample.send().map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
         self.sent.set(self.sent.get() + 1);
         self.notifier
             .notify()
@@ -317,7 +350,9 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?;
         let mut sample = sample.write_payload(init);
         fill(sample.payload_mut());
-        sample.send().map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
         self.sent.set(self.sent.get() + 1);
         self.notifier
             .notify()
@@ -454,10 +489,7 @@ impl LoopOptions {
 }
 
 /// Attach a listener to a waitset, mapping the error.
-pub fn attach<'w, 'a>(
-    ws: &'w WaitSet<Ipc>,
-    l: &'a Listener<Ipc>,
-) -> Result<WaitSetGuard<'w, 'a, Ipc>, LinkError> {
+pub fn attach<'w, 'a>(ws: &'w WaitSet<Ipc>, l: &'a Listener<Ipc>) -> Result<WaitSetGuard<'w, 'a, Ipc>, LinkError> {
     ws.attach_notification(l).map_err(|e| ipc_err("attach to waitset", e))
 }
 

@@ -1,0 +1,88 @@
+//! Helpers for end-to-end tests: unique run ids and roots, a hard timeout that kills the
+//! whole process group, and checks that nothing is left behind.
+#![allow(dead_code)]
+
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// A unique run id for a test (prefix kairos_<id>_ in /dev/shm).
+pub fn run_id(tag: &str) -> String {
+    format!("t{}{}", std::process::id(), tag)
+}
+
+/// A private root path for the test's iceoryx2 files.
+pub fn root(id: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("kt-{id}"))
+}
+
+/// Run `kairos ARGS` in its own process group; kill the whole group after `timeout`.
+pub fn kairos(args: &[&str], timeout: Duration) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kairos"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("spawn kairos");
+    let pgid = child.id() as i32;
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait().expect("try_wait").is_some() {
+            break;
+        }
+        if t0.elapsed() > timeout {
+            // SAFETY: signalling our own child's process group.
+            unsafe { libc::kill(-pgid, libc::SIGKILL) };
+            let _ = child.wait();
+            panic!("kairos {args:?} exceeded its {timeout:?} timeout and was killed");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let out = child.wait_with_output().expect("output");
+    // Reap check: nothing of the group may survive its leader.
+    // SAFETY: probing the group with signal 0.
+    let alive = unsafe { libc::kill(-pgid, 0) } == 0;
+    assert!(!alive, "processes of kairos {args:?} outlived it");
+    out
+}
+
+/// Parse the JSON object on stdout.
+pub fn json(out: &Output) -> serde_json::Value {
+    let s = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(s.trim()).unwrap_or_else(|e| {
+        panic!(
+            "stdout is not one JSON object ({e}): {s}\nstderr: {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+/// Files named with the run's prefix in /dev/shm, plus anything under its root.
+pub fn leftovers(id: &str, root: &std::path::Path) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    let prefix = format!("kairos_{id}-");
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                v.push(e.path());
+            }
+        }
+    }
+    fn walk(p: &std::path::Path, v: &mut Vec<PathBuf>) {
+        if let Ok(rd) = std::fs::read_dir(p) {
+            for e in rd.flatten() {
+                let path = e.path();
+                if path.is_dir() {
+                    walk(&path, v);
+                } else {
+                    v.push(path);
+                }
+            }
+        }
+    }
+    walk(root, &mut v);
+    v
+}

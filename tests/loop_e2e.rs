@@ -1,0 +1,146 @@
+//! End-to-end tests of the three-process loop (`kairos demo`). Each test has its own run id
+//! (iceoryx2 prefix) and root path, a hard timeout that kills its process group, and checks
+//! that no file of the run is left in /dev/shm or its root.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{json, kairos, leftovers, root, run_id};
+use serde_json::Value;
+
+fn demo(tag: &str, extra: &[&str], timeout_s: u64) -> (Value, String, std::path::PathBuf) {
+    let id = run_id(tag);
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let mut args = vec!["demo", "--json", "--run-id", &id, "--root", &root_s];
+    args.extend_from_slice(extra);
+    let out = kairos(&args, Duration::from_secs(timeout_s));
+    assert!(
+        out.status.success(),
+        "demo failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let v = json(&out);
+    let left = leftovers(&id, &root);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&root);
+    (v, id, root)
+}
+
+fn sim(args: &[&str]) -> Value {
+    let mut a = vec!["sim", "--json"];
+    a.extend_from_slice(args);
+    let out = kairos(&a, Duration::from_secs(60));
+    assert!(out.status.success());
+    json(&out)
+}
+
+fn assert_counts(r: &Value) {
+    let samples = r["samples"].as_u64().unwrap();
+    for svc in ["sample", "command", "schedule"] {
+        let m = &r["messages"][svc];
+        assert_eq!(m["sent"], m["received"], "{svc}: sent != received in {r}");
+        assert_eq!(m["sent"].as_u64().unwrap(), samples, "{svc} count != samples");
+    }
+    assert_eq!(r["lost"], false);
+    assert!(r["errors"].as_array().unwrap().is_empty(), "errors: {}", r["errors"]);
+}
+
+#[test]
+fn virtual_clock_demo_is_the_simulator_distributed() {
+    let (r, _, _) = demo("virt", &["--clock", "virtual"], 120);
+    assert_eq!(r["trigger"], "paper");
+    assert_counts(&r);
+    assert_eq!(
+        r["sensor_wakeups"], r["samples"],
+        "a self-triggered sensor wakes once per sample"
+    );
+    let s = sim(&[]);
+    assert_eq!(r["samples"], s["samples"]);
+    assert_eq!(
+        r["trajectory_hash"], s["trajectory_hash"],
+        "virtual demo must be bit-identical to sim"
+    );
+    assert_eq!(r["cost"], s["cost"]);
+    let b = &r["baseline"];
+    assert_eq!(b["samples"], 1000);
+    assert_counts(b);
+    assert_eq!(b["trajectory_hash"], sim(&["--trigger", "periodic"])["trajectory_hash"]);
+}
+
+#[test]
+fn predictive_and_event_run_through_the_same_path() {
+    for trig in ["predictive", "event"] {
+        let (r, _, _) = demo(
+            trig,
+            &[
+                "--clock",
+                "virtual",
+                "--trigger",
+                trig,
+                "--critic",
+                "pi",
+                "--t-end",
+                "20",
+            ],
+            120,
+        );
+        assert_eq!(r["trigger"], trig);
+        assert_counts(&r);
+        let s = sim(&["--trigger", trig, "--critic", "pi", "--t-end", "20"]);
+        assert_eq!(
+            r["trajectory_hash"], s["trajectory_hash"],
+            "{trig}: virtual demo != sim"
+        );
+        let wake = r["sensor_wakeups"].as_u64().unwrap();
+        let samples = r["samples"].as_u64().unwrap();
+        if trig == "event" {
+            // The event-triggered sensor looks every 1 ms: that is the cost self-triggering avoids.
+            assert!(
+                wake >= 10 * samples,
+                "event sensor woke {wake} times for {samples} samples"
+            );
+        } else {
+            assert_eq!(wake, samples);
+        }
+    }
+}
+
+#[test]
+fn realtime_short_run_counts_latency_and_leaves_nothing() {
+    let (r, _, _) = demo("rt", &["--t-end", "3", "--speed", "6"], 120);
+    assert_counts(&r);
+    let applied = r["commands_applied"].as_u64().unwrap();
+    assert_eq!(r["latency_us"]["count"].as_u64().unwrap(), applied);
+    assert_eq!(applied, r["samples"].as_u64().unwrap());
+    assert!(r["latency_us"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(r["latency_us"]["p50"].as_f64() <= r["latency_us"]["max"].as_f64());
+    let b = &r["baseline"];
+    assert_counts(b);
+    assert_eq!(b["samples"], 60);
+    assert_eq!(b["latency_us"]["count"], b["commands_applied"]);
+}
+
+#[test]
+fn two_demos_at_once_give_two_correct_reports() {
+    let a = std::thread::spawn(|| demo("twoa", &["--clock", "virtual"], 120).0);
+    let b = std::thread::spawn(|| {
+        demo(
+            "twob",
+            &["--clock", "virtual", "--trigger", "predictive", "--critic", "pi"],
+            120,
+        )
+        .0
+    });
+    let (a, b) = (a.join().unwrap(), b.join().unwrap());
+    assert_counts(&a);
+    assert_counts(&b);
+    assert_ne!(a["run_id"], b["run_id"]);
+    assert_eq!(a["trajectory_hash"], sim(&[])["trajectory_hash"]);
+    assert_eq!(
+        b["trajectory_hash"],
+        sim(&["--trigger", "predictive", "--critic", "pi"])["trajectory_hash"]
+    );
+}
