@@ -20,7 +20,9 @@ use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns};
 use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
 use kairos_link::stats::{DurationHistogram, Percentiles};
-use kairos_link::{attach, names, wait_for, wait_once, waitset, ClockMode, Inbox, LinkError, LoopOptions, Outbox, Qos, RunScope};
+use kairos_link::{
+    attach, names, wait_for, wait_once, waitset, ClockMode, Inbox, LinkError, LoopOptions, Outbox, Qos, RunScope,
+};
 use serde::Serialize;
 
 /// What the actuator measured.
@@ -189,7 +191,10 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
                     if got > 0 {
                         last_rx = Instant::now();
                     } else if last_rx.elapsed() > opts.peer_timeout {
-                        return Err(LinkError::Timeout(opts.peer_timeout.as_secs_f64(), "a command or tick".into()));
+                        return Err(LinkError::Timeout(
+                            opts.peer_timeout.as_secs_f64(),
+                            "a command or tick".into(),
+                        ));
                     }
                     if !wait_once(&ws, Duration::from_millis(100))? {
                         return Err(LinkError::Timeout(0.0, "termination request".into()));

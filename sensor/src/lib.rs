@@ -12,7 +12,10 @@ use kairos_core::{Setup, MAX_N};
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns};
 use kairos_link::payload::{PlantState, Sample, Schedule, Tick, NONE_U64};
 use kairos_link::stats::{DurationHistogram, Percentiles};
-use kairos_link::{Ipc, WaitSet, attach, names, wait_for, wait_once, waitset, ClockMode, Inbox, LinkError, LoopOptions, Outbox, Qos, RunScope};
+use kairos_link::{
+    attach, names, wait_for, wait_once, waitset, ClockMode, Inbox, Ipc, LinkError, LoopOptions, Outbox, Qos, RunScope,
+    WaitSet,
+};
 use serde::Serialize;
 
 /// What the sensor measured.
@@ -124,7 +127,10 @@ impl Sensor<'_> {
                 }
             }
             if t0.elapsed() > self.opts.peer_timeout {
-                return Err(LinkError::Timeout(self.opts.peer_timeout.as_secs_f64(), format!("plant state at step {step}")));
+                return Err(LinkError::Timeout(
+                    self.opts.peer_timeout.as_secs_f64(),
+                    format!("plant state at step {step}"),
+                ));
             }
             if !wait_once(ws, self.opts.peer_timeout)? {
                 return Err(LinkError::Timeout(0.0, "termination request".into()));
@@ -145,7 +151,10 @@ impl Sensor<'_> {
                 return Ok(s);
             }
             if t0.elapsed() > self.opts.peer_timeout {
-                return Err(LinkError::Timeout(self.opts.peer_timeout.as_secs_f64(), format!("schedule {seq}")));
+                return Err(LinkError::Timeout(
+                    self.opts.peer_timeout.as_secs_f64(),
+                    format!("schedule {seq}"),
+                ));
             }
             if !wait_once(ws, self.opts.peer_timeout)? {
                 return Err(LinkError::Timeout(0.0, "termination request".into()));
@@ -189,13 +198,21 @@ impl Sensor<'_> {
         let virt = self.opts.clock == ClockMode::Virtual;
         // Only the virtual clock waits for plant updates; in realtime the sensor reads the
         // latest state when its own deadline wakes it, and must not be woken by the plant.
-        let _g2 = if virt { Some(attach(&ws, &self.plant.listener)?) } else { None };
-        wait_for("the controller and actuator to connect", self.opts.startup_timeout, || {
-            self.samples.subscribers() >= 1
-                && self.schedule.publishers() >= 1
-                && self.plant.publishers() >= 1
-                && self.tick.as_ref().is_none_or(|t| t.subscribers() >= 1)
-        })?;
+        let _g2 = if virt {
+            Some(attach(&ws, &self.plant.listener)?)
+        } else {
+            None
+        };
+        wait_for(
+            "the controller and actuator to connect",
+            self.opts.startup_timeout,
+            || {
+                self.samples.subscribers() >= 1
+                    && self.schedule.publishers() >= 1
+                    && self.plant.publishers() >= 1
+                    && self.tick.as_ref().is_none_or(|t| t.subscribers() >= 1)
+            },
+        )?;
         let n = self.setup.plant.n;
         let end = self.end_step();
         let kind = self.setup.trigger.kind;
@@ -255,7 +272,10 @@ impl Sensor<'_> {
                     if let Some(p) = self.plant.latest()? {
                         self.latest.set(Some(p));
                     }
-                    let p = self.latest.get().ok_or_else(|| LinkError::Timeout(0.0, "plant state".into()))?;
+                    let p = self
+                        .latest
+                        .get()
+                        .ok_or_else(|| LinkError::Timeout(0.0, "plant state".into()))?;
                     if p.step < next {
                         bump(&self.stale);
                     }
@@ -291,7 +311,10 @@ impl Sensor<'_> {
                         if let Some(p) = self.plant.latest()? {
                             self.latest.set(Some(p));
                         }
-                        let p = self.latest.get().ok_or_else(|| LinkError::Timeout(0.0, "plant state".into()))?;
+                        let p = self
+                            .latest
+                            .get()
+                            .ok_or_else(|| LinkError::Timeout(0.0, "plant state".into()))?;
                         x[..n].copy_from_slice(&p.x[..n]);
                         step = to;
                     }
