@@ -20,13 +20,13 @@ pub struct LoopArgs {
     #[arg(long, default_value = "realtime")]
     pub clock: kairos_link::ClockMode,
     /// Plant seconds per wall second (realtime).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub speed: Option<f64>,
     /// Seconds to wait for the other processes to connect.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10.0)]
     pub startup_timeout: f64,
     /// Seconds (wall) a process waits for an expected message before it gives up.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 10.0)]
     pub peer_timeout: f64,
 }
 
@@ -41,34 +41,34 @@ pub struct RunArgs {
     #[arg(long)]
     pub trigger: Option<TriggerKind>,
     /// δ ∈ (0, 1] of the paper's rule (eq. 35); preset default 0.7.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub delta: Option<f64>,
     /// λ > 0 of eq. 35 (pendulum 0.1, crane 0.4).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub lambda: Option<f64>,
     /// Period of the periodic baseline and step of --grid, in s (default 0.05).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub period: Option<f64>,
     /// Relative threshold σ of event/predictive: sample when ‖x − x_k‖ > σ‖x‖ + ε.
-    #[arg(long, default_value_t = 0.4)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.4)]
     pub sigma: f64,
     /// Absolute dead band ε of event/predictive.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1e-3)]
     pub epsilon: f64,
     /// Longest interval Δ_max (heartbeat) of event/predictive, in s.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 2.0)]
     pub max_interval: f64,
     /// Shortest interval Δ_min of predictive, in s (default: one integration step).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub min_interval: Option<f64>,
     /// How often the event-triggered sensor checks the state, in s.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1e-3)]
     pub event_check: f64,
     /// nested (normalised, default) | faithful (eqs. 16–17 as printed) | pi (policy iteration) | fixed (W0, no learning).
     #[arg(long)]
     pub critic: Option<CriticLaw>,
     /// Run length in s (pendulum 50, crane 40).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub t_end: Option<f64>,
     /// Round eq. 35's intervals to the period, as the paper did (the default).
     #[arg(long, overrides_with = "no_grid")]
@@ -77,17 +77,17 @@ pub struct RunArgs {
     #[arg(long)]
     pub no_grid: bool,
     /// Fixed RK4 integration step, in s.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1e-3)]
     pub dt: f64,
     /// Input saturation |u_i| ≤ U_MAX (default: none).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub u_max: Option<f64>,
     /// Critic basis: full (all quadratic monomials) | paper (the 9-term crane basis).
     #[arg(long, default_value = "full", value_parser = ["full", "paper"])]
     pub basis: String,
     /// Half-width R of the box [−R, R]ⁿ for policy iteration and the D_f/D_g/D_u estimates
     /// (default: the box spanned by |x0|).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub region: Option<f64>,
     /// States drawn for policy iteration.
     #[arg(long, default_value_t = 1000)]

@@ -112,6 +112,20 @@ impl Basis {
             .collect()
     }
 
+    /// The symmetric P with V̂(x) = xᵀPx for weights `w` (terms missing from the basis are 0).
+    pub fn p_of(&self, w: &[f64]) -> DMatrix<f64> {
+        let mut p = DMatrix::zeros(self.n, self.n);
+        for (&wp, &(i, j)) in w.iter().zip(&self.pairs) {
+            if i == j {
+                p[(i, i)] = wp;
+            } else {
+                p[(i, j)] = wp / 2.0;
+                p[(j, i)] = wp / 2.0;
+            }
+        }
+        p
+    }
+
     /// Map weights of another basis over the same states into this one (missing terms 0).
     pub fn embed(&self, other: &Basis, w: &[f64]) -> Vec<f64> {
         self.pairs

@@ -192,7 +192,7 @@ impl Setup {
         let law = cfg
             .critic
             .unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi });
-        let region = match cfg.region {
+        let region = match cfg.region.or(d.train_region) {
             Some(r) => vec![r; plant.n],
             None => plant.default_region(),
         };
@@ -216,6 +216,18 @@ impl Setup {
         } else {
             None
         };
+        if let Some(t) = &train {
+            if !t.positive_definite && cfg.init != InitPolicy::W0 {
+                return Err(ConfigError::invalid(
+                    "--region",
+                    format!(
+                        "policy iteration over ±{:.3} ended on a value function that is not positive definite \
+                         (the basis cannot represent V* there, HJB residual {:.2e}); use a smaller --region",
+                        region[0], t.hjb_residual
+                    ),
+                ));
+            }
+        }
         let w_start = train.as_ref().map_or(w0, |t| t.weights.clone());
         let tcfg = TriggerConfig {
             kind,

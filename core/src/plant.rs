@@ -114,6 +114,8 @@ pub struct PlantDefaults {
     pub n_band: Vec<f64>,
     /// Use the paper's 9-term crane basis by default (false: the full quadratic basis).
     pub paper_basis: bool,
+    /// Half-width of the box policy iteration trains over by default (None: |x0|).
+    pub train_region: Option<f64>,
 }
 
 /// A plant: dynamics, initial state, cost weights and the defaults that come with it.
@@ -173,6 +175,7 @@ impl Plant {
                 // paper W0 without learning gives SPEC's 97–98 samples at δ = 0.7).
                 n_band: vec![0.2886, 0.8834],
                 paper_basis: false,
+                train_region: None,
             },
             preset: true,
         }
@@ -208,6 +211,10 @@ impl Plant {
                 // c = 0.3 on the positions (x1, x3), 0.0722 on the rates (SPEC section 2).
                 n_band: vec![0.3, 0.0722, 0.3, 0.0722],
                 paper_basis: false,
+                // Over ±|x0| the swing is so large that the quadratic basis cannot represent
+                // V*: policy iteration there ends on an indefinite V̂. Over ±0.2 it lands
+                // within 1% of the CARE solution and the policy stabilises the run from x0.
+                train_region: Some(0.2),
             },
             preset: true,
         }
@@ -603,6 +610,7 @@ impl PlantFile {
             period_s: 0.05,
             n_band: vec![0.5; n],
             paper_basis: false,
+            train_region: None,
         };
         if self.name.trim().is_empty() {
             return Err(ConfigError::invalid("name", "must not be empty"));

@@ -29,8 +29,9 @@ fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &m
         if stage == 0 {
             s.tmp[..n].copy_from_slice(&x[..n]);
         } else {
-            for i in 0..n {
-                s.tmp[i] = x[i] + offsets[stage] * dt * s.k[stage - 1][i];
+            let prev = s.k[stage - 1];
+            for ((t, xi), ki) in s.tmp[..n].iter_mut().zip(&x[..n]).zip(&prev[..n]) {
+                *t = xi + offsets[stage] * dt * ki;
             }
         }
         let (tmp, k) = (&s.tmp, &mut s.k[stage]);
@@ -39,8 +40,8 @@ fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &m
             cost += weights[stage] * plant.running_cost(&tmp[..n], u);
         }
     }
-    for i in 0..n {
-        x[i] += dt / 6.0 * (s.k[0][i] + 2.0 * s.k[1][i] + 2.0 * s.k[2][i] + s.k[3][i]);
+    for (i, xi) in x[..n].iter_mut().enumerate() {
+        *xi += dt / 6.0 * (s.k[0][i] + 2.0 * s.k[1][i] + 2.0 * s.k[2][i] + s.k[3][i]);
     }
     cost * dt / 6.0
 }
@@ -122,10 +123,12 @@ impl Integrator {
 
     fn observe(&mut self) {
         let nx = vnorm(&self.x[..self.plant.n]);
-        if !(nx <= self.explode_norm) || !self.cost.is_finite() {
+        // Written so that a NaN norm counts as diverged and as not settled.
+        let within = |bound: f64| nx <= bound;
+        if !within(self.explode_norm) || !self.cost.is_finite() {
             self.diverged_at.get_or_insert(self.step);
         }
-        if !(nx <= self.settle_norm) {
+        if !within(self.settle_norm) {
             self.last_outside = Some(self.step);
         }
     }
@@ -315,7 +318,7 @@ pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
 
     let record_states = |traces: &mut Option<Traces>, integ: &Integrator, u: &[f64]| {
         if let Some(tr) = traces.as_mut() {
-            if integ.step() % every == 0 {
+            if integ.step().is_multiple_of(every) {
                 tr.states.push(TraceRow {
                     t_s: integ.t_s(),
                     x: integ.x().to_vec(),

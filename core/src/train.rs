@@ -105,6 +105,9 @@ pub struct TrainReport {
     pub converged: bool,
     /// Which initial policy was used.
     pub init: String,
+    /// Whether V̂ = Wᵀσ is positive definite (a value function must be; if it is not, the
+    /// basis cannot represent V* over this region).
+    pub positive_definite: bool,
     /// The weights after every iteration.
     pub history: Vec<Vec<f64>>,
 }
@@ -232,7 +235,9 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
         }
     }
     let w = w_prev.unwrap_or_default();
+    let positive_definite = crate::linalg::is_spd(&basis.p_of(&w));
     Ok(TrainReport {
+        positive_definite,
         hjb_residual: hjb_residual(plant, basis, &w, &states),
         weights: w,
         iterations: history.len(),
