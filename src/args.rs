@@ -28,6 +28,23 @@ pub struct LoopArgs {
     /// Seconds (wall) a process waits for an expected message before it gives up.
     #[arg(long, allow_negative_numbers = true, default_value_t = 10.0)]
     pub peer_timeout: f64,
+    /// How late (wall ms) a due command, sample or schedule may be before its absence counts
+    /// as a fault (the actuator then goes safe).
+    #[arg(long, allow_negative_numbers = true, default_value_t = 50.0)]
+    pub margin_ms: f64,
+    /// What the actuator applies when commands stop: zero | hold.
+    #[arg(long, default_value = "zero")]
+    pub safe: kairos_link::SafeMode,
+    /// Write checkpoints so that a restarted process can resume (the demo sets it when it
+    /// may restart or kill processes).
+    #[arg(long)]
+    pub checkpoint: bool,
+    /// Resume from the checkpoint of a process of this run that died.
+    #[arg(long)]
+    pub resume: bool,
+    /// A supervisor restarts dead processes of this run: a peer leaving is not the end.
+    #[arg(long)]
+    pub supervised: bool,
 }
 
 /// Flags that configure a run (SPEC section 4). Unset values take the plant's defaults,

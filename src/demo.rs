@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, Context, Result};
 use kairos_core::trigger::TriggerKind;
 use kairos_core::{simulate, Setup};
-use kairos_link::{ClockMode, LinkError, LoopOptions, RunScope};
+use kairos_link::{ClockMode, LinkError, LoopOptions, RunScope, SafeMode};
 use serde_json::{json, Value};
 
 use crate::args::{LoopArgs, RunArgs};
@@ -27,7 +27,8 @@ pub enum Role {
 }
 
 impl Role {
-    fn name(self) -> &'static str {
+    /// The role's name (its subcommand).
+    pub fn name(self) -> &'static str {
         match self {
             Role::Sensor => "sensor",
             Role::Controller => "controller",
@@ -61,11 +62,19 @@ fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
             return Err(user_msg(format!("{name}: must be in (0, 3600] s, got {v}")));
         }
     }
+    if !(lp.margin_ms.is_finite() && (1.0..=60_000.0).contains(&lp.margin_ms)) {
+        return Err(user_msg(format!("--margin-ms: must be in [1, 60000] ms, got {}", lp.margin_ms)));
+    }
     Ok(LoopOptions {
         clock: lp.clock,
         speed,
         startup_timeout: Duration::from_secs_f64(lp.startup_timeout),
         peer_timeout: Duration::from_secs_f64(lp.peer_timeout),
+        margin: Duration::from_secs_f64(lp.margin_ms * 1e-3),
+        safe: lp.safe,
+        checkpoint: lp.checkpoint,
+        resume: lp.resume,
+        supervised: lp.supervised,
     })
 }
 
@@ -103,7 +112,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// One loop run's processes.
+/// One loop run's processes (killed and reaped when dropped).
 struct Loop {
     children: Vec<(Role, Child)>,
 }
@@ -117,38 +126,104 @@ impl Drop for Loop {
     }
 }
 
-fn spawn_loop(run: &RunArgs, lp: &LoopArgs, run_id: &str, root: &std::path::Path, speed: f64) -> Result<Loop> {
-    let exe = std::env::current_exe().context("cannot find the kairos executable")?;
-    let mut l = Loop { children: Vec::new() };
-    // The actuator (the plant) first, the sensor last: start-up order does not matter for
-    // correctness (each waits for its peers) but this one connects fastest.
-    for role in [Role::Actuator, Role::Controller, Role::Sensor] {
+/// How one run's processes are started.
+struct Spawner<'a> {
+    run: &'a RunArgs,
+    lp: &'a LoopArgs,
+    run_id: &'a str,
+    root: &'a std::path::Path,
+    speed: f64,
+    /// Checkpoints and supervision (faults or restarts requested).
+    supervised: bool,
+}
+
+impl Spawner<'_> {
+    fn spawn(&self, role: Role, resume: bool) -> Result<Child> {
+        let exe = std::env::current_exe().context("cannot find the kairos executable")?;
+        let clock = if self.lp.clock == ClockMode::Virtual { "virtual" } else { "realtime" };
+        let safe = if self.lp.safe == SafeMode::Hold { "hold" } else { "zero" };
         let mut cmd = Command::new(&exe);
         cmd.arg(role.name())
-            .args(["--run-id", run_id])
+            .args(["--run-id", self.run_id])
             .arg("--root")
-            .arg(root)
-            .args([
-                "--clock",
-                if lp.clock == ClockMode::Virtual {
-                    "virtual"
-                } else {
-                    "realtime"
-                },
-            ])
-            .args(["--speed", &speed.to_string()])
-            .args(["--startup-timeout", &lp.startup_timeout.to_string()])
-            .args(["--peer-timeout", &lp.peer_timeout.to_string()])
-            .args(run.to_argv())
+            .arg(self.root)
+            .args(["--clock", clock])
+            .args(["--speed", &self.speed.to_string()])
+            .args(["--startup-timeout", &self.lp.startup_timeout.to_string()])
+            .args(["--peer-timeout", &self.lp.peer_timeout.to_string()])
+            .args(["--margin-ms", &self.lp.margin_ms.to_string()])
+            .args(["--safe", safe])
+            .args(self.run.to_argv())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("cannot start the {}", role.name()))?;
-        l.children.push((role, child));
+        if self.supervised {
+            cmd.args(["--checkpoint", "--supervised"]);
+        }
+        if resume {
+            cmd.arg("--resume");
+        }
+        cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
     }
-    Ok(l)
+
+    fn spawn_loop(&self) -> Result<Loop> {
+        let mut l = Loop { children: Vec::new() };
+        // The actuator (the plant) first, the sensor last: start-up order does not matter for
+        // correctness (each waits for its peers) but this one connects fastest.
+        for role in [Role::Actuator, Role::Controller, Role::Sensor] {
+            let child = self.spawn(role, false)?;
+            l.children.push((role, child));
+        }
+        Ok(l)
+    }
+}
+
+/// An injected fault: SIGKILL a role at plant time `at_s`.
+#[derive(Debug, Clone, Copy)]
+pub struct Fault {
+    /// Which process.
+    pub role: Role,
+    /// Plant time, s.
+    pub at_s: f64,
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (what, at) = s
+            .split_once('@')
+            .ok_or_else(|| format!("'{s}' must look like kill-controller@T (T in plant seconds)"))?;
+        let role = match what {
+            "kill-sensor" => Role::Sensor,
+            "kill-controller" => Role::Controller,
+            "kill-actuator" => Role::Actuator,
+            o => return Err(format!("unknown fault '{o}' (kill-sensor, kill-controller, kill-actuator)")),
+        };
+        let at_s: f64 = at.parse().map_err(|_| format!("'{at}' is not a time in seconds"))?;
+        if !(at_s.is_finite() && at_s > 0.0) {
+            return Err(format!("time must be > 0, got {at}"));
+        }
+        Ok(Fault { role, at_s })
+    }
+}
+
+/// Restart policy of the demo's supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Restart {
+    /// A dead process stays dead; the others keep the plant safe.
+    Never,
+    /// Restart a process that died (up to three times each); it resumes from its checkpoint.
+    OnFailure,
+}
+
+/// What happened to one injected fault.
+#[derive(Debug, Clone)]
+struct FaultRecord {
+    role: Role,
+    at_s: Option<f64>,
+    supervisor_detected_at_s: Option<f64>,
+    restarted_at_s: Option<f64>,
+    stale_nodes_removed: usize,
 }
 
 /// Reports of the three roles, keyed by role name.
@@ -156,30 +231,97 @@ struct LoopResult {
     reports: serde_json::Map<String, Value>,
     errors: Vec<String>,
     wall_s: f64,
+    faults: Vec<FaultRecord>,
+    restarts: u64,
 }
 
-fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
+/// The plant time now (realtime), from the epoch the actuator checkpointed.
+fn plant_now_s(scope: &RunScope, epoch: &mut Option<u64>, speed: f64) -> Option<f64> {
+    if epoch.is_none() {
+        let v: Option<Value> = scope.read_checkpoint("actuator");
+        *epoch = v.and_then(|v| v["epoch_ns"].as_u64()).filter(|&e| e != 0);
+    }
+    epoch.map(|e| kairos_link::clock::now_ns().saturating_sub(e) as f64 * 1e-9 * speed)
+}
+
+/// Wait for the run's processes; inject the faults; restart the dead (policy permitting);
+/// kill everything after `timeout`. Collects each role's report (of its last incarnation,
+/// whose counters carry over the earlier ones' through the checkpoints).
+fn supervise(mut l: Loop, sp: &Spawner, scope: &RunScope, faults: &[Fault], restart: Restart, timeout: Duration) -> Result<LoopResult> {
     let t0 = Instant::now();
     let mut done = vec![false; l.children.len()];
     let mut failed = vec![false; l.children.len()];
     let mut errors = Vec::new();
+    let mut records: Vec<FaultRecord> = faults
+        .iter()
+        .map(|f| FaultRecord {
+            role: f.role,
+            at_s: None,
+            supervisor_detected_at_s: None,
+            restarted_at_s: None,
+            stale_nodes_removed: 0,
+        })
+        .collect();
+    let mut restarts_of = [0u32; 3];
+    let mut restarts = 0u64;
+    let mut epoch = None;
     while done.iter().any(|d| !d) {
-        for (i, (role, c)) in l.children.iter_mut().enumerate() {
-            if !done[i] {
-                if let Some(status) = c.try_wait()? {
-                    done[i] = true;
-                    if !status.success() {
-                        failed[i] = true;
-                        errors.push(format!("{} exited with {status}", role.name()));
+        let now_s = plant_now_s(scope, &mut epoch, sp.speed);
+        for (f, r) in faults.iter().zip(records.iter_mut()) {
+            if r.at_s.is_none() && now_s.is_some_and(|t| t >= f.at_s) {
+                if let Some(i) = l.children.iter().position(|(role, _)| *role == f.role) {
+                    if !done[i] {
+                        let _ = l.children[i].1.kill();
+                        r.at_s = now_s;
                     }
                 }
             }
         }
+        for (i, (role, c)) in l.children.iter_mut().enumerate() {
+            if done[i] {
+                continue;
+            }
+            let Some(status) = c.try_wait()? else { continue };
+            let now_s = plant_now_s(scope, &mut epoch, sp.speed);
+            let record = records
+                .iter_mut()
+                .find(|r| r.role == *role && r.at_s.is_some() && r.supervisor_detected_at_s.is_none());
+            let mut record = record.map(|r| {
+                r.supervisor_detected_at_s = now_s;
+                r
+            });
+            let ri = match role {
+                Role::Sensor => 0,
+                Role::Controller => 1,
+                Role::Actuator => 2,
+            };
+            if !status.success() && restart == Restart::OnFailure && restarts_of[ri] < 3 {
+                // Dead-node detection: clean what the dead process left, then restart it; it
+                // resumes from its checkpoint.
+                let cleaned = scope.remove_dead_nodes();
+                match sp.spawn(*role, true) {
+                    Ok(child) => {
+                        *c = child;
+                        restarts_of[ri] += 1;
+                        restarts += 1;
+                        if let Some(r) = record.as_mut() {
+                            r.restarted_at_s = plant_now_s(scope, &mut epoch, sp.speed);
+                            r.stale_nodes_removed = cleaned;
+                        }
+                        continue;
+                    }
+                    Err(e) => errors.push(format!("restart of the {} failed: {e}", role.name())),
+                }
+            }
+            done[i] = true;
+            // A process killed by an injected fault is expected to be dead.
+            if !status.success() && record.is_none() {
+                failed[i] = true;
+                errors.push(format!("{} exited with {status}", role.name()));
+            }
+        }
         if t0.elapsed() > timeout {
-            errors.push(format!(
-                "timed out after {:.0} s; killed the loop",
-                timeout.as_secs_f64()
-            ));
+            errors.push(format!("timed out after {:.0} s; killed the loop", timeout.as_secs_f64()));
             for (i, (_, c)) in l.children.iter_mut().enumerate() {
                 if !done[i] {
                     failed[i] = true;
@@ -189,7 +331,7 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
             }
             break;
         }
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(Duration::from_millis(2));
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let mut reports = serde_json::Map::new();
@@ -208,18 +350,15 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
                 errors.push(format!("{}: {line}", role.name()));
             }
         }
-        match out
-            .lines()
-            .rev()
-            .find_map(|line| serde_json::from_str::<Value>(line).ok())
-        {
+        match out.lines().rev().find_map(|line| serde_json::from_str::<Value>(line).ok()) {
             Some(v) => {
                 if let Some(e) = v.get("error").and_then(Value::as_str) {
                     errors.push(format!("{}: {e}", role.name()));
                 }
                 reports.insert(role.name().into(), v);
             }
-            None => errors.push(format!("{} printed no report", role.name())),
+            None if failed[i] => errors.push(format!("{} printed no report", role.name())),
+            None => {}
         }
     }
     errors.dedup();
@@ -227,6 +366,8 @@ fn wait_loop(mut l: Loop, timeout: Duration) -> Result<LoopResult> {
         reports,
         errors,
         wall_s,
+        faults: records,
+        restarts,
     })
 }
 
@@ -239,7 +380,74 @@ fn counter(v: &Value, role: &str, key: &str) -> u64 {
 }
 
 /// One run of the loop (one trigger): its report object (SPEC section 4 keys).
-fn run_once(run: &RunArgs, lp: &LoopArgs, run_id: &str, speed: f64) -> Result<Value> {
+/// Plant times in `v[role][key]` (a list) from `after` on.
+fn first_after(v: &Value, role: &str, key: &str, after: f64) -> Option<f64> {
+    v.get(role)?
+        .get(key)?
+        .as_array()?
+        .iter()
+        .filter_map(Value::as_f64)
+        .filter(|&t| t >= after)
+        .reduce(f64::min)
+}
+
+/// The `faults` objects of SPEC section 4: when each kill was detected by the loop itself
+/// (a peer's deadline), when the plant input went safe, when the process was restarted.
+fn fault_json(v: &Value, records: &[FaultRecord]) -> Value {
+    let safe_after = |after: f64, why: &str| -> Option<f64> {
+        v.get("actuator")?
+            .get("safe_events")?
+            .as_array()?
+            .iter()
+            .filter(|e| e["why"] == why)
+            .filter_map(|e| e["at_s"].as_f64())
+            .filter(|&t| t >= after)
+            .reduce(f64::min)
+    };
+    let list: Vec<Value> = records
+        .iter()
+        .map(|r| {
+            let at = r.at_s.unwrap_or(f64::NAN);
+            let (detected, safe) = match r.role {
+                Role::Controller => {
+                    let safe = safe_after(at, "deadline");
+                    let d = [safe, first_after(v, "sensor", "controller_silent_at_s", at)];
+                    (d.into_iter().flatten().reduce(f64::min), safe)
+                }
+                Role::Sensor => {
+                    let safe = safe_after(at, "deadline");
+                    let d = [safe, first_after(v, "controller", "sensor_silent_at_s", at)];
+                    (d.into_iter().flatten().reduce(f64::min), safe)
+                }
+                // Without its actuator the plant gets no input from the kill on; the sensor
+                // notices the plant state going stale.
+                Role::Actuator => (first_after(v, "sensor", "actuator_silent_at_s", at), r.at_s),
+            };
+            // Detected: by the loop itself (a missed deadline) or by the supervisor (the
+            // process is gone), whichever came first.
+            let detected = [detected, r.supervisor_detected_at_s].into_iter().flatten().reduce(f64::min);
+            json!({
+                "what": format!("kill-{}", r.role.name()),
+                "at_s": r.at_s,
+                "detected_at_s": detected,
+                "safe_state_at_s": safe,
+                "supervisor_detected_at_s": r.supervisor_detected_at_s,
+                "restarted_at_s": r.restarted_at_s,
+                "stale_nodes_removed": r.stale_nodes_removed,
+            })
+        })
+        .collect();
+    Value::Array(list)
+}
+
+fn run_once(
+    run: &RunArgs,
+    lp: &LoopArgs,
+    run_id: &str,
+    speed: f64,
+    faults: &[Fault],
+    restart: Restart,
+) -> Result<Value> {
     let setup = Setup::build(&run.to_config()).map_err(crate::user)?;
     let root = lp.root.clone().unwrap_or_else(default_root);
     let scope = RunScope::new(run_id, &root).map_err(link_err)?;
@@ -249,11 +457,37 @@ fn run_once(run: &RunArgs, lp: &LoopArgs, run_id: &str, speed: f64) -> Result<Va
         ClockMode::Virtual => 0.0,
     };
     let timeout = Duration::from_secs_f64(expected + 2.0 * lp.startup_timeout + lp.peer_timeout + 30.0);
-    let l = spawn_loop(run, lp, run_id, &root, speed)?;
-    let res = wait_loop(l, timeout);
+    let sp = Spawner {
+        run,
+        lp,
+        run_id,
+        root: &root,
+        speed,
+        supervised: !faults.is_empty() || restart == Restart::OnFailure,
+    };
+    let res = sp.spawn_loop().and_then(|l| supervise(l, &sp, &scope, faults, restart, timeout));
+    // A process that died and was not restarted printed no report: its checkpoint has its
+    // counters up to its death.
+    let mut res = res;
+    if let Ok(r) = res.as_mut() {
+        for role in ["sensor", "controller", "actuator"] {
+            if !r.reports.contains_key(role) {
+                if let Some(mut c) = scope.read_checkpoint::<Value>(role) {
+                    c["role"] = json!(role);
+                    c["died"] = json!(true);
+                    if let Some(log) = c.get("log").cloned() {
+                        c["samples"] = log["samples"].clone();
+                    }
+                    c["wakeups"] = c.get("wakeups").cloned().unwrap_or(Value::Null);
+                    r.reports.insert(role.into(), c);
+                }
+            }
+        }
+    }
     let removed = scope.cleanup();
     let res = res?;
     let v = Value::Object(res.reports);
+    let faults_v = fault_json(&v, &res.faults);
     let lost = |a: u64, b: u64| a != b;
     let messages = json!({
         "sample": {"sent": counter(&v, "sensor", "sample_sent"), "received": counter(&v, "controller", "sample_received")},
@@ -273,7 +507,7 @@ fn run_once(run: &RunArgs, lp: &LoopArgs, run_id: &str, speed: f64) -> Result<Va
     let refused_at = get(&v, "controller", "refused_at_s");
     let status = if !diverged_at.is_null() || !refused_at.is_null() {
         "diverged"
-    } else if !res.errors.is_empty() {
+    } else if !res.errors.is_empty() || v.get("actuator").is_none() {
         "failed"
     } else {
         "ok"
@@ -313,12 +547,23 @@ fn run_once(run: &RunArgs, lp: &LoopArgs, run_id: &str, speed: f64) -> Result<Va
         "matches_sim": sim.trajectory_hash == get(&v, "controller", "trajectory_hash").as_str().unwrap_or(""),
         "shm_files_removed": removed,
         "errors": res.errors,
+        "faults": faults_v,
+        "restarts": res.restarts,
+        "safe_events": get(&v, "actuator", "safe_events"),
+        "saturated_commands": get(&v, "actuator", "saturated_commands"),
         "latency_buckets": get(&v, "actuator", "latency_buckets"),
     }))
 }
 
 /// `kairos demo`.
-pub fn cmd_demo(run: &RunArgs, lp: &LoopArgs, json_out: bool, out: Option<PathBuf>) -> Result<ExitCode> {
+pub fn cmd_demo(
+    run: &RunArgs,
+    lp: &LoopArgs,
+    faults: &[Fault],
+    restart: Restart,
+    json_out: bool,
+    out: Option<PathBuf>,
+) -> Result<ExitCode> {
     // Validate everything before anything is started.
     let setup = Setup::build(&run.to_config()).map_err(crate::user)?;
     let mut base = run.clone();
@@ -327,6 +572,17 @@ pub fn cmd_demo(run: &RunArgs, lp: &LoopArgs, json_out: bool, out: Option<PathBu
     // Default speed: both runs in about 15 s of wall time.
     let speed_default = (2.0 * setup.sim.t_end_s / 14.0).max(1.0);
     let opts = loop_options(lp, speed_default)?;
+    if !faults.is_empty() && opts.clock == ClockMode::Virtual {
+        return Err(user_msg("--fault: needs --clock realtime (the virtual clock has no time to miss a deadline in)"));
+    }
+    if let Some(f) = faults.iter().find(|f| f.at_s >= setup.sim.t_end_s) {
+        return Err(user_msg(format!(
+            "--fault: kill-{}@{} is not before --t-end {}",
+            f.role.name(),
+            f.at_s,
+            setup.sim.t_end_s
+        )));
+    }
     let run_id = lp
         .run_id
         .clone()
@@ -355,8 +611,9 @@ pub fn cmd_demo(run: &RunArgs, lp: &LoopArgs, json_out: bool, out: Option<PathBu
             }
         );
     }
-    let mut main = run_once(run, lp, &format!("{run_id}-st"), opts.speed)?;
-    let baseline = run_once(&base, lp, &format!("{run_id}-pe"), opts.speed)?;
+    // Faults are injected into the self-triggered run; the baseline is the clean reference.
+    let mut main = run_once(run, lp, &format!("{run_id}-st"), opts.speed, faults, restart)?;
+    let baseline = run_once(&base, lp, &format!("{run_id}-pe"), opts.speed, &[], restart)?;
     if let Some(dir) = &out {
         std::fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
         std::fs::write(

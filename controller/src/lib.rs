@@ -13,7 +13,7 @@ use kairos_link::clock::{cpu_time_s, now_ns};
 use kairos_link::payload::{Command, Sample, Schedule};
 use kairos_link::stats::{DurationHistogram, Percentiles};
 use kairos_link::{attach, names, wait_for, wait_once, waitset, Inbox, LinkError, LoopOptions, Outbox, Qos, RunScope};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// What the controller measured.
 #[derive(Debug, Clone, Serialize)]
@@ -44,6 +44,10 @@ pub struct ControllerReport {
     pub refusal: Option<String>,
     /// Wall time of one on_sample step (critic + trigger prediction).
     pub step_us: Percentiles,
+    /// Plant time at which a due sample was later than the margin (the sensor went silent).
+    pub sensor_silent_at_s: Vec<f64>,
+    /// Whether this process resumed a dead controller (weights reloaded).
+    pub resumed: bool,
     /// user + sys CPU time of the loop (from the first message handled to the end), s.
     pub cpu_s: f64,
     /// user + sys CPU time of the whole process, start-up included, s.
@@ -65,6 +69,20 @@ pub fn refusal_code(r: Option<Refusal>) -> u32 {
     }
 }
 
+/// What a restarted controller reloads: its weights, the sample it learns from next, the
+/// run's sample log and its counters.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Checkpoint {
+    weights: Vec<f64>,
+    last: Option<(f64, Vec<f64>, Vec<f64>)>,
+    log: SampleLog,
+    sample_received: u64,
+    command_sent: u64,
+    schedule_sent: u64,
+    refused: Option<(f64, String)>,
+    sensor_silent_at_s: Vec<f64>,
+}
+
 /// Run the controller until the last sample of the run has been answered.
 pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<ControllerReport, LinkError> {
     let t0 = Instant::now();
@@ -75,7 +93,22 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
     let mut ctl = setup.controller.clone();
     let mut log = SampleLog::default();
     let mut step_hist = DurationHistogram::default();
-    let mut refused: Option<(f64, Refusal)> = None;
+    let mut refused: Option<(f64, String)> = None;
+    let mut silent: Vec<f64> = Vec::new();
+    let (mut rx_base, mut cmd_base, mut sched_base) = (0u64, 0u64, 0u64);
+    let ckpt: Option<Checkpoint> = if opts.resume { scope.read_checkpoint("controller") } else { None };
+    let resumed = ckpt.is_some();
+    if let Some(c) = ckpt {
+        ctl.resume(&c.weights, c.last);
+        log = c.log;
+        rx_base = c.sample_received;
+        cmd_base = c.command_sent;
+        sched_base = c.schedule_sent;
+        refused = c.refused;
+        silent = c.sensor_silent_at_s;
+    }
+    // When the next sample is due (wall ns) and its plant time.
+    let mut due: Option<(u64, f64)> = None;
     let end = (setup.sim.t_end_s / setup.sim.dt_s).round() as u64;
     let (n, m) = (setup.plant.n, setup.plant.m);
     let event = setup.trigger.kind == TriggerKind::Event;
@@ -84,11 +117,14 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
     let result = (|| -> Result<(), LinkError> {
         let ws = waitset()?;
         let _g = attach(&ws, &samples.listener)?;
-        wait_for("the sensor and actuator to connect", opts.startup_timeout, || {
-            samples.publishers() >= 1 && commands.subscribers() >= 1 && schedules.subscribers() >= 1
-        })?;
+        if !resumed {
+            wait_for("the sensor and actuator to connect", opts.startup_timeout, || {
+                samples.publishers() >= 1 && commands.subscribers() >= 1 && schedules.subscribers() >= 1
+            })?;
+        }
         let mut done = false;
         let mut last_rx = Instant::now();
+        let mut leaving = false;
         while !done {
             let mut err = None;
             let got = samples.drain(|s| {
@@ -98,8 +134,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 let t_start = now_ns();
                 let d = ctl.on_sample(s.t_s, &s.x[..n]);
                 log.record(s.step, &s.x[..n], &d.u[..m]);
-                if let (None, Some(r)) = (refused, d.refusal) {
-                    refused = Some((s.t_s, r));
+                if let (None, Some(r)) = (&refused, d.refusal) {
+                    refused = Some((s.t_s, r.describe().to_string()));
                 }
                 let mut u = [0.0; MAX_M];
                 u[..m].copy_from_slice(&d.u[..m]);
@@ -126,6 +162,27 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 if let Err(e) = r1.and(r2) {
                     err = Some(e);
                 }
+                if opts.clock == kairos_link::ClockMode::Realtime {
+                    due = Some((
+                        s.t_pub_ns + opts.wall_ns(d.interval_s) + opts.margin.as_nanos() as u64,
+                        d.next_t_s,
+                    ));
+                }
+                if opts.checkpoint {
+                    let _ = scope.write_checkpoint(
+                        "controller",
+                        &Checkpoint {
+                            weights: ctl.weights().to_vec(),
+                            last: ctl.last_sample(),
+                            log: log.clone(),
+                            sample_received: rx_base + samples.received(),
+                            command_sent: cmd_base + commands.sent(),
+                            schedule_sent: sched_base + schedules.sent(),
+                            refused: refused.clone(),
+                            sensor_silent_at_s: silent.clone(),
+                        },
+                    );
+                }
                 // The heartbeat of `event` may be preempted by the sensor: only it knows
                 // when the run is over, and it says so by leaving.
                 if cpu0.get().is_none() {
@@ -145,13 +202,28 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
             if done {
                 break;
             }
-            if event && log.samples > 0 && samples.publishers() == 0 {
-                // The sensor left after its last look: drain what it sent and end.
-                samples.drain(|_| {})?;
-                break;
+            if log.samples > 0 && samples.publishers() == 0 && (event || !opts.supervised) {
+                // The sensor left (after its last look, or it died and nobody restarts it):
+                // answer what it sent (one more drain) and end.
+                if leaving {
+                    break;
+                }
+                leaving = true;
+                continue;
             }
-            if !wait_once(&ws, std::time::Duration::from_millis(100))? {
+            let timeout = match due {
+                Some((d, _)) => std::time::Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
+                None => std::time::Duration::from_millis(100),
+            };
+            if !wait_once(&ws, timeout.min(std::time::Duration::from_millis(100)))? {
                 return Err(LinkError::Timeout(0.0, "termination request".into()));
+            }
+            if let Some((d, t_due)) = due {
+                if now_ns() > d {
+                    // The sample due at t_due is later than the margin: the sensor is silent.
+                    silent.push(t_due + opts.margin.as_secs_f64() * opts.speed);
+                    due = None;
+                }
             }
             if last_rx.elapsed() > opts.peer_timeout {
                 return Err(LinkError::Timeout(opts.peer_timeout.as_secs_f64(), "a sample".into()));
@@ -162,18 +234,20 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
     let (imin, imax, imean) = log.intervals_s(setup.sim.dt_s);
     Ok(ControllerReport {
         role: "controller",
-        sample_received: samples.received(),
-        command_sent: commands.sent(),
-        schedule_sent: schedules.sent(),
+        sample_received: rx_base + samples.received(),
+        command_sent: cmd_base + commands.sent(),
+        schedule_sent: sched_base + schedules.sent(),
         samples: log.samples,
         interval_min_s: imin,
         interval_max_s: imax,
         interval_mean_s: imean,
         trajectory_hash: log.hash_hex(),
         weights: ctl.weights().to_vec(),
-        refused_at_s: refused.map(|r| r.0),
-        refusal: refused.map(|r| r.1.describe().to_string()),
+        refused_at_s: refused.as_ref().map(|r| r.0),
+        refusal: refused.map(|r| r.1),
         step_us: step_hist.percentiles(),
+        sensor_silent_at_s: silent,
+        resumed,
         cpu_s: cpu_time_s() - cpu0.get().unwrap_or_else(cpu_time_s),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),

@@ -105,6 +105,8 @@ pub struct Setup {
     pub train: Option<TrainReport>,
     /// The box Ω used for training and constants.
     pub region: Vec<f64>,
+    /// Input saturation, applied by the controller and again by the actuator.
+    pub u_max: Option<f64>,
 }
 
 fn check(field: &str, v: f64, ok: bool, want: &str) -> Result<f64, ConfigError> {
@@ -269,6 +271,7 @@ impl Setup {
             basis,
             train,
             region,
+            u_max: cfg.u_max,
         })
     }
 }

@@ -110,6 +110,24 @@ impl Controller {
         self.critic = Critic::new(basis, law, gains, w.to_vec());
     }
 
+    /// The data the critic learns from next (t_k, x_k, u_k of the last sample), to resume.
+    pub fn last_sample(&self) -> Option<(f64, Vec<f64>, Vec<f64>)> {
+        let (n, m) = (self.plant.n, self.plant.m);
+        self.last.map(|(t, x, u)| (t, x[..n].to_vec(), u[..m].to_vec()))
+    }
+
+    /// Resume a controller: weights and the last sample it answered.
+    pub fn resume(&mut self, w: &[f64], last: Option<(f64, Vec<f64>, Vec<f64>)>) {
+        self.set_weights(w);
+        self.last = last.map(|(t, x, u)| {
+            let (mut xs, mut us) = ([0.0; MAX_N], [0.0; MAX_M]);
+            let (n, m) = (x.len().min(MAX_N), u.len().min(MAX_M));
+            xs[..n].copy_from_slice(&x[..n]);
+            us[..m].copy_from_slice(&u[..m]);
+            (t, xs, us)
+        });
+    }
+
     fn critic_gains(&self) -> crate::critic::CriticGains {
         self.critic.gains()
     }

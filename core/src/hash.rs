@@ -1,7 +1,7 @@
 //! A 64-bit FNV-1a hash over the bit patterns of a trajectory's samples.
 
 /// FNV-1a over u64 words; stable across platforms and runs.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct TrajectoryHash(u64);
 
 impl Default for TrajectoryHash {

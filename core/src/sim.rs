@@ -74,6 +74,21 @@ impl Divergence {
     }
 }
 
+/// A resumable snapshot of an [`Integrator`].
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct IntegratorState {
+    /// Steps taken.
+    pub step: u64,
+    /// State.
+    pub x: Vec<f64>,
+    /// Cost so far.
+    pub cost: f64,
+    /// Last step with ‖x‖ above the settling band.
+    pub last_outside: Option<u64>,
+    /// Step of divergence.
+    pub diverged_at: Option<u64>,
+}
+
 /// The plant: state, accumulated cost, settling and divergence bookkeeping.
 #[derive(Debug, Clone)]
 pub struct Integrator {
@@ -112,13 +127,25 @@ impl Integrator {
         it
     }
 
-    /// Resume at a given state and step (a restarted actuator).
-    pub fn resume(&mut self, step: u64, x: &[f64], cost: f64) {
-        let n = self.plant.n;
-        self.x[..n].copy_from_slice(&x[..n]);
-        self.step = step;
-        self.cost = cost;
-        self.observe();
+    /// Everything needed to resume this plant elsewhere (a restarted actuator).
+    pub fn snapshot(&self) -> IntegratorState {
+        IntegratorState {
+            step: self.step,
+            x: self.x().to_vec(),
+            cost: self.cost,
+            last_outside: self.last_outside,
+            diverged_at: self.diverged_at,
+        }
+    }
+
+    /// Resume from a snapshot.
+    pub fn restore(&mut self, s: &IntegratorState) {
+        let n = self.plant.n.min(s.x.len());
+        self.x[..n].copy_from_slice(&s.x[..n]);
+        self.step = s.step;
+        self.cost = s.cost;
+        self.last_outside = s.last_outside;
+        self.diverged_at = s.diverged_at;
     }
 
     fn observe(&mut self) {
@@ -261,7 +288,7 @@ pub struct SimOptions {
 }
 
 /// Realised-interval statistics and the hash, shared by the simulator and the loop.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
 pub struct SampleLog {
     /// Samples so far.
     pub samples: u64,

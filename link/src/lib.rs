@@ -23,9 +23,11 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{
-    CallbackProgression, Config, FileName, Node, NodeBuilder, NodeName, PortFactory, SemanticString, ServiceName,
+    CallbackProgression, Config, FileName, Node, NodeBuilder, NodeName, NodeState, PortFactory, SemanticString,
+    ServiceName,
     SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
 };
+use iceoryx2::node::NodeView;
 use iceoryx2::service::ipc;
 use thiserror::Error;
 
@@ -169,12 +171,91 @@ impl RunScope {
     pub fn node(&self, name: &str) -> Result<Node<Ipc>, LinkError> {
         iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
         let node_name = NodeName::new(name).map_err(|e| ipc_err("node name", e))?;
-        NodeBuilder::new()
+        let node = NodeBuilder::new()
             .name(&node_name)
             .config(&self.config)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()
-            .map_err(|e| ipc_err(format!("create node {name}"), e))
+            .map_err(|e| ipc_err(format!("create node {name}"), e))?;
+        self.tighten_permissions();
+        Ok(node)
+    }
+
+    /// Make every file of the run in /dev/shm owner-only (0600). iceoryx2 creates its data
+    /// segments 0600 but its global management segment world-writable (0666).
+    pub fn tighten_permissions(&self) -> usize {
+        use std::os::unix::fs::PermissionsExt;
+        let mut changed = 0;
+        for f in self.leftovers() {
+            if let Ok(md) = std::fs::metadata(&f) {
+                let mode = md.permissions().mode() & 0o777;
+                if mode & 0o077 != 0 {
+                    let _ = std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode & 0o700));
+                    changed += 1;
+                }
+            }
+        }
+        changed
+    }
+
+    /// Find nodes of this run whose process died and remove their stale resources
+    /// (iceoryx2 dead-node detection). Returns how many dead nodes were cleaned.
+    pub fn remove_dead_nodes(&self) -> usize {
+        let mut dead = Vec::new();
+        let _ = Node::<Ipc>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                dead.push(view);
+            }
+            CallbackProgression::Continue
+        });
+        let n = dead.len();
+        for view in dead {
+            let _ = view.try_remove_stale_resources();
+        }
+        n
+    }
+
+    /// Names of the run's nodes that are alive now.
+    pub fn alive_nodes(&self) -> Vec<String> {
+        let mut alive = Vec::new();
+        let _ = Node::<Ipc>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                if let Some(d) = view.details() {
+                    alive.push(d.name().to_string());
+                }
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    }
+
+    /// Path of a role's checkpoint file (under the root, named with the run's prefix, so
+    /// the run's cleanup removes it).
+    pub fn checkpoint_path(&self, role: &str) -> PathBuf {
+        self.root.join(format!("{}{role}.ckpt", self.prefix))
+    }
+
+    /// Write a role's checkpoint atomically (write, then rename), owner-only.
+    pub fn write_checkpoint<T: serde::Serialize>(&self, role: &str, value: &T) -> std::io::Result<()> {
+        use std::io::Write;
+        use std::os::unix::fs::OpenOptionsExt;
+        let path = self.checkpoint_path(role);
+        let tmp = path.with_extension("ckpt.tmp");
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(&tmp)?;
+        f.write_all(&serde_json::to_vec(value).map_err(std::io::Error::other)?)?;
+        drop(f);
+        std::fs::rename(tmp, path)
+    }
+
+    /// Read a role's checkpoint, if one was written.
+    pub fn read_checkpoint<T: serde::de::DeserializeOwned>(&self, role: &str) -> Option<T> {
+        let bytes = std::fs::read(self.checkpoint_path(role)).ok()?;
+        serde_json::from_slice(&bytes).ok()
     }
 
     /// Files of this run (named with its prefix) in /dev/shm and under the root path.
@@ -465,9 +546,40 @@ impl std::str::FromStr for ClockMode {
     }
 }
 
+/// What the actuator applies when commands stop coming.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SafeMode {
+    /// u = 0.
+    Zero,
+    /// Keep the last u.
+    Hold,
+}
+
+impl std::str::FromStr for SafeMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "zero" => Ok(SafeMode::Zero),
+            "hold" => Ok(SafeMode::Hold),
+            o => Err(format!("unknown safe mode '{o}' (zero, hold)")),
+        }
+    }
+}
+
 /// Options every loop process shares.
 #[derive(Debug, Clone, Copy)]
 pub struct LoopOptions {
+    /// How late (wall time) a due message may be before its absence counts as a fault.
+    pub margin: Duration,
+    /// What the actuator applies in its safe state.
+    pub safe: SafeMode,
+    /// Write checkpoints (so a restarted process can resume) and resume from them.
+    pub checkpoint: bool,
+    /// This process replaces one that died: resume from its checkpoint.
+    pub resume: bool,
+    /// Dead processes are restarted by a supervisor: a peer leaving is not the end of the run.
+    pub supervised: bool,
     /// Realtime or virtual.
     pub clock: ClockMode,
     /// Plant seconds per wall second (realtime).
