@@ -63,7 +63,10 @@ fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
         }
     }
     if !(lp.margin_ms.is_finite() && (1.0..=60_000.0).contains(&lp.margin_ms)) {
-        return Err(user_msg(format!("--margin-ms: must be in [1, 60000] ms, got {}", lp.margin_ms)));
+        return Err(user_msg(format!(
+            "--margin-ms: must be in [1, 60000] ms, got {}",
+            lp.margin_ms
+        )));
     }
     Ok(LoopOptions {
         clock: lp.clock,
@@ -140,7 +143,11 @@ struct Spawner<'a> {
 impl Spawner<'_> {
     fn spawn(&self, role: Role, resume: bool) -> Result<Child> {
         let exe = std::env::current_exe().context("cannot find the kairos executable")?;
-        let clock = if self.lp.clock == ClockMode::Virtual { "virtual" } else { "realtime" };
+        let clock = if self.lp.clock == ClockMode::Virtual {
+            "virtual"
+        } else {
+            "realtime"
+        };
         let safe = if self.lp.safe == SafeMode::Hold { "hold" } else { "zero" };
         let mut cmd = Command::new(&exe);
         cmd.arg(role.name())
@@ -197,7 +204,11 @@ impl std::str::FromStr for Fault {
             "kill-sensor" => Role::Sensor,
             "kill-controller" => Role::Controller,
             "kill-actuator" => Role::Actuator,
-            o => return Err(format!("unknown fault '{o}' (kill-sensor, kill-controller, kill-actuator)")),
+            o => {
+                return Err(format!(
+                    "unknown fault '{o}' (kill-sensor, kill-controller, kill-actuator)"
+                ))
+            }
         };
         let at_s: f64 = at.parse().map_err(|_| format!("'{at}' is not a time in seconds"))?;
         if !(at_s.is_finite() && at_s > 0.0) {
@@ -247,7 +258,14 @@ fn plant_now_s(scope: &RunScope, epoch: &mut Option<u64>, speed: f64) -> Option<
 /// Wait for the run's processes; inject the faults; restart the dead (policy permitting);
 /// kill everything after `timeout`. Collects each role's report (of its last incarnation,
 /// whose counters carry over the earlier ones' through the checkpoints).
-fn supervise(mut l: Loop, sp: &Spawner, scope: &RunScope, faults: &[Fault], restart: Restart, timeout: Duration) -> Result<LoopResult> {
+fn supervise(
+    mut l: Loop,
+    sp: &Spawner,
+    scope: &RunScope,
+    faults: &[Fault],
+    restart: Restart,
+    timeout: Duration,
+) -> Result<LoopResult> {
     let t0 = Instant::now();
     let mut done = vec![false; l.children.len()];
     let mut failed = vec![false; l.children.len()];
@@ -321,7 +339,10 @@ fn supervise(mut l: Loop, sp: &Spawner, scope: &RunScope, faults: &[Fault], rest
             }
         }
         if t0.elapsed() > timeout {
-            errors.push(format!("timed out after {:.0} s; killed the loop", timeout.as_secs_f64()));
+            errors.push(format!(
+                "timed out after {:.0} s; killed the loop",
+                timeout.as_secs_f64()
+            ));
             for (i, (_, c)) in l.children.iter_mut().enumerate() {
                 if !done[i] {
                     failed[i] = true;
@@ -350,7 +371,11 @@ fn supervise(mut l: Loop, sp: &Spawner, scope: &RunScope, faults: &[Fault], rest
                 errors.push(format!("{}: {line}", role.name()));
             }
         }
-        match out.lines().rev().find_map(|line| serde_json::from_str::<Value>(line).ok()) {
+        match out
+            .lines()
+            .rev()
+            .find_map(|line| serde_json::from_str::<Value>(line).ok())
+        {
             Some(v) => {
                 if let Some(e) = v.get("error").and_then(Value::as_str) {
                     errors.push(format!("{}: {e}", role.name()));
@@ -425,7 +450,10 @@ fn fault_json(v: &Value, records: &[FaultRecord]) -> Value {
             };
             // Detected: by the loop itself (a missed deadline) or by the supervisor (the
             // process is gone), whichever came first.
-            let detected = [detected, r.supervisor_detected_at_s].into_iter().flatten().reduce(f64::min);
+            let detected = [detected, r.supervisor_detected_at_s]
+                .into_iter()
+                .flatten()
+                .reduce(f64::min);
             json!({
                 "what": format!("kill-{}", r.role.name()),
                 "at_s": r.at_s,
@@ -465,7 +493,9 @@ fn run_once(
         speed,
         supervised: !faults.is_empty() || restart == Restart::OnFailure,
     };
-    let res = sp.spawn_loop().and_then(|l| supervise(l, &sp, &scope, faults, restart, timeout));
+    let res = sp
+        .spawn_loop()
+        .and_then(|l| supervise(l, &sp, &scope, faults, restart, timeout));
     // A process that died and was not restarted printed no report: its checkpoint has its
     // counters up to its death.
     let mut res = res;
@@ -573,7 +603,9 @@ pub fn cmd_demo(
     let speed_default = (2.0 * setup.sim.t_end_s / 14.0).max(1.0);
     let opts = loop_options(lp, speed_default)?;
     if !faults.is_empty() && opts.clock == ClockMode::Virtual {
-        return Err(user_msg("--fault: needs --clock realtime (the virtual clock has no time to miss a deadline in)"));
+        return Err(user_msg(
+            "--fault: needs --clock realtime (the virtual clock has no time to miss a deadline in)",
+        ));
     }
     if let Some(f) = faults.iter().find(|f| f.at_s >= setup.sim.t_end_s) {
         return Err(user_msg(format!(

@@ -240,7 +240,11 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         events: Vec::new(),
     };
     let mut rx_base = 0u64;
-    let ckpt: Option<Checkpoint> = if opts.resume { scope.read_checkpoint("actuator") } else { None };
+    let ckpt: Option<Checkpoint> = if opts.resume {
+        scope.read_checkpoint("actuator")
+    } else {
+        None
+    };
     let resumed = ckpt.is_some();
     if let Some(c) = &ckpt {
         plant.integ.restore(&c.plant);
@@ -317,7 +321,10 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
                     if got > 0 {
                         last_rx = Instant::now();
                     } else if last_rx.elapsed() > opts.peer_timeout {
-                        return Err(LinkError::Timeout(opts.peer_timeout.as_secs_f64(), "a command or tick".into()));
+                        return Err(LinkError::Timeout(
+                            opts.peer_timeout.as_secs_f64(),
+                            "a command or tick".into(),
+                        ));
                     }
                     if !wait_once(&ws, Duration::from_millis(100))? {
                         return Err(LinkError::Timeout(0.0, "termination request".into()));

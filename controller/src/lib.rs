@@ -96,7 +96,11 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
     let mut refused: Option<(f64, String)> = None;
     let mut silent: Vec<f64> = Vec::new();
     let (mut rx_base, mut cmd_base, mut sched_base) = (0u64, 0u64, 0u64);
-    let ckpt: Option<Checkpoint> = if opts.resume { scope.read_checkpoint("controller") } else { None };
+    let ckpt: Option<Checkpoint> = if opts.resume {
+        scope.read_checkpoint("controller")
+    } else {
+        None
+    };
     let resumed = ckpt.is_some();
     if let Some(c) = ckpt {
         ctl.resume(&c.weights, c.last);

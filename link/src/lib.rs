@@ -18,16 +18,15 @@ use std::fmt::Debug;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{
     CallbackProgression, Config, FileName, Node, NodeBuilder, NodeName, NodeState, PortFactory, SemanticString,
-    ServiceName,
-    SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
+    ServiceName, SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
 };
-use iceoryx2::node::NodeView;
 use iceoryx2::service::ipc;
 use thiserror::Error;
 

@@ -101,7 +101,11 @@ fn bump(c: &Cell<u64>) {
 pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<SensorReport, LinkError> {
     let t0 = Instant::now();
     let node = scope.node("sensor")?;
-    let ckpt: Option<Checkpoint> = if opts.resume { scope.read_checkpoint("sensor") } else { None };
+    let ckpt: Option<Checkpoint> = if opts.resume {
+        scope.read_checkpoint("sensor")
+    } else {
+        None
+    };
     let resumed = ckpt.is_some();
     let base = ckpt.unwrap_or_default();
     let jitter = RefCell::new(DurationHistogram::default());
@@ -268,7 +272,9 @@ impl Sensor<'_> {
         sleep_until_ns(d);
         self.jitter.borrow_mut().record_diff_ns(now_ns(), d);
         bump(&self.wakeups);
-        let p = self.read_plant()?.ok_or_else(|| LinkError::Timeout(0.0, "plant state".into()))?;
+        let p = self
+            .read_plant()?
+            .ok_or_else(|| LinkError::Timeout(0.0, "plant state".into()))?;
         if p.step < step {
             bump(&self.stale);
             let margin_steps = (self.opts.margin.as_secs_f64() * self.opts.speed / self.setup.sim.dt_s) as u64;
@@ -286,14 +292,22 @@ impl Sensor<'_> {
         let virt = self.opts.clock == ClockMode::Virtual;
         // Only the virtual clock waits for plant updates; in realtime the sensor reads the
         // latest state when its own deadline wakes it, and must not be woken by the plant.
-        let _g2 = if virt { Some(attach(&ws, &self.plant.listener)?) } else { None };
+        let _g2 = if virt {
+            Some(attach(&ws, &self.plant.listener)?)
+        } else {
+            None
+        };
         if !resumed {
-            wait_for("the controller and actuator to connect", self.opts.startup_timeout, || {
-                self.samples.subscribers() >= 1
-                    && self.schedule.publishers() >= 1
-                    && self.plant.publishers() >= 1
-                    && self.tick.as_ref().is_none_or(|t| t.subscribers() >= 1)
-            })?;
+            wait_for(
+                "the controller and actuator to connect",
+                self.opts.startup_timeout,
+                || {
+                    self.samples.subscribers() >= 1
+                        && self.schedule.publishers() >= 1
+                        && self.plant.publishers() >= 1
+                        && self.tick.as_ref().is_none_or(|t| t.subscribers() >= 1)
+                },
+            )?;
         }
         let n = self.setup.plant.n;
         let end = self.end_step();
@@ -315,7 +329,11 @@ impl Sensor<'_> {
         x_k[..n].copy_from_slice(&first.x[..n]);
         // A resumed sensor samples at once, at the plant's current instant.
         let mut step = if resumed { first.step } else { 0 };
-        let epoch = if resumed && first.epoch_ns != 0 { first.epoch_ns } else { now_ns() };
+        let epoch = if resumed && first.epoch_ns != 0 {
+            first.epoch_ns
+        } else {
+            now_ns()
+        };
         bump(&self.wakeups);
         self.jitter.borrow_mut().record_ns(1);
         let mut k = self.base.next_seq;
@@ -331,7 +349,10 @@ impl Sensor<'_> {
             let sched_next = match sched {
                 Some(s) => s.next_step,
                 None if virt => {
-                    return Err(LinkError::Timeout(self.opts.peer_timeout.as_secs_f64(), format!("schedule {k}")))
+                    return Err(LinkError::Timeout(
+                        self.opts.peer_timeout.as_secs_f64(),
+                        format!("schedule {k}"),
+                    ))
                 }
                 None => {
                     // No controller answered in time: keep sampling on a heartbeat of one
