@@ -62,6 +62,14 @@ enum Cmd {
         /// Write demo.json and latency histograms (CSV) to this directory.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Inject a fault into the self-triggered run: kill-sensor@T, kill-controller@T or
+        /// kill-actuator@T (SIGKILL at plant time T s; realtime clock). Repeatable.
+        #[arg(long)]
+        fault: Vec<demo::Fault>,
+        /// What the supervisor does when a process dies: never | on-failure (restart it; it
+        /// resumes from its checkpoint).
+        #[arg(long, value_enum, default_value = "never")]
+        restart: demo::Restart,
     },
     /// The sensor process. Run the three roles with the same flags and --run-id, one per
     /// terminal (or under a supervisor), in any order: each waits for its peers. Prints its
@@ -150,7 +158,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sim { run, json, out } => cmd_sim(&run, json, out),
         Cmd::Sweep { run, deltas, json, out } => cmd_sweep(&run, &deltas, json, out),
         Cmd::Train { run, json } => cmd_train(&run, json),
-        Cmd::Demo { run, lp, json, out } => demo::cmd_demo(&run, &lp, json, out),
+        Cmd::Demo {
+            run,
+            lp,
+            json,
+            out,
+            fault,
+            restart,
+        } => demo::cmd_demo(&run, &lp, &fault, restart, json, out),
         Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => demo::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => demo::cmd_role(Role::Actuator, &run, &lp),
@@ -314,6 +329,7 @@ fn cmd_train(run: &RunArgs, json: bool) -> Result<ExitCode> {
                 "iterations": tr.iterations,
                 "converged": tr.converged,
                 "hjb_residual": tr.hjb_residual,
+                "positive_definite": tr.positive_definite,
                 "init": tr.init,
                 "region": setup.region,
                 "states": cfg.states,
