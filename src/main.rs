@@ -2,6 +2,7 @@
 
 mod args;
 mod demo;
+mod plot;
 mod report;
 
 use std::path::PathBuf;
@@ -94,6 +95,21 @@ enum Cmd {
         #[command(flatten)]
         lp: LoopArgs,
     },
+    /// Figures (PNG and SVG) from the traces of `sim --out`, `sweep --out` or `demo --out`.
+    Plot {
+        /// The directory the traces were written to.
+        dir: PathBuf,
+        /// Write the figures to this directory instead of DIR.
+        #[arg(long)]
+        to: Option<PathBuf>,
+        /// End of the time axis of the state and control figures, in s (default: about 2.5×
+        /// the slower settling time, or the whole run).
+        #[arg(long)]
+        t_max: Option<f64>,
+        /// Print {"dir", "figures", "files"} instead of the summary line.
+        #[arg(long)]
+        json: bool,
+    },
     /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
     Train {
         #[command(flatten)]
@@ -166,6 +182,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             fault,
             restart,
         } => demo::cmd_demo(&run, &lp, &fault, restart, json, out),
+        Cmd::Plot { dir, to, t_max, json } => plot::cmd_plot(&dir, to.as_deref(), t_max, json),
         Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => demo::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => demo::cmd_role(Role::Actuator, &run, &lp),
@@ -193,6 +210,16 @@ fn cmd_sim(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> 
     let report = report::sim_json(&setup, &r);
     if let Some(dir) = &out {
         report::write_traces(dir, "", &setup, &r, &report)?;
+        // The periodic baseline with the same critic, for `kairos plot` (periodic_*.csv).
+        if !matches!(setup.trigger.kind, kairos_core::trigger::TriggerKind::Periodic) {
+            let mut cfg = run.to_config();
+            cfg.trigger = Some(kairos_core::trigger::TriggerKind::Periodic);
+            let base = Setup::build(&cfg).map_err(user)?;
+            let mut base_opts = base.sim;
+            base_opts.trace_every_steps = Some(10);
+            let br = simulate(&mut base.controller.clone(), base_opts);
+            report::write_traces(dir, "periodic", &base, &br, &report::sim_json(&base, &br))?;
+        }
     }
     if json {
         println!("{}", serde_json::to_string(&report)?);
