@@ -45,6 +45,10 @@ pub struct LoopArgs {
     /// A supervisor restarts dead processes of this run: a peer leaving is not the end.
     #[arg(long)]
     pub supervised: bool,
+    /// Schedule-aware wake-up: controller and actuator sleep to just before the next message
+    /// is due (they know t_{k+1}) and spin briefly for it (realtime, scheduled triggers).
+    #[arg(long)]
+    pub prewake: bool,
 }
 
 /// Flags that configure a run (SPEC section 4). Unset values take the plant's defaults,

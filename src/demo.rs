@@ -78,6 +78,7 @@ fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
         checkpoint: lp.checkpoint,
         resume: lp.resume,
         supervised: lp.supervised,
+        prewake: lp.prewake,
     })
 }
 
@@ -169,6 +170,9 @@ impl Spawner<'_> {
         }
         if resume {
             cmd.arg("--resume");
+        }
+        if self.lp.prewake {
+            cmd.arg("--prewake");
         }
         cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
     }
@@ -571,6 +575,7 @@ fn run_once(
         "latency_us": get(&v, "actuator", "latency_us"),
         "wake_jitter_us": get(&v, "sensor", "wake_jitter_us"),
         "controller_step_us": get(&v, "controller", "step_us"),
+        "prewake": {"controller": get(&v, "controller", "prewake"), "actuator": get(&v, "actuator", "prewake")},
         "cpu_s": {"sensor": get(&v, "sensor", "cpu_s"), "controller": get(&v, "controller", "cpu_s"), "actuator": get(&v, "actuator", "cpu_s")},
         "duration_s": res.wall_s,
         "sim": {"samples": sim.samples, "trajectory_hash": sim.trajectory_hash, "cost": sim.cost},

@@ -78,6 +78,8 @@ pub struct ActuatorReport {
     pub safe_events: Vec<SafeEvent>,
     /// Whether this process resumed a dead actuator's plant.
     pub resumed: bool,
+    /// Pre-wake statistics (with --prewake).
+    pub prewake: Option<kairos_link::prewake::PrewakeStats>,
     /// user + sys CPU time of the loop (from the first command applied to the end), s.
     pub cpu_s: f64,
     /// user + sys CPU time of the whole process, start-up included, s.
@@ -240,6 +242,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         events: Vec::new(),
     };
     let mut rx_base = 0u64;
+    let mut pw = kairos_link::prewake::Prewake::default();
     let ckpt: Option<Checkpoint> = if opts.resume {
         scope.read_checkpoint("actuator")
     } else {
@@ -340,6 +343,9 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
                 let wall_of = |epoch: u64, t_s: f64| epoch + (t_s / opts.speed * 1e9) as u64;
                 let margin_ns = opts.margin.as_nanos() as u64;
                 let mut due_ns: Option<u64> = None;
+                let prewake = opts.prewake && !event;
+                let mut next_deadline: Option<u64> = None;
+                let mut missed: Option<u64> = None;
                 if resumed && plant.epoch_ns != 0 {
                     // The plant went on without its actuator: nothing was applied meanwhile.
                     hold.enter_safe(plant.integ.t_s(), "resumed");
@@ -360,7 +366,13 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
                         let u = hold.u;
                         plant.advance_to(to, &u[..m]);
                         hold.apply(c, plant.integ.t_s());
+                        if let Some(d) = missed.take() {
+                            pw.arrived_late(d);
+                        }
                         due_ns = Some(wall_of(plant.epoch_ns, c.next_t_s) + margin_ns);
+                        if prewake && c.step + c.interval_steps < end {
+                            next_deadline = Some(wall_of(plant.epoch_ns, c.next_t_s));
+                        }
                         if !event && hold.safe.is_none() {
                             // Everyone knows t_{k+1}: integrate ahead to it under u_k.
                             let u = hold.u;
@@ -405,6 +417,13 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
                         let next = wall_of(plant.epoch_ns, (plant.integ.step() + 1) as f64 * dt);
                         sleep_until_ns(next.min(now_ns() + 1_000_000));
                     } else {
+                        // Pre-wake: sleep to just before the next command is due, spin for it.
+                        if let Some(deadline) = next_deadline.take() {
+                            if pw.wait(deadline, || commands.has_pending()) {
+                                continue;
+                            }
+                            missed = Some(deadline);
+                        }
                         let timeout = match due_ns {
                             Some(d) => Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
                             None => Duration::from_millis(100),
@@ -442,6 +461,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         saturated_commands: hold.saturated,
         safe_events: hold.events.clone(),
         resumed,
+        prewake: opts.prewake.then(|| pw.stats()),
         cpu_s: cpu_time_s() - hold.cpu0.unwrap_or_else(cpu_time_s),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),

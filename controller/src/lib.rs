@@ -48,6 +48,8 @@ pub struct ControllerReport {
     pub sensor_silent_at_s: Vec<f64>,
     /// Whether this process resumed a dead controller (weights reloaded).
     pub resumed: bool,
+    /// Pre-wake statistics (with --prewake).
+    pub prewake: Option<kairos_link::prewake::PrewakeStats>,
     /// user + sys CPU time of the loop (from the first message handled to the end), s.
     pub cpu_s: f64,
     /// user + sys CPU time of the whole process, start-up included, s.
@@ -93,6 +95,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
     let mut ctl = setup.controller.clone();
     let mut log = SampleLog::default();
     let mut step_hist = DurationHistogram::default();
+    let mut pw = kairos_link::prewake::Prewake::default();
     let mut refused: Option<(f64, String)> = None;
     let mut silent: Vec<f64> = Vec::new();
     let (mut rx_base, mut cmd_base, mut sched_base) = (0u64, 0u64, 0u64);
@@ -129,6 +132,10 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
         let mut done = false;
         let mut last_rx = Instant::now();
         let mut leaving = false;
+        let prewake = opts.prewake && opts.clock == kairos_link::ClockMode::Realtime && !event;
+        let mut epoch: Option<u64> = None;
+        let mut next_deadline: Option<u64> = None;
+        let mut missed: Option<u64> = None;
         while !done {
             let mut err = None;
             let got = samples.drain(|s| {
@@ -165,6 +172,14 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 });
                 if let Err(e) = r1.and(r2) {
                     err = Some(e);
+                }
+                if let Some(d) = missed.take() {
+                    pw.arrived_late(d);
+                }
+                if prewake {
+                    // The sensor's epoch: its sample 0 left at plant time 0 (within µs).
+                    let e = *epoch.get_or_insert(s.t_pub_ns.saturating_sub(opts.wall_ns(s.t_s)));
+                    next_deadline = (next_step < end).then(|| e + opts.wall_ns(d.next_t_s));
                 }
                 if opts.clock == kairos_link::ClockMode::Realtime {
                     due = Some((
@@ -215,6 +230,13 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 leaving = true;
                 continue;
             }
+            // Pre-wake: sleep to just before the next sample is due, then spin for it.
+            if let Some(deadline) = next_deadline.take() {
+                if pw.wait(deadline, || samples.has_pending()) {
+                    continue;
+                }
+                missed = Some(deadline);
+            }
             let timeout = match due {
                 Some((d, _)) => std::time::Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
                 None => std::time::Duration::from_millis(100),
@@ -252,6 +274,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
         step_us: step_hist.percentiles(),
         sensor_silent_at_s: silent,
         resumed,
+        prewake: opts.prewake.then(|| pw.stats()),
         cpu_s: cpu_time_s() - cpu0.get().unwrap_or_else(cpu_time_s),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),

@@ -11,6 +11,7 @@
 
 pub mod clock;
 pub mod payload;
+pub mod prewake;
 pub mod stats;
 
 use std::cell::Cell;
@@ -482,6 +483,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
         self.service.dynamic_config().number_of_publishers()
     }
 
+    /// Whether a message is waiting (without taking it): the pre-wake spin polls this.
+    pub fn has_pending(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(false)
+    }
+
     /// Consume pending notifications (they coalesce) without blocking.
     pub fn clear_events(&self) {
         let _ = self.listener.try_wait(|_| {});
@@ -579,6 +585,9 @@ pub struct LoopOptions {
     pub resume: bool,
     /// Dead processes are restarted by a supervisor: a peer leaving is not the end of the run.
     pub supervised: bool,
+    /// Controller and actuator sleep to just before the next message is due and spin for it
+    /// (realtime, scheduled triggers).
+    pub prewake: bool,
     /// Realtime or virtual.
     pub clock: ClockMode,
     /// Plant seconds per wall second (realtime).
