@@ -742,6 +742,28 @@ fn print_table(r: &Value) {
         f(&b["settling_time_s"], 3),
     );
     row("wall time / s", f(&r["duration_s"], 2), f(&b["duration_s"], 2));
+    row("matches kairos sim", r["matches_sim"].to_string(), b["matches_sim"].to_string());
+    for fault in r["faults"].as_array().into_iter().flatten() {
+        println!(
+            "  fault {} at {} s: detected {} s, input safe {} s, restarted {} s",
+            fault["what"].as_str().unwrap_or("?"),
+            f(&fault["at_s"], 3),
+            f(&fault["detected_at_s"], 3),
+            f(&fault["safe_state_at_s"], 3),
+            f(&fault["restarted_at_s"], 3)
+        );
+    }
+    for e in r["safe_events"].as_array().into_iter().flatten() {
+        println!(
+            "  safe state ({}) from {} s to {} s",
+            e["why"].as_str().unwrap_or("?"),
+            f(&e["at_s"], 3),
+            f(&e["until_s"], 3)
+        );
+    }
+    if r["lost"] == true || b["lost"] == true {
+        println!("  ! messages were lost: sent ≠ received above");
+    }
     for e in r["errors"]
         .as_array()
         .into_iter()

@@ -118,6 +118,8 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Loop latency: the iceoryx2 transport floor (event-driven, busy-polled) and the same loop over Unix sockets.
+    Bench(kairos_bench::BenchArgs),
 }
 
 /// A user error: exit 2 with one line.
@@ -186,6 +188,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => demo::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => demo::cmd_role(Role::Actuator, &run, &lp),
+        Cmd::Bench(args) => kairos_bench::cmd_bench(args),
     }
 }
 

@@ -1,0 +1,459 @@
+//! kairos-bench: `kairos bench`, the measured transport floor of the loop and the same loop
+//! over Unix domain sockets (SPEC sections 3–4).
+//!
+//! - [`floor`]: two raw iceoryx2 hops between three processes with the loop's payloads, no
+//!   kairos logic, event-driven (WaitSet) and busy-polled.
+//! - [`uds`]: the same three-process loop over Unix stream sockets, serializing and copying.
+//! - [`procs`]: one measured loop as three re-executed processes, each run under its own
+//!   `RunScope`, with a hard timeout, every child reaped and every file removed.
+//! - [`codec`]: the socket loop's serializer.
+//!
+//! The loop modes (`modes` in the JSON) are measured elsewhere and reported through
+//! [`bench_json`], [`table_header`] and [`percentiles_row`], in the same format.
+
+pub mod codec;
+pub mod floor;
+pub mod procs;
+pub mod uds;
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Args, ValueEnum};
+use kairos_link::stats::Percentiles;
+use serde_json::{json, Map, Value};
+
+pub use procs::{LoopResult, LoopSpec, RoleReport, Spawn};
+
+const DEFAULTS: &str = "\
+Each transport (floor event, floor spin, uds) runs twice, as three processes each time:
+  at the loop's interval:  --samples 1000 --interval-ms 50      (50 s, the count of a 50 s periodic loop)
+  dense, to quote p99.9:   --dense-samples 100000 --dense-interval-ms 1   (100 s; p99.9 needs >= 10^5)
+  about 7.5 min in all. --quick: 100 samples at 20 ms and 5000 at 1 ms, about 25 s.
+  --dense-samples 0 skips the dense runs; explicit flags override --quick.
+Latency: the sensor's CLOCK_MONOTONIC timestamp just before it publishes -> the actuator's just
+after it receives the forwarded command (two hops), in µs; the --warmup samples sent first are
+not counted. p99.9 is n/a below 10^5 samples. `floor.<kind>.latency_us` in the JSON is the run
+at the loop's interval, `floor.<kind>.dense.latency_us` the dense run.";
+
+/// `kairos bench`: the transport floors (iceoryx2 event-driven and busy-polled) and the same
+/// loop over Unix sockets, with the machine they ran on.
+#[derive(Debug, Clone, Args)]
+#[command(after_long_help = DEFAULTS)]
+pub struct BenchArgs {
+    /// A short run (under a minute): 100 samples at 20 ms and 5000 at 1 ms per transport.
+    #[arg(long)]
+    pub quick: bool,
+    /// Print one JSON object: machine, floor {event, spin}, uds, modes.
+    #[arg(long)]
+    pub json: bool,
+    /// Samples counted per transport at --interval-ms [default: 1000; --quick 100].
+    #[arg(long, value_parser = parse_samples)]
+    pub samples: Option<u64>,
+    /// Interval between samples, ms [default: 50, the loop's period; --quick 20].
+    #[arg(long, value_parser = parse_ms)]
+    pub interval_ms: Option<f64>,
+    /// Samples per transport of the dense run, which quotes p99.9 [default: 100000; --quick 5000; 0 skips].
+    #[arg(long)]
+    pub dense_samples: Option<u64>,
+    /// Interval of the dense run, ms [default: 1].
+    #[arg(long, value_parser = parse_ms)]
+    pub dense_interval_ms: Option<f64>,
+    /// Samples sent first in every run and not counted (first page faults and connections).
+    #[arg(long, default_value_t = 10)]
+    pub warmup: u64,
+    /// Which transports to measure (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "event,spin,uds")]
+    pub transports: Vec<Transport>,
+    /// The role this process plays in one measured loop (internal: set by `kairos bench`).
+    #[arg(long, hide = true)]
+    pub role: Option<Part>,
+    /// The role's transport (internal).
+    #[arg(long, hide = true)]
+    pub transport: Option<Transport>,
+    /// The role's run id (internal).
+    #[arg(long, hide = true)]
+    pub run_id: Option<String>,
+    /// The role's root path (internal).
+    #[arg(long, hide = true)]
+    pub root: Option<PathBuf>,
+}
+
+impl Default for BenchArgs {
+    fn default() -> Self {
+        BenchArgs {
+            quick: false,
+            json: false,
+            samples: None,
+            interval_ms: None,
+            dense_samples: None,
+            dense_interval_ms: None,
+            warmup: 10,
+            transports: vec![Transport::Event, Transport::Spin, Transport::Uds],
+            role: None,
+            transport: None,
+            run_id: None,
+            root: None,
+        }
+    }
+}
+
+fn parse_ms(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("'{s}' is not a number"))?;
+    if v.is_finite() && v > 0.0 && v <= 60_000.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be in (0, 60000] ms, got {s}"))
+    }
+}
+
+fn parse_samples(s: &str) -> Result<u64, String> {
+    match s.parse::<u64>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("must be a whole number ≥ 1, got {s}")),
+    }
+}
+
+/// How the samples travel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    /// iceoryx2, publish + notify, receivers asleep in a WaitSet.
+    Event,
+    /// iceoryx2, publish only, receivers busy-polling.
+    Spin,
+    /// Unix stream sockets, serialized and copied, receivers asleep in read().
+    Uds,
+}
+
+impl Transport {
+    /// Its flag value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Event => "event",
+            Transport::Spin => "spin",
+            Transport::Uds => "uds",
+        }
+    }
+    /// Its row label.
+    pub fn label(self) -> &'static str {
+        match self {
+            Transport::Event => "floor event (iceoryx2)",
+            Transport::Spin => "floor spin (iceoryx2)",
+            Transport::Uds => "uds (stream, copied)",
+        }
+    }
+}
+
+/// A process of the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Part {
+    /// Publishes samples at absolute deadlines.
+    Sensor,
+    /// Forwards each sample as a command.
+    Controller,
+    /// Receives the commands and measures.
+    Actuator,
+}
+
+impl Part {
+    /// Its flag value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Sensor => "sensor",
+            Part::Controller => "controller",
+            Part::Actuator => "actuator",
+        }
+    }
+}
+
+/// What `kairos bench` measures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The run at the loop's interval.
+    pub main: LoopSpec,
+    /// The dense run (p99.9), if any.
+    pub dense: Option<LoopSpec>,
+    /// The transports, in order.
+    pub transports: Vec<Transport>,
+}
+
+impl Plan {
+    /// The plan the flags ask for (see `kairos bench --help`).
+    pub fn from_args(a: &BenchArgs) -> Plan {
+        let (samples, interval_ms, dense_samples) = if a.quick {
+            (100, 20.0, 5_000)
+        } else {
+            (1_000, 50.0, 100_000)
+        };
+        let main = LoopSpec {
+            samples: a.samples.unwrap_or(samples),
+            warmup: a.warmup,
+            interval_ms: a.interval_ms.unwrap_or(interval_ms),
+        };
+        let dense = LoopSpec {
+            samples: a.dense_samples.unwrap_or(dense_samples),
+            warmup: a.warmup,
+            interval_ms: a.dense_interval_ms.unwrap_or(1.0),
+        };
+        let mut transports = Vec::new();
+        for &t in &a.transports {
+            if !transports.contains(&t) {
+                transports.push(t);
+            }
+        }
+        Plan {
+            main,
+            dense: (dense.samples > 0).then_some(dense),
+            transports,
+        }
+    }
+
+    /// Roughly how long it takes, s.
+    pub fn estimate_s(&self) -> f64 {
+        let per = self.main.expected().as_secs_f64() + self.dense.map_or(0.0, |d| d.expected().as_secs_f64());
+        (per + 0.5) * self.transports.len() as f64
+    }
+}
+
+/// One transport's runs.
+#[derive(Debug, Clone)]
+pub struct Floor {
+    /// The transport.
+    pub transport: Transport,
+    /// At the loop's interval.
+    pub main: LoopResult,
+    /// Dense.
+    pub dense: Option<LoopResult>,
+}
+
+impl Floor {
+    /// `{latency_us, interval_ms, samples, …, dense: {…}}`.
+    pub fn json(&self) -> Value {
+        let mut v = self.main.json();
+        if let Some(d) = &self.dense {
+            v["dense"] = d.json();
+        }
+        v
+    }
+
+    /// Its table rows.
+    pub fn rows(&self) -> Vec<String> {
+        std::iter::once(&self.main)
+            .chain(&self.dense)
+            .map(|r| {
+                percentiles_row(
+                    self.transport.label(),
+                    Some(r.spec.interval_ms),
+                    &r.latency,
+                    Some(r.cpu_s()),
+                )
+            })
+            .collect()
+    }
+}
+
+/// Every transport's runs.
+#[derive(Debug, Clone, Default)]
+pub struct Floors {
+    /// In the plan's order.
+    pub runs: Vec<Floor>,
+}
+
+impl Floors {
+    /// One transport's runs.
+    pub fn get(&self, t: Transport) -> Option<&Floor> {
+        self.runs.iter().find(|f| f.transport == t)
+    }
+
+    /// `{event: {latency_us, …}, spin: {…}}` (those measured).
+    pub fn floor_json(&self) -> Value {
+        let mut m = Map::new();
+        for t in [Transport::Event, Transport::Spin] {
+            if let Some(f) = self.get(t) {
+                m.insert(t.name().into(), f.json());
+            }
+        }
+        Value::Object(m)
+    }
+
+    /// `{latency_us, …}` of the socket loop (null when not measured).
+    pub fn uds_json(&self) -> Value {
+        self.get(Transport::Uds).map_or(Value::Null, Floor::json)
+    }
+
+    /// The table rows, in the plan's order.
+    pub fn rows(&self) -> Vec<String> {
+        self.runs.iter().flat_map(Floor::rows).collect()
+    }
+
+    /// Files any run left behind after its cleanup (should be none).
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        self.runs
+            .iter()
+            .flat_map(|f| std::iter::once(&f.main).chain(&f.dense))
+            .flat_map(|r| r.leftovers.iter().cloned())
+            .collect()
+    }
+}
+
+/// Run the plan: for each transport, the run at the loop's interval, then the dense run.
+/// With `progress`, one line per run goes to stderr before it starts.
+pub fn run_floors(plan: &Plan, spawn: &Spawn, progress: bool) -> Result<Floors> {
+    let mut floors = Floors::default();
+    for &t in &plan.transports {
+        let mut one = |spec: &LoopSpec| {
+            if progress {
+                eprintln!(
+                    "kairos bench: {}, {} samples at {} (~{:.0} s)",
+                    t.label(),
+                    spec.samples,
+                    fmt_interval(spec.interval_ms),
+                    spec.expected().as_secs_f64()
+                );
+            }
+            procs::run_loop(t, spec, spawn)
+        };
+        let main = one(&plan.main)?;
+        let dense = plan.dense.as_ref().map(&mut one).transpose()?;
+        floors.runs.push(Floor {
+            transport: t,
+            main,
+            dense,
+        });
+    }
+    Ok(floors)
+}
+
+/// The machine: `{cpu, cores, kernel, load_1m}` (CPU model from /proc/cpuinfo, the CPUs this
+/// process may use, the kernel release as `uname -r` prints it, the 1-minute load average
+/// when asked).
+pub fn machine() -> Value {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines().find_map(|l| {
+                let (k, v) = l.split_once(':')?;
+                matches!(k.trim(), "model name" | "Model" | "Hardware" | "cpu model").then(|| v.trim().to_string())
+            })
+        })
+        .unwrap_or_else(|| "unknown".into());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .ok()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .or_else(|| {
+            let o = std::process::Command::new("uname").arg("-r").output().ok()?;
+            Some(String::from_utf8_lossy(&o.stdout).trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into());
+    // How busy the machine was (1-minute load average): spinning receivers share the cores.
+    let load_1m = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok());
+    json!({"cpu": cpu, "cores": cores, "kernel": kernel, "load_1m": load_1m})
+}
+
+/// One line naming the machine, for above the table.
+pub fn machine_line(m: &Value) -> String {
+    let load = m["load_1m"]
+        .as_f64()
+        .map_or(String::new(), |l| format!(", load {l:.2}"));
+    format!(
+        "machine: {}, {} cores, kernel {}{load}",
+        m["cpu"].as_str().unwrap_or("unknown"),
+        m["cores"],
+        m["kernel"].as_str().unwrap_or("unknown")
+    )
+}
+
+fn fmt_interval(ms: f64) -> String {
+    if ms.fract() == 0.0 {
+        format!("{ms:.0} ms")
+    } else {
+        format!("{ms} ms")
+    }
+}
+
+const ROW_WIDTHS: (usize, usize, usize, usize) = (24, 9, 8, 9);
+
+/// The table's header, matching [`percentiles_row`].
+pub fn table_header() -> String {
+    let (w, wi, wc, wv) = ROW_WIDTHS;
+    format!(
+        "{:<w$} {:>wi$} {:>wc$} {:>wv$} {:>wv$} {:>wv$} {:>wv$} {:>wv$} {:>wc$}",
+        "µs", "interval", "count", "p50", "p90", "p99", "p99.9", "max", "cpu s"
+    )
+}
+
+/// One table row: label, interval, count, p50, p90, p99, p99.9 ("n/a" below 10⁵ values),
+/// max (µs) and the CPU time of the run's processes.
+pub fn percentiles_row(label: &str, interval_ms: Option<f64>, p: &Percentiles, cpu_s: Option<f64>) -> String {
+    let (w, wi, wc, wv) = ROW_WIDTHS;
+    let us = |v: f64| format!("{v:.1}");
+    format!(
+        "{label:<w$} {:>wi$} {:>wc$} {:>wv$} {:>wv$} {:>wv$} {:>wv$} {:>wv$} {:>wc$}",
+        interval_ms.map_or("-".into(), fmt_interval),
+        p.count,
+        us(p.p50),
+        us(p.p90),
+        us(p.p99),
+        p.p999.map_or("n/a".into(), us),
+        us(p.max),
+        cpu_s.map_or("-".into(), |c| format!("{c:.2}")),
+    )
+}
+
+/// The `kairos bench --json` object: `machine`, `floor` {`event`, `spin`}, `uds`, `modes`
+/// (as given; empty until the loop modes are measured), and the `settings` of the run.
+pub fn bench_json(machine: Value, plan: &Plan, floors: &Floors, modes: Map<String, Value>) -> Value {
+    json!({
+        "machine": machine,
+        "floor": floors.floor_json(),
+        "uds": floors.uds_json(),
+        "modes": Value::Object(modes),
+        "settings": {
+            "samples": plan.main.samples,
+            "interval_ms": plan.main.interval_ms,
+            "dense_samples": plan.dense.map_or(0, |d| d.samples),
+            "dense_interval_ms": plan.dense.map(|d| d.interval_ms),
+            "warmup": plan.main.warmup,
+            "latency": "sensor publish -> actuator receive, two hops, CLOCK_MONOTONIC, µs",
+        },
+    })
+}
+
+/// `kairos bench` (and, with the hidden `--role`, one process of a measured loop).
+pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
+    if let Some(part) = args.role {
+        return procs::role_main(&args, part);
+    }
+    let plan = Plan::from_args(&args);
+    let spawn = Spawn::current()?;
+    let m = machine();
+    let progress = !args.json || std::io::stderr().is_terminal();
+    if progress {
+        eprintln!("kairos bench: about {:.0} s; {}", plan.estimate_s(), machine_line(&m));
+    }
+    let floors = run_floors(&plan, &spawn, progress)?;
+    let left = floors.leftovers();
+    if !left.is_empty() {
+        eprintln!(
+            "kairos bench: warning: {} files left after cleanup: {left:?}",
+            left.len()
+        );
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&bench_json(m, &plan, &floors, Map::new()))?);
+    } else {
+        println!("kairos bench: sensor → controller → actuator, first publish → final receive");
+        println!("{}", machine_line(&m));
+        println!("{}", table_header());
+        for r in floors.rows() {
+            println!("{r}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
