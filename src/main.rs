@@ -5,11 +5,14 @@ mod demo;
 mod plot;
 mod report;
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressFinish, ProgressStyle};
 use kairos_core::{simulate, ConfigError, Setup};
 use serde_json::json;
 
@@ -183,7 +186,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             out,
             fault,
             restart,
-        } => demo::cmd_demo(&run, &lp, &fault, restart, json, out),
+        } => demo_progress(&run, &lp, json, || {
+            demo::cmd_demo(&run, &lp, &fault, restart, json, out)
+        }),
         Cmd::Plot { dir, to, t_max, json } => plot::cmd_plot(&dir, to.as_deref(), t_max, json),
         Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => demo::cmd_role(Role::Controller, &run, &lp),
@@ -278,7 +283,9 @@ const TABLE_I: [(f64, u64, f64, f64, f64); 6] = [
 fn cmd_sweep(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
     let mut rows = Vec::new();
     let mut table = Vec::new();
+    let bar = progress(Some(deltas.len() as u64 + 1), "sweep: δ", json);
     for &d in deltas {
+        bar.set_message(format!("sweep: δ = {d}"));
         let mut cfg = run.to_config();
         cfg.delta = Some(d);
         let setup = Setup::build(&cfg).map_err(user)?;
@@ -295,12 +302,15 @@ fn cmd_sweep(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) ->
         let band = setup.controller.trigger().paper_band_s();
         table.push((d, r, band));
         rows.push(v);
+        bar.inc(1);
     }
+    bar.set_message("sweep: periodic baseline");
     // The periodic baseline with the same critic, for reference.
     let mut cfg = run.to_config();
     cfg.trigger = Some(kairos_core::trigger::TriggerKind::Periodic);
     let setup = Setup::build(&cfg).map_err(user)?;
     let base = simulate(&mut setup.controller.clone(), setup.sim);
+    bar.finish_and_clear();
     if json {
         let mut b = report::sim_json(&setup, &base);
         b["delta"] = serde_json::Value::Null;
@@ -347,7 +357,11 @@ fn cmd_sweep(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) ->
 fn cmd_train(run: &RunArgs, json: bool) -> Result<ExitCode> {
     let mut cfg = run.to_config();
     cfg.critic = Some(kairos_core::critic::CriticLaw::Pi);
-    let setup = Setup::build(&cfg).map_err(user)?;
+    let msg = format!("train: policy iteration over {} states", cfg.states);
+    let bar = progress(None, &msg, json);
+    let setup = Setup::build(&cfg).map_err(user);
+    bar.finish_and_clear();
+    let setup = setup?;
     let tr = setup.train.as_ref().expect("pi trains");
     let riccati = kairos_core::train::lqr_gain(&setup.plant).map(|(_, p)| setup.basis.weights_of(&p));
     if json {
@@ -389,4 +403,79 @@ fn cmd_train(run: &RunArgs, json: bool) -> Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// A progress bar on stderr for work that may last more than about a second. It is hidden with
+/// --json or when stdout or stderr is not a terminal, and appears only once the work has run
+/// for 0.8 s, so quick runs print nothing extra. Dropping it clears it.
+fn progress(len: Option<u64>, msg: &str, json: bool) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(len, ProgressDrawTarget::hidden())
+        .with_message(msg.to_string())
+        .with_finish(ProgressFinish::AndClear);
+    let template = if len.is_some() {
+        "{spinner} {msg:28} [{bar:30}] {pos}/{len}  {elapsed}"
+    } else {
+        "{spinner} {msg}  {elapsed}"
+    };
+    if let Ok(style) = ProgressStyle::with_template(template) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    if json || !std::io::stdout().is_terminal() || !std::io::stderr().is_terminal() {
+        return bar;
+    }
+    let weak = bar.downgrade();
+    std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(800));
+        if let Some(b) = weak.upgrade() {
+            if !b.is_finished() {
+                b.set_draw_target(ProgressDrawTarget::stderr());
+                b.enable_steady_tick(Duration::from_millis(120));
+                if b.is_finished() {
+                    b.finish_and_clear();
+                }
+            }
+        }
+    });
+    bar
+}
+
+/// `demo` with a progress bar. src/demo.rs prints its own header and table and has no progress
+/// hook, so the bar is timed: it fills over the two runs' plant time at the demo's speed (a lower
+/// bound on their wall time with the realtime clock) and clears itself before the table can
+/// appear. No bar with the virtual clock, whose lockstep runs take as long as the machine needs.
+fn demo_progress(run: &RunArgs, lp: &LoopArgs, json: bool, f: impl FnOnce() -> Result<ExitCode>) -> Result<ExitCode> {
+    let plant_t_end_s = || kairos_core::Plant::load(&run.plant).ok().map(|p| p.defaults.t_end_s);
+    let t_end_s = run.t_end.or_else(plant_t_end_s);
+    let (Some(t_end_s), kairos_link::ClockMode::Realtime) = (t_end_s, lp.clock) else {
+        return f();
+    };
+    // The demo's default speed (src/demo.rs): both runs in about 15 s of wall time.
+    let speed = lp.speed.unwrap_or((2.0 * t_end_s / 14.0).max(1.0));
+    let total_s = 2.0 * t_end_s / speed;
+    if !(total_s.is_finite() && total_s > 1.0) {
+        return f();
+    }
+    let total_ms = (total_s * 1000.0) as u64;
+    let bar = progress(Some(total_ms), "demo: self-triggered, then periodic", json);
+    if let Ok(style) = ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {percent:>3}%  {elapsed}") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    let weak = bar.downgrade();
+    let t0 = Instant::now();
+    std::thread::spawn(move || loop {
+        std::thread::sleep(Duration::from_millis(100));
+        let Some(b) = weak.upgrade() else { break };
+        if b.is_finished() {
+            break;
+        }
+        let ms = t0.elapsed().as_millis() as u64;
+        if ms * 100 >= total_ms * 97 {
+            b.finish_and_clear();
+            break;
+        }
+        b.set_position(ms);
+    });
+    let res = f();
+    bar.finish_and_clear();
+    res
 }
