@@ -1,0 +1,233 @@
+//! `kairos plot`: the real binary on the traces of `sim --out`, `sweep --out` and `demo --out`
+//! (the demo's files written by hand, so this test starts no loop), and its bad inputs.
+
+use std::collections::HashSet;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn kairos(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kairos"))
+        .args(args)
+        .output()
+        .expect("run kairos")
+}
+
+/// A fresh directory of this test's own, removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> TempDir {
+        let p = std::env::temp_dir().join(format!("kairos-plot-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&p);
+        fs::create_dir_all(&p).expect("create temp dir");
+        TempDir(p)
+    }
+    fn path(&self) -> &Path {
+        &self.0
+    }
+    fn s(&self) -> &str {
+        self.0.to_str().expect("utf-8 path")
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = fs::remove_dir_all(&self.0);
+    }
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// Decode a PNG; return (width, height, distinct RGB(A) pixel values).
+fn png_colours(path: &Path) -> (u32, u32, usize) {
+    let file = fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap_or_else(|e| panic!("{}: not a PNG: {e}", path.display()));
+    let mut buf = vec![0; dec.output_buffer_size()];
+    let info = dec.next_frame(&mut buf).expect("PNG frame");
+    let bpp = info.color_type.samples() * (info.bit_depth as usize / 8).max(1);
+    let distinct: HashSet<&[u8]> = buf[..info.buffer_size()].chunks(bpp).collect();
+    (info.width, info.height, distinct.len())
+}
+
+/// NAME.png and NAME.svg exist and look like figures: a decodable PNG of many colours (lines,
+/// antialiased text) and an SVG with drawn lines and every `texts` string.
+fn assert_figure(dir: &Path, name: &str, texts: &[&str]) {
+    let png = dir.join(format!("{name}.png"));
+    let size = fs::metadata(&png)
+        .unwrap_or_else(|e| panic!("{}: {e}", png.display()))
+        .len();
+    assert!(size > 10_000, "{}: only {size} bytes", png.display());
+    let (w, h, colours) = png_colours(&png);
+    assert!(w >= 800 && h >= 500, "{}: {w}×{h}", png.display());
+    assert!(colours > 50, "{}: only {colours} distinct pixel values", png.display());
+
+    let svg_path = dir.join(format!("{name}.svg"));
+    let svg = fs::read_to_string(&svg_path).unwrap_or_else(|e| panic!("{}: {e}", svg_path.display()));
+    assert!(
+        svg.starts_with("<svg") || svg.contains("<svg"),
+        "{}: not SVG",
+        svg_path.display()
+    );
+    assert!(
+        svg.contains("<polyline") || svg.contains("<path"),
+        "{}: no <polyline> or <path>",
+        svg_path.display()
+    );
+    assert!(svg.contains("<text"), "{}: no text", svg_path.display());
+    for t in texts {
+        assert!(svg.contains(t), "{}: no text {t:?}", svg_path.display());
+    }
+}
+
+#[test]
+fn sim_out_then_plot_draws_the_papers_five_figures_against_the_periodic_baseline() {
+    let tmp = TempDir::new("sim");
+    ok(&kairos(&["sim", "--out", tmp.s()]));
+    for f in [
+        "trace.csv",
+        "samples.csv",
+        "report.json",
+        "periodic_trace.csv",
+        "periodic_samples.csv",
+    ] {
+        assert!(tmp.path().join(f).is_file(), "sim --out wrote no {f}");
+    }
+    // The baseline is periodic at h = 0.05 s over 50 s: 1000 samples.
+    let base = fs::read_to_string(tmp.path().join("periodic_samples.csv")).expect("periodic_samples.csv");
+    assert_eq!(base.lines().count(), 1 + 1000);
+
+    let o = kairos(&["plot", tmp.s()]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("5 figures"), "{stdout}");
+    assert_figure(
+        tmp.path(),
+        "weights",
+        &["time t (s)", "weight", "CARE of the linearisation"],
+    );
+    assert_figure(
+        tmp.path(),
+        "states",
+        &[
+            "time t (s)",
+            "state x",
+            "self-triggered, δ = 0.7",
+            "periodic, h = 0.05 s",
+        ],
+    );
+    assert_figure(
+        tmp.path(),
+        "control",
+        &["time t (s)", "control u", "periodic, h = 0.05 s"],
+    );
+    assert_figure(
+        tmp.path(),
+        "samples",
+        &["time t (s)", "cumulative samples", "1000 samples"],
+    );
+    assert_figure(tmp.path(), "intervals", &["interval Δₖ (s)", "eq. 35 band"]);
+}
+
+#[test]
+fn plot_to_writes_elsewhere_and_json_lists_the_files() {
+    let tmp = TempDir::new("to");
+    let figs = tmp.path().join("figs");
+    ok(&kairos(&["sim", "--plant", "crane", "--out", tmp.s()]));
+    let o = kairos(&["plot", tmp.s(), "--to", figs.to_str().unwrap(), "--json"]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("plot --json prints JSON");
+    let files = v["files"].as_array().expect("files");
+    assert_eq!(files.len(), 10, "{v}");
+    for f in files {
+        assert!(Path::new(f.as_str().unwrap()).starts_with(&figs), "{f}");
+    }
+    assert!(
+        !tmp.path().join("states.png").exists(),
+        "--to: nothing is written beside the traces"
+    );
+    // Crane: 4 states, 10 basis terms (more than the legend holds inside), the CARE weights known.
+    assert_figure(&figs, "states", &["x4", "solid: self-triggered", "dashed: periodic"]);
+    assert_figure(&figs, "weights", &["Ŵ10 (x4²)", "CARE of the linearisation"]);
+}
+
+#[test]
+fn sweep_out_then_plot_draws_the_tradeoff() {
+    let tmp = TempDir::new("sweep");
+    ok(&kairos(&["sweep", "--deltas", "0.3,0.7,1", "--out", tmp.s()]));
+    assert!(tmp.path().join("delta_0.7_report.json").is_file());
+    let o = kairos(&["plot", tmp.s()]);
+    ok(&o);
+    assert_figure(
+        tmp.path(),
+        "sweep_tradeoff",
+        &["δ of eq. 35", "samples in the run", "cost J", "paper, Table I"],
+    );
+    assert_figure(tmp.path(), "sweep_samples", &["δ = 0.3", "δ = 1"]);
+    assert_figure(tmp.path(), "sweep_intervals", &["interval Δₖ (s)", "δ = 0.7"]);
+    // No sim files in a sweep directory: only the sweep's figures.
+    assert!(!tmp.path().join("states.png").exists());
+}
+
+#[test]
+fn demo_files_plot_as_latency_histograms() {
+    let tmp = TempDir::new("demo");
+    let lat =
+        |p50: f64| serde_json::json!({"count": 3, "p50": p50, "p90": 90.0, "p99": 120.0, "p999": 120.0, "max": 120.0});
+    let demo = serde_json::json!({
+        "run": {"plant": "pendulum", "trigger": "paper", "trigger_params": {"delta": 0.7}, "latency_us": lat(60.0)},
+        "baseline": {"plant": "pendulum", "trigger": "periodic", "trigger_params": {"period_s": 0.05}, "latency_us": lat(40.0)},
+    });
+    fs::write(tmp.path().join("demo.json"), demo.to_string()).unwrap();
+    fs::write(
+        tmp.path().join("latency_st.csv"),
+        "latency_ns,count\n45000,1\n60000,1\n120000,1\n",
+    )
+    .unwrap();
+    fs::write(
+        tmp.path().join("latency_pe.csv"),
+        "latency_ns,count\n30000,5\n40000,10\n2500000,1\n",
+    )
+    .unwrap();
+    ok(&kairos(&["plot", tmp.s()]));
+    assert_figure(
+        tmp.path(),
+        "latency",
+        &["latency (µs, log scale)", "share of samples", "p50 60 µs"],
+    );
+}
+
+fn assert_user_error(args: &[&str], needle: &str) {
+    let o = kairos(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
+    assert!(err.contains(needle), "{args:?}: {err}");
+}
+
+#[test]
+fn plot_of_a_missing_or_empty_or_broken_directory_exits_2_with_one_line() {
+    let tmp = TempDir::new("bad");
+    let missing = tmp.path().join("nope");
+    assert_user_error(&["plot", missing.to_str().unwrap()], "no such directory");
+    assert_user_error(&["plot", tmp.s()], "nothing to plot");
+    fs::write(
+        tmp.path().join("samples.csv"),
+        "t_s,x1,u1,interval_s,w1\n0,1,oops,0.1,0.5\n",
+    )
+    .unwrap();
+    assert_user_error(&["plot", tmp.s()], "samples.csv: line 2: not a number");
+    fs::write(tmp.path().join("samples.csv"), "").unwrap();
+    assert_user_error(&["plot", tmp.s()], "empty file");
+    assert_user_error(&["plot", tmp.s(), "--t-max=-1"], "--t-max");
+}
