@@ -105,8 +105,8 @@ enum Cmd {
         /// Write the figures to this directory instead of DIR.
         #[arg(long)]
         to: Option<PathBuf>,
-        /// End of the time axis of the state and control figures, in s (default: about 2.5×
-        /// the slower settling time, or the whole run).
+        /// End of the time axis of the weight, state and control figures, in s (default: about
+        /// 1.5× the slower settling time, or the whole run).
         #[arg(long)]
         t_max: Option<f64>,
         /// Print {"dir", "figures", "files"} instead of the summary line.

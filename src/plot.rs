@@ -423,10 +423,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
     });
     let body = area
         .margin(8, 0, 0, 0)
-        .titled(
-            &p.title,
-            ("sans-serif", CAPTION_FONT).into_font().style(FontStyle::Bold),
-        )
+        .titled(&p.title, ("sans-serif", f64::from(CAPTION_FONT), FontStyle::Bold))
         .map_err(err_s)?;
     let legend = legend_px(p);
     let labels = p.series.iter().filter(|s| s.label.is_some()).count();
