@@ -305,13 +305,12 @@ fn supervise(
             }
             let Some(status) = c.try_wait()? else { continue };
             let now_s = plant_now_s(scope, &mut epoch, sp.speed);
-            let record = records
+            let mut record = records
                 .iter_mut()
                 .find(|r| r.role == *role && r.at_s.is_some() && r.supervisor_detected_at_s.is_none());
-            let mut record = record.map(|r| {
+            if let Some(r) = record.as_mut() {
                 r.supervisor_detected_at_s = now_s;
-                r
-            });
+            }
             let ri = match role {
                 Role::Sensor => 0,
                 Role::Controller => 1,
@@ -742,7 +741,11 @@ fn print_table(r: &Value) {
         f(&b["settling_time_s"], 3),
     );
     row("wall time / s", f(&r["duration_s"], 2), f(&b["duration_s"], 2));
-    row("matches kairos sim", r["matches_sim"].to_string(), b["matches_sim"].to_string());
+    row(
+        "matches kairos sim",
+        r["matches_sim"].to_string(),
+        b["matches_sim"].to_string(),
+    );
     for fault in r["faults"].as_array().into_iter().flatten() {
         println!(
             "  fault {} at {} s: detected {} s, input safe {} s, restarted {} s",

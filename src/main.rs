@@ -150,12 +150,18 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => {
             use clap::error::ErrorKind::*;
-            if matches!(e.kind(), DisplayHelp | DisplayVersion | DisplayHelpOnMissingArgumentOrSubcommand) {
+            if matches!(
+                e.kind(),
+                DisplayHelp | DisplayVersion | DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
                 let _ = e.print();
                 return ExitCode::SUCCESS;
             }
             let text = e.to_string();
-            let line = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("invalid arguments");
+            let line = text
+                .lines()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("invalid arguments");
             eprintln!("kairos: {}", line.trim_start_matches("error: "));
             return ExitCode::from(2);
         }
@@ -257,7 +263,11 @@ fn cmd_sim(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> 
             fmt_opt(r.settling_time_s, 3),
             r.cost
         );
-        println!("  weights {}   final state {}", fmt_vec(&r.weights), fmt_vec(&r.final_state));
+        println!(
+            "  weights {}   final state {}",
+            fmt_vec(&r.weights),
+            fmt_vec(&r.final_state)
+        );
         println!("  trajectory_hash {}", r.trajectory_hash);
         if r.status != "ok" {
             println!(
@@ -330,7 +340,9 @@ fn cmd_sweep(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) ->
     );
     for (d, r, band) in &table {
         let paper = TABLE_I.iter().find(|p| (p.0 - d).abs() < 1e-9 && pendulum);
-        let ps = paper.map_or("-".to_string(), |p| format!("{:>8} {:>7.2} {:>7.2} {:>9.1}", p.1, p.2, p.3, p.4));
+        let ps = paper.map_or("-".to_string(), |p| {
+            format!("{:>8} {:>7.2} {:>7.2} {:>9.1}", p.1, p.2, p.3, p.4)
+        });
         println!(
             "{:>5} | {:>8} {:>7} {:>7} {:>11} {:>9} {:>8.4} {:>8} | {}",
             d,

@@ -54,7 +54,10 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     obj.insert("band_max_s".into(), json!(hi));
     obj.insert("hjb_residual".into(), json!(residual_of(setup, &r.weights)));
     if let Some(tr) = &setup.train {
-        obj.insert("train".into(), json!({"iterations": tr.iterations, "init": tr.init, "hjb_residual": tr.hjb_residual}));
+        obj.insert(
+            "train".into(),
+            json!({"iterations": tr.iterations, "init": tr.init, "hjb_residual": tr.hjb_residual}),
+        );
     }
     v
 }
@@ -72,16 +75,36 @@ pub fn write_traces(dir: &Path, tag: &str, setup: &Setup, r: &SimReport, report:
     fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
     let (n, m, l) = (setup.plant.n, setup.plant.m, setup.basis.len());
     let tr = r.traces.as_ref().context("no traces recorded")?;
-    let name = |f: &str| dir.join(if tag.is_empty() { f.to_string() } else { format!("{tag}_{f}") });
+    let name = |f: &str| {
+        dir.join(if tag.is_empty() {
+            f.to_string()
+        } else {
+            format!("{tag}_{f}")
+        })
+    };
     let mut f = fs::File::create(name("trace.csv"))?;
     writeln!(f, "t_s{}{}", header("x", n), header("u", m))?;
     for s in &tr.states {
         writeln!(f, "{}{}{}", s.t_s, row(&s.x), row(&s.u))?;
     }
     let mut f = fs::File::create(name("samples.csv"))?;
-    writeln!(f, "t_s{}{},interval_s{}", header("x", n), header("u", m), header("w", l))?;
+    writeln!(
+        f,
+        "t_s{}{},interval_s{}",
+        header("x", n),
+        header("u", m),
+        header("w", l)
+    )?;
     for s in &tr.samples {
-        writeln!(f, "{}{}{},{}{}", s.t_s, row(&s.x), row(&s.u), s.planned_interval_s, row(&s.weights))?;
+        writeln!(
+            f,
+            "{}{}{},{}{}",
+            s.t_s,
+            row(&s.x),
+            row(&s.u),
+            s.planned_interval_s,
+            row(&s.weights)
+        )?;
     }
     fs::write(name("report.json"), serde_json::to_string_pretty(report)?)?;
     Ok(())
