@@ -317,7 +317,8 @@ pub fn run_loop(transport: Transport, spec: &LoopSpec, spawn: &Spawn) -> Result<
         if failed.is_some() || t0.elapsed() > hard {
             break;
         }
-        std::thread::sleep(Duration::from_millis(10));
+        // Seldom: each wake-up of this process takes a core from the roles for a moment.
+        std::thread::sleep(Duration::from_millis(100));
     }
     let timed_out = done.iter().any(|d| !d) && failed.is_none();
     // Whatever still runs is stopped: its stdin closes (it ends its loop and removes its
