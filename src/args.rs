@@ -49,6 +49,10 @@ pub struct LoopArgs {
     /// is due (they know t_{k+1}) and spin briefly for it (realtime, scheduled triggers).
     #[arg(long)]
     pub prewake: bool,
+    /// Pin the processes: the controller on CPU 0, the actuator and sensor on CPU 1, the
+    /// sensor at SCHED_FIFO priority 10 when allowed. The report says which layout ran.
+    #[arg(long)]
+    pub pin: bool,
 }
 
 /// Flags that configure a run (SPEC section 4). Unset values take the plant's defaults,

@@ -90,7 +90,8 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     let root = lp.root.clone().unwrap_or_else(default_root);
     let opts = loop_options(lp, 1.0)?;
     let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
-    let (value, error) = match role {
+    let layout = if lp.pin { pin(role) } else { "unpinned".to_string() };
+    let (mut value, error) = match role {
         Role::Sensor => {
             let r = kairos_sensor::run(&scope, &setup, opts).map_err(link_err)?;
             (serde_json::to_value(&r)?, r.error)
@@ -104,6 +105,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
             (serde_json::to_value(&r)?, r.error)
         }
     };
+    value["layout"] = json!(layout);
     println!("{}", serde_json::to_string(&value)?);
     if let Some(e) = error {
         if e.contains("incompatible payload") {
@@ -114,6 +116,29 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--pin`: the controller alone on CPU 0; the actuator and the sensor on CPU 1 (the last
+/// CPU), the sensor at a real-time priority when allowed. Returns what was granted.
+fn pin(role: Role) -> String {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let cpu = match role {
+        Role::Controller => 0,
+        Role::Sensor | Role::Actuator => cpus.saturating_sub(1),
+    };
+    let mut s = if kairos_link::clock::pin_to_cpu(cpu) {
+        format!("cpu{cpu}")
+    } else {
+        "unpinned (refused)".to_string()
+    };
+    if role == Role::Sensor {
+        s.push_str(if kairos_link::clock::realtime_priority(10) {
+            ", SCHED_FIFO 10"
+        } else {
+            ", SCHED_OTHER"
+        });
+    }
+    s
 }
 
 /// One loop run's processes (killed and reaped when dropped).
@@ -173,6 +198,9 @@ impl Spawner<'_> {
         }
         if self.lp.prewake {
             cmd.arg("--prewake");
+        }
+        if self.lp.pin {
+            cmd.arg("--pin");
         }
         cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
     }
@@ -572,6 +600,9 @@ fn run_once(
         "stale_reads": get(&v, "sensor", "stale_reads"),
         "commands_applied": get(&v, "actuator", "applied"),
         "latency_us": get(&v, "actuator", "latency_us"),
+        "hop1_us": get(&v, "actuator", "hop1_us"),
+        "layout": {"sensor": get(&v, "sensor", "layout"), "controller": get(&v, "controller", "layout"), "actuator": get(&v, "actuator", "layout")},
+        "hop2_us": get(&v, "actuator", "hop2_us"),
         "wake_jitter_us": get(&v, "sensor", "wake_jitter_us"),
         "controller_step_us": get(&v, "controller", "step_us"),
         "prewake": {"controller": get(&v, "controller", "prewake"), "actuator": get(&v, "actuator", "prewake")},
@@ -589,14 +620,15 @@ fn run_once(
     }))
 }
 
-/// `kairos demo`.
-pub fn cmd_demo(
+/// `kairos demo`: the chosen trigger, then (unless `--no-baseline`) the periodic baseline.
+pub fn cmd_demo_with(
     run: &RunArgs,
     lp: &LoopArgs,
     faults: &[Fault],
     restart: Restart,
     json_out: bool,
     out: Option<PathBuf>,
+    with_baseline: bool,
 ) -> Result<ExitCode> {
     // Validate everything before anything is started.
     let setup = Setup::build(&run.to_config()).map_err(crate::user)?;
@@ -649,7 +681,11 @@ pub fn cmd_demo(
     }
     // Faults are injected into the self-triggered run; the baseline is the clean reference.
     let mut main = run_once(run, lp, &format!("{run_id}-st"), opts.speed, faults, restart)?;
-    let baseline = run_once(&base, lp, &format!("{run_id}-pe"), opts.speed, &[], restart)?;
+    let baseline = if with_baseline {
+        run_once(&base, lp, &format!("{run_id}-pe"), opts.speed, &[], restart)?
+    } else {
+        Value::Null
+    };
     if let Some(dir) = &out {
         std::fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
         std::fs::write(

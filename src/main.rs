@@ -74,6 +74,9 @@ enum Cmd {
         /// resumes from its checkpoint).
         #[arg(long, value_enum, default_value = "never")]
         restart: demo::Restart,
+        /// Skip the periodic baseline run (`baseline` is then null).
+        #[arg(long)]
+        no_baseline: bool,
     },
     /// The sensor process. Run the three roles with the same flags and --run-id, one per
     /// terminal (or under a supervisor), in any order: each waits for its peers. Prints its
@@ -192,8 +195,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             out,
             fault,
             restart,
+            no_baseline,
         } => demo_progress(&run, &lp, json, || {
-            demo::cmd_demo(&run, &lp, &fault, restart, json, out)
+            demo::cmd_demo_with(&run, &lp, &fault, restart, json, out, !no_baseline)
         }),
         Cmd::Plot { dir, to, t_max, json } => plot::cmd_plot(&dir, to.as_deref(), t_max, json),
         Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),

@@ -58,6 +58,10 @@ pub struct ActuatorReport {
     pub plant_sent: u64,
     /// Sensor publish → actuator apply.
     pub latency_us: Percentiles,
+    /// Sensor publish → controller publish (hop 1 and the controller's step).
+    pub hop1_us: Percentiles,
+    /// Controller publish → actuator apply (hop 2).
+    pub hop2_us: Percentiles,
     /// Latency histogram buckets (value ns, count), for plots.
     pub latency_buckets: Vec<(u64, u64)>,
     /// ∫ xᵀQx + uᵀRu over the run.
@@ -151,6 +155,8 @@ struct Hold {
     saturated: u64,
     last: Option<u64>,
     latency: DurationHistogram,
+    hop1: DurationHistogram,
+    hop2: DurationHistogram,
     cpu0: Option<f64>,
     safe: Option<usize>,
     events: Vec<SafeEvent>,
@@ -177,7 +183,10 @@ impl Hold {
             // CPU of the loop is counted from the first command applied on.
             self.cpu0 = Some(cpu_time_s());
         }
-        self.latency.record_diff_ns(now_ns(), c.t_sample_pub_ns);
+        let now = now_ns();
+        self.latency.record_diff_ns(now, c.t_sample_pub_ns);
+        self.hop1.record_diff_ns(c.t_pub_ns, c.t_sample_pub_ns);
+        self.hop2.record_diff_ns(now, c.t_pub_ns);
         self.last = Some(c.seq);
         let u = &c.u[..self.m];
         if c.refusal != 0 {
@@ -237,6 +246,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         saturated: 0,
         last: None,
         latency: DurationHistogram::default(),
+        hop1: DurationHistogram::default(),
+        hop2: DurationHistogram::default(),
         cpu0: None,
         safe: None,
         events: Vec::new(),
@@ -452,6 +463,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
         plant_sent: plant.sent_base + plant.out.sent(),
         latency_us: hold.latency.percentiles(),
         latency_buckets: hold.latency.buckets(),
+        hop1_us: hold.hop1.percentiles(),
+        hop2_us: hold.hop2.percentiles(),
         cost: plant.integ.cost(),
         final_state: plant.integ.x().to_vec(),
         t_end_s: plant.integ.t_s(),

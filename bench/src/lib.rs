@@ -13,6 +13,7 @@
 
 pub mod codec;
 pub mod floor;
+pub mod modes;
 pub mod procs;
 pub mod uds;
 
@@ -64,6 +65,10 @@ pub struct BenchArgs {
     /// Samples sent first in every run and not counted (first page faults and connections).
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
+    /// Plant (= wall) seconds each loop mode runs: periodic, paper, predictive, prewake,
+    /// prewake-paper, each a real `kairos demo` at speed 1 (default 50, --quick 5; 0 skips).
+    #[arg(long)]
+    pub mode_seconds: Option<f64>,
     /// Which transports to measure (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "event,spin,uds")]
     pub transports: Vec<Transport>,
@@ -91,6 +96,7 @@ impl Default for BenchArgs {
             dense_samples: None,
             dense_interval_ms: None,
             warmup: 10,
+            mode_seconds: None,
             transports: vec![Transport::Event, Transport::Spin, Transport::Uds],
             role: None,
             transport: None,
@@ -438,6 +444,19 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
         eprintln!("kairos bench: about {:.0} s; {}", plan.estimate_s(), machine_line(&m));
     }
     let floors = run_floors(&plan, &spawn, progress)?;
+    // The loop modes need the `kairos` binary (its `demo`); the crate's own test binary skips them.
+    let mut modes = Map::new();
+    let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
+    if is_kairos && args.mode_seconds.unwrap_or(if args.quick { 5.0 } else { 50.0 }) > 0.0 {
+        let t_end = args.mode_seconds.unwrap_or(if args.quick { 5.0 } else { 50.0 });
+        for (i, mode) in modes::MODES.iter().enumerate() {
+            if progress {
+                eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
+            }
+            let v = modes::run_mode(&spawn.exe, mode, t_end, &format!("m{i}"))?;
+            modes.insert(mode.name.into(), v);
+        }
+    }
     let left = floors.leftovers();
     if !left.is_empty() {
         eprintln!(
@@ -446,13 +465,24 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
         );
     }
     if args.json {
-        println!("{}", serde_json::to_string(&bench_json(m, &plan, &floors, Map::new()))?);
+        println!("{}", serde_json::to_string(&bench_json(m, &plan, &floors, modes))?);
     } else {
         println!("kairos bench: sensor → controller → actuator, first publish → final receive");
         println!("{}", machine_line(&m));
         println!("{}", table_header());
         for r in floors.rows() {
             println!("{r}");
+        }
+        for (name, v) in &modes {
+            let p: Percentiles = serde_json::from_value(v["latency_us"].clone()).unwrap_or_default();
+            let cpu = &v["cpu_s"];
+            println!(
+                "{}   cpu s: sensor {} controller {} actuator {}",
+                percentiles_row(&format!("loop {name}"), None, &p, None),
+                cpu["sensor"],
+                cpu["controller"],
+                cpu["actuator"]
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

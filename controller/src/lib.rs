@@ -153,24 +153,31 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 let next_step = s.step + d.interval_steps;
                 let t_pub = now_ns();
                 step_hist.record_diff_ns(t_pub, t_start);
-                let r1 = commands.send(Command {
-                    seq: s.seq,
-                    step: s.step,
-                    interval_steps: d.interval_steps,
-                    next_t_s: d.next_t_s,
-                    u,
-                    m: m as u32,
-                    refusal: refusal_code(d.refusal),
-                    t_sample_pub_ns: s.t_pub_ns,
-                    t_pub_ns: t_pub,
-                });
+                let send = if prewake { Outbox::send_quiet } else { Outbox::send };
+                let r1 = send(
+                    &commands,
+                    Command {
+                        seq: s.seq,
+                        step: s.step,
+                        interval_steps: d.interval_steps,
+                        next_t_s: d.next_t_s,
+                        u,
+                        m: m as u32,
+                        refusal: refusal_code(d.refusal),
+                        t_sample_pub_ns: s.t_pub_ns,
+                        t_pub_ns: t_pub,
+                    },
+                );
                 let r2 = schedules.send(Schedule {
                     seq: s.seq,
                     next_step,
                     next_t_s: d.next_t_s,
                     t_pub_ns: t_pub,
                 });
-                if let Err(e) = r1.and(r2) {
+                // With pre-wake the actuator is spinning for the command: wake it (in case it
+                // is blocked) only after the schedule is out.
+                let r3 = if prewake { commands.notify() } else { Ok(()) };
+                if let Err(e) = r1.and(r2).and(r3) {
                     err = Some(e);
                 }
                 if let Some(d) = missed.take() {

@@ -423,6 +423,29 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
         Ok(())
     }
 
+    /// Publish without waking the listeners: for a consumer known to be spinning (pre-wake);
+    /// call [`Outbox::notify`] afterwards for one that might be blocked.
+    pub fn send_quiet(&self, value: T) -> Result<(), LinkError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?;
+        let sample = sample.write_payload(value);
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
+        self.sent.set(self.sent.get() + 1);
+        Ok(())
+    }
+
+    /// Wake the listeners (after [`Outbox::send_quiet`]).
+    pub fn notify(&self) -> Result<(), LinkError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| ipc_err(format!("notify on {}", self.name), e))
+    }
+
     /// Publish with a payload filled in place, `fill` receiving the loaned memory.
     pub fn send_with(&self, fill: impl FnOnce(&mut T), init: T) -> Result<(), LinkError> {
         let sample = self

@@ -47,8 +47,10 @@ impl Ring {
 pub struct PrewakeStats {
     /// Messages awaited by pre-waking.
     pub waits: u64,
-    /// Of these, found while spinning.
+    /// Of these, found while spinning (we were awake before it came).
     pub hits: u64,
+    /// Already there when we woke (we woke too late; the margin grows).
+    pub late_wakes: u64,
     /// Spins that ran out (fell back to blocking).
     pub misses: u64,
     /// Total time spent spinning, s.
@@ -58,57 +60,65 @@ pub struct PrewakeStats {
 }
 
 /// Adaptive pre-wake for one message stream.
+///
+/// The wake-up target is `deadline + early − margin`, where `early` is a low quantile of the
+/// observed arrival offsets (arrival − deadline: the producer's own lateness and the hop) and
+/// `margin` is adapted AIMD-style: a wake-up that finds the message already there grows it by
+/// half (we woke too late), a spin longer than the aim shrinks it by an eighth of the excess.
 #[derive(Debug, Clone)]
 pub struct Prewake {
-    wake_late: Ring,
     arrival: Ring,
-    stats: PrewakeStats,
-    guard_ns: i64,
+    margin_ns: i64,
+    aim_spin_ns: i64,
     max_spin_ns: i64,
+    stats: PrewakeStats,
 }
 
 impl Default for Prewake {
     fn default() -> Self {
         Prewake {
-            wake_late: Ring::new(),
             arrival: Ring::new(),
-            stats: PrewakeStats::default(),
-            guard_ns: 30_000,
+            margin_ns: 300_000,
+            aim_spin_ns: 40_000,
             max_spin_ns: 3_000_000,
+            stats: PrewakeStats::default(),
         }
     }
 }
 
 impl Prewake {
-    /// How long before the expected arrival to wake: this process's p90 wake lateness plus a
-    /// guard (300 µs until measured).
-    fn ahead_ns(&self) -> i64 {
-        self.wake_late.quantile(0.9).unwrap_or(270_000).max(0) + self.guard_ns
-    }
-
     /// Sleep until shortly before a message due around `deadline_ns` (the instant the
-    /// producer acts), then spin on `ready()`. Returns true if the message was seen while
-    /// spinning; false if the spin ran out (the caller then blocks on the event).
+    /// producer acts), then spin on `ready()`. Returns true if the message is there; false if
+    /// the spin ran out (the caller then blocks on the event).
     pub fn wait(&mut self, deadline_ns: u64, mut ready: impl FnMut() -> bool) -> bool {
         self.stats.waits += 1;
-        // Expected arrival: the deadline plus the low end of the observed arrival offsets.
         let early = self.arrival.quantile(0.1).unwrap_or(0);
         let late = self.arrival.quantile(0.99).unwrap_or(500_000).max(early);
-        let target = (deadline_ns as i64 + early - self.ahead_ns()).max(0) as u64;
-        self.stats.margin_us = self.ahead_ns() as f64 / 1e3;
-        let now = now_ns();
-        if now < target {
+        let target = (deadline_ns as i64 + early - self.margin_ns).max(0) as u64;
+        if now_ns() < target {
             sleep_until_ns(target);
-            self.wake_late.push(now_ns() as i64 - target as i64);
         }
         let spin_start = now_ns();
-        let end = (deadline_ns as i64 + late + self.ahead_ns()).min(spin_start as i64 + self.max_spin_ns) as u64;
+        if ready() {
+            // Woke too late: the message was waiting for us.
+            self.stats.late_wakes += 1;
+            self.arrival.push(spin_start as i64 - deadline_ns as i64);
+            self.margin_ns = (self.margin_ns * 3 / 2 + 20_000).min(self.max_spin_ns);
+            self.stats.margin_us = self.margin_ns as f64 / 1e3;
+            return true;
+        }
+        let end = (deadline_ns as i64 + late + self.margin_ns).min(spin_start as i64 + self.max_spin_ns) as u64;
         loop {
             if ready() {
                 let t = now_ns();
                 self.arrival.push(t as i64 - deadline_ns as i64);
                 self.stats.hits += 1;
-                self.stats.spin_s += (t - spin_start) as f64 * 1e-9;
+                let spun = (t - spin_start) as i64;
+                self.stats.spin_s += spun as f64 * 1e-9;
+                if spun > self.aim_spin_ns {
+                    self.margin_ns = (self.margin_ns - (spun - self.aim_spin_ns) / 8).max(20_000);
+                }
+                self.stats.margin_us = self.margin_ns as f64 / 1e3;
                 return true;
             }
             let t = now_ns();
@@ -117,7 +127,9 @@ impl Prewake {
                 self.stats.spin_s += (t - spin_start) as f64 * 1e-9;
                 return false;
             }
-            std::hint::spin_loop();
+            // Yield rather than hint: on two cores a pure spinner keeps the sensor (whose
+            // wake-up produces the message) off the CPU for a time slice.
+            std::thread::yield_now();
         }
     }
 

@@ -237,20 +237,24 @@ impl Sensor<'_> {
         }
     }
 
-    fn publish(&self, seq: u64, step: u64, x: &[f64], t_wake_ns: u64) -> Result<(), LinkError> {
+    fn publish(&self, seq: u64, step: u64, x: &[f64], t_wake_ns: u64, quiet: bool) -> Result<(), LinkError> {
         let mut xs = [0.0; MAX_N];
         xs[..x.len()].copy_from_slice(x);
         let dt = self.setup.sim.dt_s;
-        self.samples.send(Sample {
-            seq,
-            step,
-            t_s: step as f64 * dt,
-            x: xs,
-            n: x.len() as u32,
-            flags: 0,
-            t_wake_ns,
-            t_pub_ns: now_ns(),
-        })
+        let send = if quiet { Outbox::send_quiet } else { Outbox::send };
+        send(
+            &self.samples,
+            Sample {
+                seq,
+                step,
+                t_s: step as f64 * dt,
+                x: xs,
+                n: x.len() as u32,
+                flags: 0,
+                t_wake_ns,
+                t_pub_ns: now_ns(),
+            },
+        )
     }
 
     fn tick(&self, to_step: u64, after_command: u64) -> Result<(), LinkError> {
@@ -339,8 +343,21 @@ impl Sensor<'_> {
         let mut k = self.base.next_seq;
         let sched_timeout = if virt { self.opts.peer_timeout } else { self.opts.margin };
         loop {
-            self.publish(k, step, &x_k[..n], now_ns())?;
-            let sched = self.wait_schedule(&ws, k, sched_timeout)?;
+            // With pre-wake the controller is spinning for this sample: the (≈ 50 µs) notify
+            // is deferred and sent only if no schedule came within 300 µs (it fell back to
+            // blocking).
+            let quiet = self.opts.prewake && !virt;
+            self.publish(k, step, &x_k[..n], now_ns(), quiet)?;
+            let mut sched = None;
+            if quiet {
+                sched = self.wait_schedule(&ws, k, Duration::from_micros(300))?;
+                if sched.is_none() {
+                    self.samples.notify()?;
+                }
+            }
+            if sched.is_none() {
+                sched = self.wait_schedule(&ws, k, sched_timeout)?;
+            }
             if self.cpu0.get().is_none() {
                 // The loop's CPU is counted from the first round trip on (first touches of
                 // the shared-memory segments are start-up).

@@ -1,0 +1,89 @@
+//! The loop modes of `kairos bench`: the real three-process kairos loop (`kairos demo`, one
+//! trigger, no baseline) per mode, end to end (sensor publish → actuator apply), with wake
+//! jitter, CPU per process and message counts — measured in the same invocation as the floors.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+
+/// One mode: a name and the `kairos demo` flags that make it.
+#[derive(Debug, Clone)]
+pub struct Mode {
+    /// Key in `modes`.
+    pub name: &'static str,
+    /// Extra `demo` flags.
+    pub flags: &'static [&'static str],
+}
+
+/// The modes measured by default.
+pub const MODES: &[Mode] = &[
+    Mode {
+        name: "periodic",
+        flags: &["--trigger", "periodic"],
+    },
+    Mode {
+        name: "paper",
+        flags: &["--trigger", "paper"],
+    },
+    Mode {
+        name: "predictive",
+        flags: &["--trigger", "predictive", "--critic", "pi"],
+    },
+    // Schedule-aware wake-up on the 50 ms periodic loop (the most samples to measure).
+    Mode {
+        name: "prewake",
+        flags: &["--trigger", "periodic", "--prewake"],
+    },
+    Mode {
+        name: "prewake-paper",
+        flags: &["--trigger", "paper", "--prewake"],
+    },
+];
+
+/// Run one mode for `t_end_s` plant seconds at real time (speed 1).
+pub fn run_mode(exe: &Path, mode: &Mode, t_end_s: f64, tag: &str) -> Result<Value> {
+    let run_id = format!("b{}{}", std::process::id() % 100_000, tag);
+    let t0 = Instant::now();
+    let mut child = Command::new(exe)
+        .args(["demo", "--json", "--no-baseline", "--speed", "1", "--run-id", &run_id])
+        .args(["--t-end", &t_end_s.to_string()])
+        .args(mode.flags)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start the {} mode", mode.name))?;
+    let hard = Duration::from_secs_f64(t_end_s + 60.0);
+    loop {
+        if child.try_wait()?.is_some() {
+            break;
+        }
+        if t0.elapsed() > hard {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!("mode {} timed out after {:.0} s", mode.name, hard.as_secs_f64());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output()?;
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("mode {}: {}", mode.name, String::from_utf8_lossy(&out.stderr)))?;
+    Ok(json!({
+        "trigger": v["trigger"],
+        "flags": mode.flags,
+        "samples": v["samples"],
+        "latency_us": v["latency_us"],
+        "wake_jitter_us": v["wake_jitter_us"],
+        "cpu_s": v["cpu_s"],
+        "messages": v["messages"],
+        "lost": v["lost"],
+        "sensor_wakeups": v["sensor_wakeups"],
+        "prewake": v["prewake"],
+        "status": v["status"],
+        "duration_s": v["duration_s"],
+        "t_end_s": t_end_s,
+    }))
+}
