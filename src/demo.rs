@@ -777,11 +777,14 @@ fn print_table(r: &Value) {
         f(&b["settling_time_s"], 3),
     );
     row("wall time / s", f(&r["duration_s"], 2), f(&b["duration_s"], 2));
-    row(
-        "matches kairos sim",
-        r["matches_sim"].to_string(),
-        b["matches_sim"].to_string(),
-    );
+    // Only the virtual clock is bit-identical to the simulator; realtime feels the latency.
+    if r["clock"] == "virtual" {
+        row(
+            "matches kairos sim",
+            r["matches_sim"].to_string(),
+            b["matches_sim"].to_string(),
+        );
+    }
     for fault in r["faults"].as_array().into_iter().flatten() {
         println!(
             "  fault {} at {} s: detected {} s, input safe {} s, restarted {} s",
