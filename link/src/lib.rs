@@ -408,34 +408,14 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
 
     /// Publish a value (written straight into shared memory) and wake the listeners.
     pub fn send(&self, value: T) -> Result<(), LinkError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?;
-        let sample = sample.write_payload(value);
-        sample
-            .send()
-            .map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
-        self.sent.set(self.sent.get() + 1);
-        self.notifier
-            .notify()
-            .map_err(|e| ipc_err(format!("notify on {}", self.name), e))?;
-        Ok(())
+        self.send_quiet(value)?;
+        self.notify()
     }
 
     /// Publish without waking the listeners: for a consumer known to be spinning (pre-wake);
     /// call [`Outbox::notify`] afterwards for one that might be blocked.
     pub fn send_quiet(&self, value: T) -> Result<(), LinkError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?;
-        let sample = sample.write_payload(value);
-        sample
-            .send()
-            .map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
-        self.sent.set(self.sent.get() + 1);
-        Ok(())
+        self.send_filled(|_| {}, value)
     }
 
     /// Wake the listeners (after [`Outbox::send_quiet`]).
@@ -446,8 +426,14 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             .map_err(|e| ipc_err(format!("notify on {}", self.name), e))
     }
 
-    /// Publish with a payload filled in place, `fill` receiving the loaned memory.
+    /// Publish with a payload filled in place (`fill` writes into the loaned shared memory,
+    /// e.g. a timestamp taken at the last moment), then wake the listeners.
     pub fn send_with(&self, fill: impl FnOnce(&mut T), init: T) -> Result<(), LinkError> {
+        self.send_filled(fill, init)?;
+        self.notify()
+    }
+
+    fn send_filled(&self, fill: impl FnOnce(&mut T), init: T) -> Result<(), LinkError> {
         let sample = self
             .publisher
             .loan_uninit()
@@ -458,9 +444,6 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             .send()
             .map_err(|e| ipc_err(format!("send on {}", self.name), e))?;
         self.sent.set(self.sent.get() + 1);
-        self.notifier
-            .notify()
-            .map_err(|e| ipc_err(format!("notify on {}", self.name), e))?;
         Ok(())
     }
 }
