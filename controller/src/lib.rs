@@ -239,7 +239,16 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
             }
             // Pre-wake: sleep to just before the next sample is due, then spin for it.
             if let Some(deadline) = next_deadline.take() {
-                if pw.wait(deadline, || samples.has_pending()) {
+                let mut warmed = false;
+                let ready = || {
+                    if !warmed {
+                        // First thing after the pre-wake sleep: warm the step's caches.
+                        std::hint::black_box(ctl.warm());
+                        warmed = true;
+                    }
+                    samples.has_pending()
+                };
+                if pw.wait(deadline, ready) {
                     continue;
                 }
                 missed = Some(deadline);

@@ -132,6 +132,17 @@ impl Controller {
         self.critic.gains()
     }
 
+    /// Touch the step's code and data without changing anything (û at the last sample), so
+    /// that the next `on_sample` after a long sleep does not run cold. Returns û's first entry.
+    pub fn warm(&self) -> f64 {
+        let mut u = [0.0; MAX_M];
+        if let Some((_, x, _)) = &self.last {
+            self.critic
+                .control(&self.plant, &x[..self.plant.n], &mut u[..self.plant.m]);
+        }
+        u[0]
+    }
+
     /// The step: at t_k with x_k, learn on the interval just ended, compute u_k, predict t_{k+1}.
     pub fn on_sample(&mut self, t_k_s: f64, x_k: &[f64]) -> Decision {
         let plant = Arc::clone(&self.plant);

@@ -501,7 +501,15 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
 
     /// Receive every pending message, oldest first.
     pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, LinkError> {
+        // What is there is handled first (no syscall before the message), then the coalesced
+        // notifications are consumed, then anything that came in between — so no wake-up is lost.
+        let mut k = self.receive_all(&mut f)?;
         self.clear_events();
+        k += self.receive_all(&mut f)?;
+        Ok(k)
+    }
+
+    fn receive_all(&self, f: &mut impl FnMut(&T)) -> Result<usize, LinkError> {
         let mut k = 0;
         loop {
             match self.subscriber.receive() {
