@@ -213,7 +213,8 @@ impl Plant {
                 paper_basis: false,
                 // Over ±|x0| the swing is so large that the quadratic basis cannot represent
                 // V*: policy iteration there ends on an indefinite V̂. Over ±0.2 it lands
-                // within 1% of the CARE solution and the policy stabilises the run from x0.
+                // within 8% of the CARE solution (1.4% over ±0.1) and the policy stabilises
+                // the run from x0.
                 train_region: Some(0.2),
             },
             preset: true,
