@@ -106,6 +106,11 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
         }
     };
     value["layout"] = json!(layout);
+    // Started by hand (no supervisor): the last process of the run to leave removes what the
+    // run left in /dev/shm and the root (iceoryx2 keeps its global management segment).
+    if !lp.supervised && scope.alive_nodes().is_empty() {
+        scope.cleanup();
+    }
     println!("{}", serde_json::to_string(&value)?);
     if let Some(e) = error {
         if e.contains("incompatible payload") {

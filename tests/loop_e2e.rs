@@ -144,3 +144,45 @@ fn two_demos_at_once_give_two_correct_reports() {
         sim(&["--trigger", "predictive", "--critic", "pi"])["trajectory_hash"]
     );
 }
+
+#[test]
+fn roles_started_by_hand_run_the_loop_and_the_last_one_cleans_up() {
+    let id = run_id("hand");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let handles: Vec<_> = ["actuator", "controller", "sensor"]
+        .into_iter()
+        .map(|role| {
+            let (id, root_s) = (id.clone(), root_s.clone());
+            std::thread::spawn(move || {
+                let args = [
+                    role, "--run-id", &id, "--root", &root_s, "--clock", "virtual", "--t-end", "5",
+                ];
+                (role, kairos(&args, Duration::from_secs(60)))
+            })
+        })
+        .collect();
+    let mut reports = std::collections::HashMap::new();
+    for h in handles {
+        let (role, out) = h.join().unwrap();
+        assert!(out.status.success(), "{role}: {}", String::from_utf8_lossy(&out.stderr));
+        reports.insert(role, json(&out));
+    }
+    let s = &reports["sensor"];
+    let c = &reports["controller"];
+    let a = &reports["actuator"];
+    assert_eq!(s["sample_sent"], c["sample_received"]);
+    assert_eq!(c["command_sent"], a["command_received"]);
+    assert_eq!(c["samples"], s["sample_sent"]);
+    assert_eq!(c["trajectory_hash"], sim(&["--t-end", "5"])["trajectory_hash"]);
+    // Nothing of the run is left: no supervisor, so the last role to leave cleaned up.
+    let prefix = format!("kairos_{id}_");
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .collect();
+    assert!(shm.is_empty(), "left in /dev/shm: {shm:?}");
+    assert!(!root.exists() || std::fs::read_dir(&root).unwrap().next().is_none());
+    let _ = std::fs::remove_dir_all(&root);
+}
