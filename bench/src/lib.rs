@@ -66,7 +66,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
     /// Plant (= wall) seconds each loop mode runs: periodic, paper, predictive, prewake,
-    /// prewake-paper, each a real `kairos demo` at speed 1 (default 50, --quick 5; 0 skips).
+    /// prewake-paper, each a real `kairos demo` at speed 1 (default 50, --quick 3; 0 skips).
     #[arg(long)]
     pub mode_seconds: Option<f64>,
     /// Which transports to measure (comma-separated).
@@ -447,8 +447,8 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     // The loop modes need the `kairos` binary (its `demo`); the crate's own test binary skips them.
     let mut modes = Map::new();
     let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
-    if is_kairos && args.mode_seconds.unwrap_or(if args.quick { 5.0 } else { 50.0 }) > 0.0 {
-        let t_end = args.mode_seconds.unwrap_or(if args.quick { 5.0 } else { 50.0 });
+    if is_kairos && args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 }) > 0.0 {
+        let t_end = args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 });
         for (i, mode) in modes::MODES.iter().enumerate() {
             if progress {
                 eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
@@ -476,12 +476,13 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
         for (name, v) in &modes {
             let p: Percentiles = serde_json::from_value(v["latency_us"].clone()).unwrap_or_default();
             let cpu = &v["cpu_s"];
+            let c = |k: &str| cpu[k].as_f64().map_or("-".to_string(), |v| format!("{v:.4}"));
             println!(
                 "{}   cpu s: sensor {} controller {} actuator {}",
                 percentiles_row(&format!("loop {name}"), None, &p, None),
-                cpu["sensor"],
-                cpu["controller"],
-                cpu["actuator"]
+                c("sensor"),
+                c("controller"),
+                c("actuator")
             );
         }
     }
