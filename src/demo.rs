@@ -112,11 +112,9 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
         scope.cleanup();
     }
     println!("{}", serde_json::to_string(&value)?);
+    // (A foreign payload type fails when the ports are opened, before the loop: it came back
+    // above as an `Err` and exits 2 as bad input.)
     if let Some(e) = error {
-        if e.contains("incompatible payload") {
-            eprintln!("kairos {}: {e}", role.name());
-            return Ok(ExitCode::from(2));
-        }
         eprintln!("kairos {}: {e}", role.name());
         return Ok(ExitCode::from(1));
     }

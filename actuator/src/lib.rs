@@ -347,11 +347,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
             }
             (ClockMode::Realtime, kind) => {
                 let event = kind == TriggerKind::Event;
-                let now_step = |epoch: u64| -> u64 {
-                    let el = now_ns().saturating_sub(epoch) as f64 * 1e-9 * opts.speed;
-                    ((el / dt) as u64).min(end)
-                };
-                let wall_of = |epoch: u64, t_s: f64| epoch + (t_s / opts.speed * 1e9) as u64;
+                let now_step = |epoch: u64| -> u64 { ((opts.plant_s_since(epoch) / dt) as u64).min(end) };
+                let wall_of = |epoch: u64, t_s: f64| epoch + opts.wall_ns(t_s);
                 let margin_ns = opts.margin.as_nanos() as u64;
                 let mut due_ns: Option<u64> = None;
                 let prewake = opts.prewake && !event;

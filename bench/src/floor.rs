@@ -236,16 +236,7 @@ pub(crate) fn role(part: Part, spin: bool, scope: &RunScope, spec: &LoopSpec, re
                     bail!("stopped after {k} of {total} samples");
                 }
                 sleep_until_ns(t0 + k * step);
-                let mut s = Sample::zeroed();
-                s.t_wake_ns = now_ns();
-                s.seq = k;
-                s.step = k;
-                s.t_s = k as f64 * spec.interval_ms * 1e-3;
-                s.x[0] = 1.0;
-                s.x[1] = -1.0;
-                s.n = 2;
-                s.flags = u32::from(k < spec.warmup);
-                s.t_pub_ns = now_ns();
+                let s = spec.probe_sample(k);
                 tx.send(s)?;
                 rep.sent += 1;
             }

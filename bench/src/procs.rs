@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use kairos_link::clock::{cpu_time_s, now_ns};
-use kairos_link::payload::Command;
+use kairos_link::payload::{Command, Sample};
 use kairos_link::stats::{DurationHistogram, Percentiles};
 use kairos_link::RunScope;
 use serde::{Deserialize, Serialize};
@@ -32,6 +32,22 @@ pub struct LoopSpec {
 }
 
 impl LoopSpec {
+    /// The sensor's k-th sample of a measured loop: the pendulum's x0, stamped now (the
+    /// first `warmup` flagged as not measured). Shared by every transport.
+    pub fn probe_sample(&self, k: u64) -> Sample {
+        let mut s = Sample::zeroed();
+        s.t_wake_ns = now_ns();
+        s.seq = k;
+        s.step = k;
+        s.t_s = k as f64 * self.interval_ms * 1e-3;
+        s.x[0] = 1.0;
+        s.x[1] = -1.0;
+        s.n = 2;
+        s.flags = u32::from(k < self.warmup);
+        s.t_pub_ns = now_ns();
+        s
+    }
+
     /// Samples sent in all.
     pub fn total(&self) -> u64 {
         self.warmup + self.samples

@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use kairos_link::clock::{now_ns, sleep_until_ns};
-use kairos_link::payload::Sample;
 use kairos_link::RunScope;
 
 use crate::codec::{self, COMMAND_LEN, SAMPLE_LEN};
@@ -110,16 +109,7 @@ pub(crate) fn role(part: Part, scope: &RunScope, spec: &LoopSpec, rep: &mut Role
                     bail!("stopped after {k} of {total} samples");
                 }
                 sleep_until_ns(t0 + k * step);
-                let mut s = Sample::zeroed();
-                s.t_wake_ns = now_ns();
-                s.seq = k;
-                s.step = k;
-                s.t_s = k as f64 * spec.interval_ms * 1e-3;
-                s.x[0] = 1.0;
-                s.x[1] = -1.0;
-                s.n = 2;
-                s.flags = u32::from(k < spec.warmup);
-                s.t_pub_ns = now_ns();
+                let s = spec.probe_sample(k);
                 codec::encode_sample(&s, &mut buf);
                 out.write_all(&buf).with_context(|| format!("write sample {k}"))?;
                 rep.sent += 1;

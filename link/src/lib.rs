@@ -620,6 +620,11 @@ impl LoopOptions {
             ClockMode::Virtual => 0,
         }
     }
+
+    /// Plant seconds elapsed since the wall instant `epoch_ns` (realtime).
+    pub fn plant_s_since(&self, epoch_ns: u64) -> f64 {
+        crate::clock::now_ns().saturating_sub(epoch_ns) as f64 * 1e-9 * self.speed
+    }
 }
 
 /// Attach a listener to a waitset, mapping the error.

@@ -283,7 +283,7 @@ impl Sensor<'_> {
             bump(&self.stale);
             let margin_steps = (self.opts.margin.as_secs_f64() * self.opts.speed / self.setup.sim.dt_s) as u64;
             if p.step + margin_steps < step {
-                let now_s = now_ns().saturating_sub(epoch) as f64 * 1e-9 * self.opts.speed;
+                let now_s = self.opts.plant_s_since(epoch);
                 self.actuator_silent.borrow_mut().push(now_s);
             }
         }
@@ -374,7 +374,7 @@ impl Sensor<'_> {
                 None => {
                     // No controller answered in time: keep sampling on a heartbeat of one
                     // period, so a restarted controller picks the loop up at once.
-                    let now_s = now_ns().saturating_sub(epoch) as f64 * 1e-9 * self.opts.speed;
+                    let now_s = self.opts.plant_s_since(epoch);
                     self.controller_silent.borrow_mut().push(now_s);
                     step + period
                 }
