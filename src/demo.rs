@@ -318,8 +318,20 @@ fn supervise(
     let mut restarts_of = [0u32; 3];
     let mut restarts = 0u64;
     let mut epoch = None;
+    // Faults are timed on the plant clock (the actuator's epoch, read from its checkpoint) and
+    // a death is restarted within a poll: then poll every 2 ms. Otherwise the supervisor only
+    // waits, and must not wake every 2 ms beside a loop measured at µs on two cores.
+    let poll = if faults.is_empty() && restart != Restart::OnFailure {
+        Duration::from_millis(50)
+    } else {
+        Duration::from_millis(2)
+    };
     while done.iter().any(|d| !d) {
-        let now_s = plant_now_s(scope, &mut epoch, sp.speed);
+        let now_s = if faults.is_empty() {
+            None
+        } else {
+            plant_now_s(scope, &mut epoch, sp.speed)
+        };
         for (f, r) in faults.iter().zip(records.iter_mut()) {
             if r.at_s.is_none() && now_s.is_some_and(|t| t >= f.at_s) {
                 if let Some(i) = l.children.iter().position(|(role, _)| *role == f.role) {
@@ -335,7 +347,11 @@ fn supervise(
                 continue;
             }
             let Some(status) = c.try_wait()? else { continue };
-            let now_s = plant_now_s(scope, &mut epoch, sp.speed);
+            let now_s = if faults.is_empty() {
+                None
+            } else {
+                plant_now_s(scope, &mut epoch, sp.speed)
+            };
             let mut record = records
                 .iter_mut()
                 .find(|r| r.role == *role && r.at_s.is_some() && r.supervisor_detected_at_s.is_none());
@@ -386,7 +402,7 @@ fn supervise(
             }
             break;
         }
-        std::thread::sleep(Duration::from_millis(2));
+        std::thread::sleep(poll);
     }
     let wall_s = t0.elapsed().as_secs_f64();
     let mut reports = serde_json::Map::new();
@@ -608,7 +624,8 @@ fn run_once(
         "hop2_us": get(&v, "actuator", "hop2_us"),
         "wake_jitter_us": get(&v, "sensor", "wake_jitter_us"),
         "controller_step_us": get(&v, "controller", "step_us"),
-        "prewake": {"controller": get(&v, "controller", "prewake"), "actuator": get(&v, "actuator", "prewake")},
+        "critic_prepared": get(&v, "controller", "prepared_used"),
+        "prewake": {"sensor": get(&v, "sensor", "prewake"), "controller": get(&v, "controller", "prewake"), "actuator": get(&v, "actuator", "prewake")},
         "cpu_s": {"sensor": get(&v, "sensor", "cpu_s"), "controller": get(&v, "controller", "cpu_s"), "actuator": get(&v, "actuator", "cpu_s")},
         "duration_s": res.wall_s,
         "sim": {"samples": sim.samples, "trajectory_hash": sim.trajectory_hash, "cost": sim.cost},

@@ -1,4 +1,6 @@
 //! `kairos`: self-triggered approximate optimal neuro-control on a zero-copy three-process loop.
+// The demo report is one `json!` literal with every key of the contract.
+#![recursion_limit = "256"]
 
 mod args;
 mod demo;

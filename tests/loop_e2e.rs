@@ -123,6 +123,43 @@ fn realtime_short_run_counts_latency_and_leaves_nothing() {
     assert_eq!(b["latency_us"]["count"], b["commands_applied"]);
 }
 
+/// Schedule-aware wake-up: every party sleeps to just before its message is due and spins
+/// for it; the controller computes each critic update before its sample arrives.
+#[test]
+fn prewake_run_accounts_for_every_wait_and_prepares_every_update() {
+    // Speed 2: a wall interval of 25 ms or more, so a loaded CI machine does not make the
+    // sensor fall back to its heartbeat (a sample at an unscheduled instant).
+    let (r, _, _) = demo("pw", &["--t-end", "3", "--speed", "2", "--prewake"], 120);
+    for run in [&r, &r["baseline"]] {
+        assert_counts(run);
+        let samples = run["samples"].as_u64().unwrap();
+        assert_eq!(
+            samples,
+            run["sim"]["samples"].as_u64().unwrap(),
+            "same schedule as the simulator"
+        );
+        assert_eq!(run["commands_applied"].as_u64().unwrap(), samples);
+        // Every update after the first sample was computed ahead, bit-identical (core tests).
+        assert_eq!(run["critic_prepared"].as_u64().unwrap(), samples - 1, "{run}");
+        for role in ["sensor", "controller", "actuator"] {
+            let p = &run["prewake"][role];
+            let (waits, hits, late, misses) = (
+                p["waits"].as_u64().unwrap(),
+                p["hits"].as_u64().unwrap(),
+                p["late_wakes"].as_u64().unwrap(),
+                p["misses"].as_u64().unwrap(),
+            );
+            // One pre-wake per scheduled message after the first, each ending one way.
+            assert_eq!(waits, samples - 1, "{role}: {p}");
+            assert_eq!(hits + late + misses, waits, "{role}: {p}");
+            let m = p["margin_us"].as_f64().unwrap();
+            assert!(m > 0.0 && m <= 1000.0, "{role}: margin {m} µs");
+        }
+        // The sensor cannot miss its own clock.
+        assert_eq!(run["prewake"]["sensor"]["misses"], 0);
+    }
+}
+
 #[test]
 fn two_demos_at_once_give_two_correct_reports() {
     let a = std::thread::spawn(|| demo("twoa", &["--clock", "virtual"], 120).0);

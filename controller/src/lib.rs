@@ -48,6 +48,8 @@ pub struct ControllerReport {
     pub sensor_silent_at_s: Vec<f64>,
     /// Whether this process resumed a dead controller (weights reloaded).
     pub resumed: bool,
+    /// Samples whose critic update was computed before they arrived (t_{k+1} known).
+    pub prepared_used: u64,
     /// Pre-wake statistics (with --prewake).
     pub prewake: Option<kairos_link::prewake::PrewakeStats>,
     /// user + sys CPU time of the loop (from the first message handled to the end), s.
@@ -136,6 +138,9 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
         let mut epoch: Option<u64> = None;
         let mut next_deadline: Option<u64> = None;
         let mut missed: Option<u64> = None;
+        // Realtime with a scheduled trigger: every t_{k+1} is known when u_k goes out.
+        let schedule_known = opts.clock == kairos_link::ClockMode::Realtime && !event;
+        let mut ahead: Option<f64> = None;
         while !done {
             let mut err = None;
             let got = samples.drain(|s| {
@@ -151,11 +156,19 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 let mut u = [0.0; MAX_M];
                 u[..m].copy_from_slice(&d.u[..m]);
                 let next_step = s.step + d.interval_steps;
-                let t_pub = now_ns();
-                step_hist.record_diff_ns(t_pub, t_start);
-                let send = if prewake { Outbox::send_quiet } else { Outbox::send };
+                // Stamped in the chunk, just before it goes (the loan is not part of the hop).
+                let mut t_pub = 0;
+                let send = if prewake {
+                    Outbox::send_quiet_with
+                } else {
+                    Outbox::send_with
+                };
                 let r1 = send(
                     &commands,
+                    |c: &mut Command| {
+                        t_pub = now_ns();
+                        c.t_pub_ns = t_pub;
+                    },
                     Command {
                         seq: s.seq,
                         step: s.step,
@@ -165,9 +178,16 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                         m: m as u32,
                         refusal: refusal_code(d.refusal),
                         t_sample_pub_ns: s.t_pub_ns,
-                        t_pub_ns: t_pub,
+                        t_pub_ns: 0,
                     },
                 );
+                if r1.is_ok() {
+                    step_hist.record_diff_ns(t_pub, t_start);
+                }
+                if prewake {
+                    // The actuator may be spinning on this core: hand it the CPU now.
+                    std::thread::yield_now();
+                }
                 let r2 = schedules.send(Schedule {
                     seq: s.seq,
                     next_step,
@@ -182,6 +202,13 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 }
                 if let Some(d) = missed.take() {
                     pw.arrived_late(d);
+                }
+                if schedule_known && next_step < end {
+                    // t_{k+1} is known: the critic's update over [t_k, t_{k+1}) can be done
+                    // now, before the sample (as the sensor stamps it: step × dt).
+                    let t_next = next_step as f64 * setup.sim.dt_s;
+                    ctl.prepare(t_next);
+                    ahead = Some(t_next);
                 }
                 if prewake {
                     // The sensor's epoch: its sample 0 left at plant time 0 (within µs).
@@ -242,8 +269,14 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                 let mut warmed = false;
                 let ready = || {
                     if !warmed {
-                        // First thing after the pre-wake sleep: warm the step's caches.
+                        // First thing after the pre-wake sleep: warm the step's caches and
+                        // the chunks the answer will be written into.
+                        if let Some(t) = ahead {
+                            ctl.prepare(t);
+                        }
                         std::hint::black_box(ctl.warm());
+                        let _ = commands.preload();
+                        let _ = schedules.preload();
                         warmed = true;
                     }
                     samples.has_pending()
@@ -252,6 +285,11 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                     continue;
                 }
                 missed = Some(deadline);
+            }
+            // Blocking: loan the answer's chunks now rather than after the wake-up.
+            if opts.clock == kairos_link::ClockMode::Realtime {
+                let _ = commands.preload();
+                let _ = schedules.preload();
             }
             let timeout = match due {
                 Some((d, _)) => std::time::Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
@@ -288,6 +326,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
         refused_at_s: refused.as_ref().map(|r| r.0),
         refusal: refused.map(|r| r.1),
         step_us: step_hist.percentiles(),
+        prepared_used: ctl.prepared_used(),
         sensor_silent_at_s: silent,
         resumed,
         prewake: opts.prewake.then(|| pw.stats()),

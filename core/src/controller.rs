@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use crate::critic::Critic;
+use crate::critic::{Critic, Learned};
 use crate::linalg::vnorm;
 use crate::plant::{Plant, MAX_M, MAX_N};
 use crate::trigger::Trigger;
@@ -66,6 +66,9 @@ pub struct Controller {
     u_max: Option<f64>,
     explode_norm: f64,
     last: Option<(f64, [f64; MAX_N], [f64; MAX_M])>,
+    /// The critic update for the interval ending at the time kept with it ([`Controller::prepare`]).
+    staged: Option<(f64, Option<Learned>)>,
+    prepared_used: u64,
 }
 
 impl Controller {
@@ -79,6 +82,8 @@ impl Controller {
             u_max,
             explode_norm,
             last: None,
+            staged: None,
+            prepared_used: 0,
         }
     }
 
@@ -108,6 +113,7 @@ impl Controller {
         let basis = self.critic.basis.clone();
         let gains = self.critic_gains();
         self.critic = Critic::new(basis, law, gains, w.to_vec());
+        self.staged = None;
     }
 
     /// The data the critic learns from next (t_k, x_k, u_k of the last sample), to resume.
@@ -130,6 +136,26 @@ impl Controller {
 
     fn critic_gains(&self) -> crate::critic::CriticGains {
         self.critic.gains()
+    }
+
+    /// Compute, ahead of the sample, the critic's update over the interval that ends at
+    /// `t_next_s` (the scheduled t_{k+1}, as the sensor will stamp it: step × dt). The next
+    /// [`Controller::on_sample`] at exactly that instant takes it instead of computing it —
+    /// the same arithmetic on the same data, so the result is bit-identical; a sample at any
+    /// other instant (a heartbeat, a restart) computes afresh.
+    pub fn prepare(&mut self, t_next_s: f64) {
+        if let Some((t_prev, x_prev, u_prev)) = &self.last {
+            let (n, m) = (self.plant.n, self.plant.m);
+            let r = self
+                .critic
+                .learned(&self.plant, &x_prev[..n], &u_prev[..m], t_next_s - t_prev);
+            self.staged = Some((t_next_s, r));
+        }
+    }
+
+    /// Samples whose critic update had been prepared ahead.
+    pub fn prepared_used(&self) -> u64 {
+        self.prepared_used
     }
 
     /// Touch the step's code and data without changing anything (û at the last sample), so
@@ -163,7 +189,14 @@ impl Controller {
         }
         if d.refusal.is_none() {
             if let Some((t_prev, x_prev, u_prev)) = self.last {
-                if !self.critic.learn(&plant, &x_prev[..n], &u_prev[..m], t_k_s - t_prev) {
+                let ok = match self.staged.take() {
+                    Some((t, r)) if t.to_bits() == t_k_s.to_bits() => {
+                        self.prepared_used += 1;
+                        self.critic.commit(r)
+                    }
+                    _ => self.critic.learn(&plant, &x_prev[..n], &u_prev[..m], t_k_s - t_prev),
+                };
+                if !ok {
                     d.refusal = Some(Refusal::CriticDiverged);
                 }
             }
@@ -190,6 +223,7 @@ impl Controller {
             xs[..n].copy_from_slice(x_k);
         }
         self.last = Some((t_k_s, xs, d.u));
+        self.staged = None;
         d
     }
 }

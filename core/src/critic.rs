@@ -61,6 +61,13 @@ pub struct CriticGains {
 /// Weights above this norm count as exploding.
 pub const EXPLODE_NORM: f64 = 1e6;
 
+/// One interval's critic update, computed ahead ([`Critic::learned`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Learned {
+    w: [f64; MAX_L],
+    eps_m: f64,
+}
+
 /// The critic: weights, ε̂_M, and what happened to them.
 #[derive(Debug, Clone)]
 pub struct Critic {
@@ -119,8 +126,17 @@ impl Critic {
     /// (e_c = ε − W̃ᵀθ with ε small). θ̄ = θ (faithful) or θ/(1+θᵀθ)² (nested).
     /// Returns false (and keeps the last good weights) if the weights diverged.
     pub fn learn(&mut self, plant: &Plant, x: &[f64], u: &[f64], duration_s: f64) -> bool {
+        let r = self.learned(plant, x, u, duration_s);
+        self.commit(r)
+    }
+
+    /// What [`Critic::learn`] would do, without doing it: the update over an interval depends
+    /// only on the data held over it and its length, all known when the interval starts — so a
+    /// controller that knows t_{k+1} can compute it before the sample arrives. `None`: this law
+    /// does not learn (or learning is frozen).
+    pub fn learned(&self, plant: &Plant, x: &[f64], u: &[f64], duration_s: f64) -> Option<Learned> {
         if matches!(self.law, CriticLaw::Pi | CriticLaw::Fixed) || self.diverged || duration_s <= 0.0 {
-            return !self.diverged;
+            return None;
         }
         let l = self.basis.len();
         let mut xd = [0.0; MAX_N];
@@ -155,13 +171,23 @@ impl Critic {
             }
             eps_m += -h * self.gains.l_eps * wt;
         }
-        let wn = w[..l].iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !wn.is_finite() || wn > EXPLODE_NORM || !eps_m.is_finite() {
+        Some(Learned { w, eps_m })
+    }
+
+    /// Take a result of [`Critic::learned`] (computed from the current weights): the new
+    /// weights, or — if they diverged — freeze at the last good ones and return false.
+    pub fn commit(&mut self, r: Option<Learned>) -> bool {
+        let Some(r) = r else {
+            return !self.diverged;
+        };
+        let l = self.basis.len();
+        let wn = r.w[..l].iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !wn.is_finite() || wn > EXPLODE_NORM || !r.eps_m.is_finite() {
             self.diverged = true;
             return false;
         }
-        self.w.copy_from_slice(&w[..l]);
-        self.eps_m = eps_m;
+        self.w.copy_from_slice(&r.w[..l]);
+        self.eps_m = r.eps_m;
         true
     }
 }

@@ -28,6 +28,7 @@ use iceoryx2::prelude::{
     CallbackProgression, Config, FileName, Node, NodeBuilder, NodeName, NodeState, PortFactory, SemanticString,
     ServiceName, SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
 };
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::ipc;
 use thiserror::Error;
 
@@ -369,6 +370,9 @@ fn open_pubsub<T: ZeroCopySend + Debug + Copy + 'static>(
 /// The sending end of a channel: publish zero-copy, then notify.
 pub struct Outbox<T: ZeroCopySend + Debug + Copy + 'static> {
     name: &'static str,
+    /// A chunk loaned ahead of the next send ([`Outbox::preload`]); declared first so it is
+    /// returned before the publisher goes.
+    loaned: std::cell::RefCell<Option<SampleMutUninit<Ipc, std::mem::MaybeUninit<T>, ()>>>,
     service: PubSub<T>,
     publisher: Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
@@ -393,7 +397,30 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             publisher,
             notifier,
             sent: Cell::new(0),
+            loaned: std::cell::RefCell::new(None),
         })
+    }
+
+    /// Loan the next message's chunk now, off the critical path, and touch it: after tens of
+    /// ms idle the loan (the publisher's bookkeeping, the pool allocator) and the chunk's first
+    /// write run from cold caches. The next send writes into this chunk. Calling it again
+    /// keeps the chunk and touches it again (to re-warm it just before the send).
+    pub fn preload(&self) -> Result<(), LinkError> {
+        let mut l = self.loaned.borrow_mut();
+        if l.is_none() {
+            *l = Some(
+                self.publisher
+                    .loan_uninit()
+                    .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?,
+            );
+        }
+        if let Some(s) = l.as_mut() {
+            let p = s.payload_mut().as_mut_ptr() as *mut u8;
+            // SAFETY: p points at size_of::<T>() bytes of a chunk held exclusively; any bytes
+            // are a valid MaybeUninit<T>.
+            unsafe { std::ptr::write_bytes(p, 0, std::mem::size_of::<T>()) };
+        }
+        Ok(())
     }
 
     /// Messages sent.
@@ -415,7 +442,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
     /// Publish without waking the listeners: for a consumer known to be spinning (pre-wake);
     /// call [`Outbox::notify`] afterwards for one that might be blocked.
     pub fn send_quiet(&self, value: T) -> Result<(), LinkError> {
-        self.send_filled(|_| {}, value)
+        self.send_quiet_with(|_| {}, value)
     }
 
     /// Wake the listeners (after [`Outbox::send_quiet`]).
@@ -429,15 +456,20 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
     /// Publish with a payload filled in place (`fill` writes into the loaned shared memory,
     /// e.g. a timestamp taken at the last moment), then wake the listeners.
     pub fn send_with(&self, fill: impl FnOnce(&mut T), init: T) -> Result<(), LinkError> {
-        self.send_filled(fill, init)?;
+        self.send_quiet_with(fill, init)?;
         self.notify()
     }
 
-    fn send_filled(&self, fill: impl FnOnce(&mut T), init: T) -> Result<(), LinkError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?;
+    /// [`Outbox::send_with`] without waking the listeners (see [`Outbox::send_quiet`]).
+    pub fn send_quiet_with(&self, fill: impl FnOnce(&mut T), init: T) -> Result<(), LinkError> {
+        let held = self.loaned.borrow_mut().take();
+        let sample = match held {
+            Some(s) => s,
+            None => self
+                .publisher
+                .loan_uninit()
+                .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?,
+        };
         let mut sample = sample.write_payload(init);
         fill(sample.payload_mut());
         sample

@@ -61,15 +61,18 @@ pub struct PrewakeStats {
 
 /// Adaptive pre-wake for one message stream.
 ///
-/// The wake-up target is `deadline + early − margin`, where `early` is a low quantile of the
-/// observed arrival offsets (arrival − deadline: the producer's own lateness and the hop) and
-/// `margin` is adapted AIMD-style: a wake-up that finds the message already there grows it by
-/// half (we woke too late), a spin longer than the aim shrinks it by an eighth of the excess.
+/// The wake-up target is `deadline + early − margin`. `early` is a low quantile of the
+/// observed arrival offsets (arrival − deadline: the producer's own lateness and the hop).
+/// `margin` is a high quantile of this process's own lateness out of clock_nanosleep (the
+/// 97th percentile of the last 64, the second largest: one host stall does not move it) plus
+/// a guard, capped at 1 ms — a spin of a few hundred µs per interval is a fraction of a percent
+/// of a core at 50 ms, while a wake-up that comes after the message costs the whole lateness.
 #[derive(Debug, Clone)]
 pub struct Prewake {
     arrival: Ring,
-    margin_ns: i64,
-    aim_spin_ns: i64,
+    lateness: Ring,
+    guard_ns: i64,
+    max_margin_ns: i64,
     max_spin_ns: i64,
     stats: PrewakeStats,
 }
@@ -78,8 +81,9 @@ impl Default for Prewake {
     fn default() -> Self {
         Prewake {
             arrival: Ring::new(),
-            margin_ns: 300_000,
-            aim_spin_ns: 40_000,
+            lateness: Ring::new(),
+            guard_ns: 30_000,
+            max_margin_ns: 1_000_000,
             max_spin_ns: 3_000_000,
             stats: PrewakeStats::default(),
         }
@@ -87,6 +91,13 @@ impl Default for Prewake {
 }
 
 impl Prewake {
+    /// The current wake-ahead margin, ns: before anything is measured, 300 µs (what
+    /// clock_nanosleep's lateness needs on the machines measured).
+    fn margin_ns(&self) -> i64 {
+        let hi = self.lateness.quantile(0.97).unwrap_or(270_000);
+        (hi + self.guard_ns).min(self.max_margin_ns)
+    }
+
     /// Sleep until shortly before a message due around `deadline_ns` (the instant the
     /// producer acts), then spin on `ready()`. Returns true if the message is there; false if
     /// the spin ran out (the caller then blocks on the event).
@@ -94,31 +105,27 @@ impl Prewake {
         self.stats.waits += 1;
         let early = self.arrival.quantile(0.1).unwrap_or(0);
         let late = self.arrival.quantile(0.99).unwrap_or(500_000).max(early);
-        let target = (deadline_ns as i64 + early - self.margin_ns).max(0) as u64;
+        let margin = self.margin_ns();
+        self.stats.margin_us = margin as f64 / 1e3;
+        let target = (deadline_ns as i64 + early - margin).max(0) as u64;
         if now_ns() < target {
             sleep_until_ns(target);
+            self.lateness.push(now_ns() as i64 - target as i64);
         }
         let spin_start = now_ns();
         if ready() {
             // Woke too late: the message was waiting for us.
             self.stats.late_wakes += 1;
             self.arrival.push(spin_start as i64 - deadline_ns as i64);
-            self.margin_ns = (self.margin_ns * 3 / 2 + 20_000).min(self.max_spin_ns);
-            self.stats.margin_us = self.margin_ns as f64 / 1e3;
             return true;
         }
-        let end = (deadline_ns as i64 + late + self.margin_ns).min(spin_start as i64 + self.max_spin_ns) as u64;
+        let end = (deadline_ns as i64 + late + margin).min(spin_start as i64 + self.max_spin_ns) as u64;
         loop {
             if ready() {
                 let t = now_ns();
                 self.arrival.push(t as i64 - deadline_ns as i64);
                 self.stats.hits += 1;
-                let spun = (t - spin_start) as i64;
-                self.stats.spin_s += spun as f64 * 1e-9;
-                if spun > self.aim_spin_ns {
-                    self.margin_ns = (self.margin_ns - (spun - self.aim_spin_ns) / 8).max(20_000);
-                }
-                self.stats.margin_us = self.margin_ns as f64 / 1e3;
+                self.stats.spin_s += (t - spin_start) as f64 * 1e-9;
                 return true;
             }
             let t = now_ns();
@@ -131,6 +138,25 @@ impl Prewake {
             // wake-up produces the message) off the CPU for a time slice.
             std::thread::yield_now();
         }
+    }
+
+    /// Wake at `deadline_ns` itself rather than late: sleep to the adaptive margin before it,
+    /// run `warm` (bring the caches of the work due at the deadline back), then spin to the
+    /// instant. Clock_nanosleep alone is late by 100–500 µs here; this is late by about one
+    /// yield. Returns the lateness, ns.
+    pub fn wake_at(&mut self, deadline_ns: u64, mut warm: impl FnMut()) -> u64 {
+        let mut warmed = false;
+        self.wait(deadline_ns, || {
+            if !warmed {
+                warm();
+                warmed = true;
+            }
+            now_ns() >= deadline_ns
+        });
+        if now_ns() < deadline_ns {
+            sleep_until_ns(deadline_ns);
+        }
+        now_ns().saturating_sub(deadline_ns)
     }
 
     /// Record the arrival of a message that came while blocking (after a miss), so the

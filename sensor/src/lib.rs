@@ -15,6 +15,7 @@ use kairos_core::trigger::{threshold_violated, TriggerKind};
 use kairos_core::{Setup, MAX_N};
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns};
 use kairos_link::payload::{PlantState, Sample, Schedule, Tick, NONE_U64};
+use kairos_link::prewake::{Prewake, PrewakeStats};
 use kairos_link::stats::{DurationHistogram, Percentiles};
 use kairos_link::{
     attach, names, wait_for, wait_once, waitset, ClockMode, Inbox, Ipc, LinkError, LoopOptions, Outbox, Qos, RunScope,
@@ -43,6 +44,8 @@ pub struct SensorReport {
     pub stale_reads: u64,
     /// Actual wake-up minus planned deadline.
     pub wake_jitter_us: Percentiles,
+    /// Pre-wake of the sensor's own deadlines (with --prewake).
+    pub prewake: Option<PrewakeStats>,
     /// Plant times at which a schedule was later than the margin (controller silent).
     pub controller_silent_at_s: Vec<f64>,
     /// Plant times at which the plant state was older than the margin (actuator silent).
@@ -88,6 +91,9 @@ struct Sensor<'a> {
     overruns: Cell<u64>,
     stale: Cell<u64>,
     jitter: RefCell<DurationHistogram>,
+    /// With --prewake: wake ahead of each deadline and spin to it (not for `event`, whose
+    /// sensor wakes every check period).
+    pw: Option<RefCell<Prewake>>,
     controller_silent: RefCell<Vec<f64>>,
     actuator_silent: RefCell<Vec<f64>>,
     cpu0: Cell<Option<f64>>,
@@ -130,6 +136,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<SensorR
         overruns: Cell::new(base.overruns),
         stale: Cell::new(base.stale),
         jitter,
+        pw: (opts.prewake && setup.trigger.kind != TriggerKind::Event).then(|| RefCell::new(Prewake::default())),
         controller_silent: RefCell::new(base.controller_silent_at_s.clone()),
         actuator_silent: RefCell::new(base.actuator_silent_at_s.clone()),
         cpu0: Cell::new(None),
@@ -149,6 +156,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<SensorR
         overruns: c.overruns,
         stale_reads: c.stale,
         wake_jitter_us,
+        prewake: s.pw.as_ref().map(|p| p.borrow().stats()),
         controller_silent_at_s: c.controller_silent_at_s,
         actuator_silent_at_s: c.actuator_silent_at_s,
         resumed,
@@ -241,9 +249,15 @@ impl Sensor<'_> {
         let mut xs = [0.0; MAX_N];
         xs[..x.len()].copy_from_slice(x);
         let dt = self.setup.sim.dt_s;
-        let send = if quiet { Outbox::send_quiet } else { Outbox::send };
+        let send = if quiet {
+            Outbox::send_quiet_with
+        } else {
+            Outbox::send_with
+        };
+        // Stamped in the chunk, just before it goes (the loan is not part of the hop).
         send(
             &self.samples,
+            |s: &mut Sample| s.t_pub_ns = now_ns(),
             Sample {
                 seq,
                 step,
@@ -252,7 +266,7 @@ impl Sensor<'_> {
                 n: x.len() as u32,
                 flags: 0,
                 t_wake_ns,
-                t_pub_ns: now_ns(),
+                t_pub_ns: 0,
             },
         )
     }
@@ -273,7 +287,17 @@ impl Sensor<'_> {
         if now_ns() > d {
             bump(&self.overruns);
         }
-        sleep_until_ns(d);
+        // The sample's chunk is loaned before sleeping, off the path from wake-up to publish.
+        let _ = self.samples.preload();
+        match &self.pw {
+            Some(pw) => {
+                pw.borrow_mut().wake_at(d, || {
+                    let _ = self.samples.preload();
+                    let _ = self.plant.has_pending();
+                });
+            }
+            None => sleep_until_ns(d),
+        }
         self.jitter.borrow_mut().record_diff_ns(now_ns(), d);
         bump(&self.wakeups);
         let p = self
@@ -350,6 +374,8 @@ impl Sensor<'_> {
             self.publish(k, step, &x_k[..n], now_ns(), quiet)?;
             let mut sched = None;
             if quiet {
+                // The controller may be spinning on this core: hand it the CPU now.
+                std::thread::yield_now();
                 sched = self.wait_schedule(&ws, k, Duration::from_micros(300))?;
                 if sched.is_none() {
                     self.samples.notify()?;
