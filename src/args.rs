@@ -46,11 +46,13 @@ pub struct LoopArgs {
     #[arg(long)]
     pub supervised: bool,
     /// Schedule-aware wake-up: controller and actuator sleep to just before the next message
-    /// is due (they know t_{k+1}) and spin briefly for it (realtime, scheduled triggers).
+    /// is due (they know t_{k+1}) and spin briefly for it; the sensor wakes ahead of t_k and
+    /// spins to it (realtime, scheduled triggers).
     #[arg(long)]
     pub prewake: bool,
-    /// Pin the processes: the controller on CPU 0, the actuator and sensor on CPU 1, the
-    /// sensor at SCHED_FIFO priority 10 when allowed. The report says which layout ran.
+    /// Pin the processes: one role per CPU with three or more (the sensor at SCHED_FIFO 10
+    /// when allowed); with two, sensor and controller on the first, the actuator on the
+    /// second. The report says which layout ran.
     #[arg(long)]
     pub pin: bool,
 }

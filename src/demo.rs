@@ -121,20 +121,28 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `--pin`: the controller alone on CPU 0; the actuator and the sensor on CPU 1 (the last
-/// CPU), the sensor at a real-time priority when allowed. Returns what was granted.
+/// `--pin`: with three CPUs or more (of this process's affinity mask), one role per CPU and
+/// the sensor at SCHED_FIFO 10 when allowed. With two: the sensor and the controller on the
+/// first, the actuator alone on the second, all SCHED_OTHER — the sensor hands its core to the
+/// controller right after its send (a yield, which a SCHED_FIFO sensor could not), and the
+/// actuator spins for the command on a core of its own. Returns what was granted.
 fn pin(role: Role) -> String {
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let cpu = match role {
-        Role::Controller => 0,
-        Role::Sensor | Role::Actuator => cpus.saturating_sub(1),
+    let cpus = kairos_link::clock::allowed_cpus();
+    let idx = match (cpus.len(), role) {
+        (0 | 1, _) => return "unpinned (one CPU)".to_string(),
+        (_, Role::Sensor) => 0,
+        (2, Role::Controller) => 0,
+        (2, Role::Actuator) => 1,
+        (_, Role::Controller) => 1,
+        (_, Role::Actuator) => 2,
     };
+    let cpu = cpus[idx];
     let mut s = if kairos_link::clock::pin_to_cpu(cpu) {
         format!("cpu{cpu}")
     } else {
-        "unpinned (refused)".to_string()
+        return "unpinned (refused)".to_string();
     };
-    if role == Role::Sensor {
+    if role == Role::Sensor && cpus.len() >= 3 {
         s.push_str(if kairos_link::clock::realtime_priority(10) {
             ", SCHED_FIFO 10"
         } else {

@@ -129,7 +129,23 @@ fn realtime_short_run_counts_latency_and_leaves_nothing() {
 fn prewake_run_accounts_for_every_wait_and_prepares_every_update() {
     // Speed 2: a wall interval of 25 ms or more, so a loaded CI machine does not make the
     // sensor fall back to its heartbeat (a sample at an unscheduled instant).
-    let (r, _, _) = demo("pw", &["--t-end", "3", "--speed", "2", "--prewake"], 120);
+    let (r, _, _) = demo("pw", &["--t-end", "3", "--speed", "2", "--prewake", "--pin"], 120);
+    // The layout --pin documents, for the CPUs this test may use.
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let l = &r["layout"];
+    let cpu = |role: &str| l[role].as_str().unwrap().split(',').next().unwrap().to_string();
+    match cpus {
+        1 => assert!(l["sensor"].as_str().unwrap().starts_with("unpinned"), "{l}"),
+        2 => {
+            assert_eq!(cpu("sensor"), cpu("controller"), "{l}");
+            assert_ne!(cpu("controller"), cpu("actuator"), "{l}");
+        }
+        _ => {
+            assert_ne!(cpu("sensor"), cpu("controller"), "{l}");
+            assert_ne!(cpu("controller"), cpu("actuator"), "{l}");
+            assert_ne!(cpu("sensor"), cpu("actuator"), "{l}");
+        }
+    }
     for run in [&r, &r["baseline"]] {
         assert_counts(run);
         let samples = run["samples"].as_u64().unwrap();

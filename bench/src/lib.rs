@@ -66,7 +66,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
     /// Plant (= wall) seconds each loop mode runs: periodic, paper, predictive, prewake,
-    /// prewake-paper, each a real `kairos demo` at speed 1 (default 50, --quick 3; 0 skips).
+    /// prewake-paper, prewake-pin, each a real `kairos demo` at speed 1 (default 50, --quick 3; 0 skips).
     #[arg(long)]
     pub mode_seconds: Option<f64>,
     /// Which transports to measure (comma-separated).
@@ -412,6 +412,61 @@ pub fn percentiles_row(label: &str, interval_ms: Option<f64>, p: &Percentiles, c
     )
 }
 
+/// The targets, as ratios of figures measured in this run: each `{value, target, met}`
+/// (absent when what it compares was not measured). Percentiles are the runs at the loop's
+/// interval; CPU is per process over the mode's wall time.
+pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
+    let lat = |m: &str, q: &str| modes.get(m).and_then(|v| v["latency_us"][q].as_f64());
+    let floor = |t: Transport, q: &str| {
+        floors.get(t).map(|f| match q {
+            "p50" => f.main.latency.p50,
+            _ => f.main.latency.p99,
+        })
+    };
+    let cpu_share = |m: &str, role: &str| {
+        let v = modes.get(m)?;
+        Some(v["cpu_s"][role].as_f64()? / v["duration_s"].as_f64()?.max(1e-9))
+    };
+    let mut out = Map::new();
+    let mut put = |key: String, value: Option<f64>, target: f64, at_most: bool| {
+        if let Some(v) = value.filter(|v| v.is_finite()) {
+            let met = if at_most { v <= target } else { v >= target };
+            out.insert(key, json!({"value": v, "target": target, "at_most": at_most, "met": met}));
+        }
+    };
+    for m in ["periodic", "paper", "predictive"] {
+        let r50 = lat(m, "p50").zip(floor(Transport::Event, "p50")).map(|(a, b)| a / b);
+        let r99 = lat(m, "p99").zip(floor(Transport::Event, "p99")).map(|(a, b)| a / b);
+        put(format!("{m}_p50_over_event_floor"), r50, 1.5, true);
+        put(format!("{m}_p99_over_event_floor"), r99, 2.0, true);
+    }
+    for m in ["prewake", "prewake-pin"] {
+        let r = lat(m, "p50").zip(floor(Transport::Spin, "p50")).map(|(a, b)| a / b);
+        put(format!("{m}_p50_over_spin_floor"), r, 1.5, true);
+        let gain = lat("periodic", "p50").zip(lat(m, "p50")).map(|(a, b)| a / b);
+        put(format!("periodic_p50_over_{m}_p50"), gain, 10.0, false);
+        for role in ["controller", "actuator"] {
+            put(format!("{m}_{role}_cpu_share"), cpu_share(m, role), 0.03, true);
+        }
+    }
+    for m in ["paper", "predictive"] {
+        let r = modes
+            .get(m)
+            .zip(modes.get("periodic"))
+            .and_then(|(a, b)| Some(a["cpu_s"]["sensor"].as_f64()? / b["cpu_s"]["sensor"].as_f64()?));
+        put(format!("{m}_sensor_cpu_over_periodic"), r, 0.2, true);
+    }
+    for q in ["p50", "p99"] {
+        let best = ["prewake", "prewake-pin", "periodic"]
+            .iter()
+            .filter_map(|m| lat(m, q))
+            .fold(None, |a: Option<f64>, v| Some(a.map_or(v, |a| a.min(v))));
+        let r = best.zip(floor(Transport::Uds, q)).map(|(a, b)| a / b);
+        put(format!("best_kairos_{q}_over_uds"), r, 1.0, true);
+    }
+    Value::Object(out)
+}
+
 /// The `kairos bench --json` object: `machine`, `floor` {`event`, `spin`}, `uds`, `modes`
 /// (as given; empty until the loop modes are measured), and the `settings` of the run.
 pub fn bench_json(machine: Value, plan: &Plan, floors: &Floors, modes: Map<String, Value>) -> Value {
@@ -419,6 +474,7 @@ pub fn bench_json(machine: Value, plan: &Plan, floors: &Floors, modes: Map<Strin
         "machine": machine,
         "floor": floors.floor_json(),
         "uds": floors.uds_json(),
+        "targets": targets(floors, &modes),
         "modes": Value::Object(modes),
         "settings": {
             "samples": plan.main.samples,
@@ -484,6 +540,19 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
                 c("controller"),
                 c("actuator")
             );
+        }
+        let t = targets(&floors, &modes);
+        if let Some(t) = t.as_object().filter(|t| !t.is_empty()) {
+            println!("targets (ratios within this run):");
+            for (k, v) in t {
+                println!(
+                    "  {k:<44} {:>9.4}  {} {}  {}",
+                    v["value"].as_f64().unwrap_or(f64::NAN),
+                    if v["at_most"] == true { "<=" } else { ">=" },
+                    v["target"],
+                    if v["met"] == true { "met" } else { "MISSED" }
+                );
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -41,6 +41,11 @@ pub const MODES: &[Mode] = &[
         name: "prewake-paper",
         flags: &["--trigger", "paper", "--prewake"],
     },
+    // The same with the processes pinned (`layout` in the JSON says where each ran).
+    Mode {
+        name: "prewake-pin",
+        flags: &["--trigger", "periodic", "--prewake", "--pin"],
+    },
 ];
 
 /// Run one mode for `t_end_s` plant seconds at real time (speed 1).
@@ -82,6 +87,11 @@ pub fn run_mode(exe: &Path, mode: &Mode, t_end_s: f64, tag: &str) -> Result<Valu
         "lost": v["lost"],
         "sensor_wakeups": v["sensor_wakeups"],
         "prewake": v["prewake"],
+        "critic_prepared": v["critic_prepared"],
+        "controller_step_us": v["controller_step_us"],
+        "hop1_us": v["hop1_us"],
+        "hop2_us": v["hop2_us"],
+        "layout": v["layout"],
         "status": v["status"],
         "duration_s": v["duration_s"],
         "t_end_s": t_end_s,
