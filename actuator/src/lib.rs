@@ -427,7 +427,7 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Actuato
                     } else {
                         // Pre-wake: sleep to just before the next command is due, spin for it.
                         if let Some(deadline) = next_deadline.take() {
-                            if pw.wait(deadline, || commands.has_pending()) {
+                            if pw.wait(deadline, || commands.take_one().unwrap_or(true)) {
                                 continue;
                             }
                             missed = Some(deadline);

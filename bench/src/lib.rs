@@ -431,7 +431,10 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
     let mut put = |key: String, value: Option<f64>, target: f64, at_most: bool| {
         if let Some(v) = value.filter(|v| v.is_finite()) {
             let met = if at_most { v <= target } else { v >= target };
-            out.insert(key, json!({"value": v, "target": target, "at_most": at_most, "met": met}));
+            out.insert(
+                key,
+                json!({"value": v, "target": target, "at_most": at_most, "met": met}),
+            );
         }
     };
     for m in ["periodic", "paper", "predictive"] {

@@ -279,7 +279,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                         let _ = schedules.preload();
                         warmed = true;
                     }
-                    samples.has_pending()
+                    // (An error is surfaced by the drain that follows.)
+                    samples.take_one().unwrap_or(true)
                 };
                 if pw.wait(deadline, ready) {
                     continue;

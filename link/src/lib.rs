@@ -488,6 +488,8 @@ pub struct Inbox<T: ZeroCopySend + Debug + Copy + 'static> {
     /// Attach this to a WaitSet.
     pub listener: Listener<Ipc>,
     received: Cell<u64>,
+    /// A message taken by [`Inbox::take_one`] and not yet handed to [`Inbox::drain`].
+    stash: Cell<Option<T>>,
 }
 
 impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
@@ -508,6 +510,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
             subscriber,
             listener,
             received: Cell::new(0),
+            stash: Cell::new(None),
         })
     }
 
@@ -521,9 +524,28 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
         self.service.dynamic_config().number_of_publishers()
     }
 
-    /// Whether a message is waiting (without taking it): the pre-wake spin polls this.
+    /// Take one waiting message into the inbox's stash (the next [`Inbox::drain`] hands it
+    /// over first); true if one is stashed. The pre-wake spin polls this rather than
+    /// [`Inbox::has_pending`]: the receive path is then the code that was spinning, warm,
+    /// when the message lands.
+    pub fn take_one(&self) -> Result<bool, LinkError> {
+        if self.stash.get().is_some() {
+            return Ok(true);
+        }
+        match self.subscriber.receive() {
+            Ok(Some(s)) => {
+                self.received.set(self.received.get() + 1);
+                self.stash.set(Some(*s.payload()));
+                Ok(true)
+            }
+            Ok(None) => Ok(false),
+            Err(e) => Err(ipc_err(format!("receive on {}", self.name), e)),
+        }
+    }
+
+    /// Whether a message is waiting (without taking it).
     pub fn has_pending(&self) -> bool {
-        self.subscriber.has_samples().unwrap_or(false)
+        self.stash.get().is_some() || self.subscriber.has_samples().unwrap_or(false)
     }
 
     /// Consume pending notifications (they coalesce) without blocking.
@@ -543,6 +565,10 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
 
     fn receive_all(&self, f: &mut impl FnMut(&T)) -> Result<usize, LinkError> {
         let mut k = 0;
+        if let Some(v) = self.stash.take() {
+            k += 1;
+            f(&v);
+        }
         loop {
             match self.subscriber.receive() {
                 Ok(Some(s)) => {
