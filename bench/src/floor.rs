@@ -7,13 +7,17 @@
 //! - spin: publish only; each receiver spins on `receive()` and never sleeps.
 //!
 //! The sensor sleeps to absolute deadlines (clock_nanosleep, CLOCK_MONOTONIC) in both.
-//! Latency = the sensor's timestamp taken just before it loans the sample → the actuator's
-//! timestamp just after `receive()` returns it, CLOCK_MONOTONIC.
+//! Latency = the sensor's timestamp written into the chunk just before `send()` → the
+//! actuator's timestamp just after `receive()` returns it, CLOCK_MONOTONIC. Like the kairos
+//! loop, each sender loans (and touches) its next chunk ahead, right after a send, so the loan
+//! is on no hop's path: the floor is the best raw use of the transport, not a handicapped one.
 //!
 //! The services mirror the loop's lossless queue (kairos_link::Qos::QUEUE): buffer 64, no
 //! overflow, no history.
 
+use std::cell::RefCell;
 use std::fmt::Debug;
+use std::mem::MaybeUninit;
 use std::time::Duration;
 
 use anyhow::{anyhow, bail, Result};
@@ -22,6 +26,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, PortFactory, ServiceName, ZeroCopySend};
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use kairos_link::clock::{now_ns, sleep_until_ns};
 use kairos_link::payload::{Command, Sample};
 use kairos_link::{Ipc, RunScope};
@@ -83,6 +88,8 @@ fn event(node: &Node<Ipc>, name: &str) -> Result<EventSvc> {
 
 /// Sending end: a publisher, and a notifier when event-driven.
 struct Tx<T: ZeroCopySend + Debug + Copy + 'static> {
+    /// The next message's chunk, loaned ahead (declared first: returned before the publisher).
+    loaned: RefCell<Option<SampleMutUninit<Ipc, MaybeUninit<T>, ()>>>,
     service: PubSub<T>,
     publisher: Publisher<Ipc, T, ()>,
     notifier: Option<Notifier<Ipc>>,
@@ -102,21 +109,43 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Tx<T> {
         } else {
             None
         };
-        Ok(Tx {
+        let tx = Tx {
+            loaned: RefCell::new(None),
             service,
             publisher,
             notifier,
-        })
+        };
+        tx.preload()?;
+        Ok(tx)
     }
 
+    /// Loan the next chunk and touch it (as `kairos_link::Outbox::preload`).
+    fn preload(&self) -> Result<()> {
+        let mut l = self.loaned.borrow_mut();
+        if l.is_none() {
+            let mut s = self.publisher.loan_uninit().map_err(ipc("loan"))?;
+            // SAFETY: the chunk is held exclusively; any bytes are a valid MaybeUninit<T>.
+            unsafe { std::ptr::write_bytes(s.payload_mut().as_mut_ptr() as *mut u8, 0, std::mem::size_of::<T>()) };
+            *l = Some(s);
+        }
+        Ok(())
+    }
+
+    /// Write `value` into the loaned chunk, `stamp` it last, send, notify; loan the next.
     #[inline]
-    fn send(&self, value: T) -> Result<()> {
-        let sample = self.publisher.loan_uninit().map_err(ipc("loan"))?;
-        sample.write_payload(value).send().map_err(ipc("send"))?;
+    fn send(&self, value: T, stamp: impl FnOnce(&mut T)) -> Result<()> {
+        let held = self.loaned.borrow_mut().take();
+        let sample = match held {
+            Some(s) => s,
+            None => self.publisher.loan_uninit().map_err(ipc("loan"))?,
+        };
+        let mut sample = sample.write_payload(value);
+        stamp(sample.payload_mut());
+        sample.send().map_err(ipc("send"))?;
         if let Some(n) = &self.notifier {
             n.notify().map_err(ipc("notify"))?;
         }
-        Ok(())
+        self.preload()
     }
 
     fn subscribers(&self) -> usize {
@@ -237,7 +266,7 @@ pub(crate) fn role(part: Part, spin: bool, scope: &RunScope, spec: &LoopSpec, re
                 }
                 sleep_until_ns(t0 + k * step);
                 let s = spec.probe_sample(k);
-                tx.send(s)?;
+                tx.send(s, |s| s.t_pub_ns = now_ns())?;
                 rep.sent += 1;
             }
             // Keep the publisher (its shared memory) until the controller has drained and left.
@@ -249,7 +278,7 @@ pub(crate) fn role(part: Part, spin: bool, scope: &RunScope, spec: &LoopSpec, re
             let rx = Rx::<Sample>::open(&node, SAMPLE_SERVICE, event)?;
             let mut sent = 0;
             rep.received = rx.receive_all(total, spec, |s, _| {
-                tx.send(codec::forward(s, now_ns()))?;
+                tx.send(codec::forward(s, 0), |c| c.t_pub_ns = now_ns())?;
                 sent += 1;
                 Ok(())
             })?;

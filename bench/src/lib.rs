@@ -32,11 +32,14 @@ const DEFAULTS: &str = "\
 Each transport (floor event, floor spin, uds) runs twice, as three processes each time:
   at the loop's interval:  --samples 1000 --interval-ms 50      (50 s, the count of a 50 s periodic loop)
   dense, to quote p99.9:   --dense-samples 100000 --dense-interval-ms 1   (100 s; p99.9 needs >= 10^5)
-  about 7.5 min in all. --quick: 100 samples at 20 ms and 5000 at 1 ms, about 25 s.
+  about 7.5 min in all, then the loop modes (periodic, paper, predictive, prewake,
+  prewake-paper, prewake-pin: 50 s each). --quick: 100 samples at 20 ms and 5000 at 1 ms,
+  modes 3 s each, well under a minute.
   --dense-samples 0 skips the dense runs; explicit flags override --quick.
-Latency: the sensor's CLOCK_MONOTONIC timestamp just before it publishes -> the actuator's just
-after it receives the forwarded command (two hops), in µs; the --warmup samples sent first are
-not counted. p99.9 is n/a below 10^5 samples. `floor.<kind>.latency_us` in the JSON is the run
+Latency: the sensor's CLOCK_MONOTONIC timestamp written into the sample just before it is
+sent (iceoryx2 chunks are loaned ahead; uds stamps before it serializes) -> the actuator's
+just after it receives the forwarded command (two hops), in µs; the --warmup samples sent
+first are not counted. p99.9 is n/a below 10^5 samples. `floor.<kind>.latency_us` in the JSON is the run
 at the loop's interval, `floor.<kind>.dense.latency_us` the dense run.";
 
 /// `kairos bench`: the transport floors (iceoryx2 event-driven and busy-polled) and the same
@@ -499,15 +502,25 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     let spawn = Spawn::current()?;
     let m = machine();
     let progress = !args.json || std::io::stderr().is_terminal();
+    // The loop modes need the `kairos` binary (its `demo`); the crate's own test binary skips them.
+    let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
+    let t_end = args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 });
+    let run_modes = is_kairos && t_end > 0.0;
+    let modes_s = if run_modes {
+        modes::MODES.len() as f64 * (t_end + 1.0)
+    } else {
+        0.0
+    };
     if progress {
-        eprintln!("kairos bench: about {:.0} s; {}", plan.estimate_s(), machine_line(&m));
+        eprintln!(
+            "kairos bench: about {:.0} s; {}",
+            plan.estimate_s() + modes_s,
+            machine_line(&m)
+        );
     }
     let floors = run_floors(&plan, &spawn, progress)?;
-    // The loop modes need the `kairos` binary (its `demo`); the crate's own test binary skips them.
     let mut modes = Map::new();
-    let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
-    if is_kairos && args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 }) > 0.0 {
-        let t_end = args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 });
+    if run_modes {
         for (i, mode) in modes::MODES.iter().enumerate() {
             if progress {
                 eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
