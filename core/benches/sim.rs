@@ -1,5 +1,5 @@
-//! Micro- and whole-run benchmarks of the numerics (criterion):
-//! a 50 s pendulum run, policy iteration, one controller step, one RK4 step.
+//! Whole-run benchmarks of the numerics (criterion): a 50 s pendulum run, policy iteration.
+//! The per-sample hot paths (controller step, RK4 step) are in bench/benches/hot.rs.
 //!
 //! `cargo bench -p kairos-core --bench sim`
 
@@ -7,10 +7,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use kairos_core::basis::Basis;
-use kairos_core::critic::CriticLaw;
-use kairos_core::sim::{rk4_step, Rk4Scratch};
 use kairos_core::train::{policy_iteration, InitPolicy, TrainOptions};
-use kairos_core::trigger::TriggerKind;
 use kairos_core::{simulate, Plant, RunConfig, Setup};
 
 fn sim(c: &mut Criterion) {
@@ -42,44 +39,5 @@ fn train(c: &mut Criterion) {
     });
 }
 
-fn controller_step(c: &mut Criterion) {
-    let mut cfg = RunConfig::new("pendulum");
-    cfg.trigger = Some(TriggerKind::Predictive);
-    cfg.critic = Some(CriticLaw::Pi);
-    let setup = Setup::build(&cfg).unwrap();
-    // At x0 the threshold fails after a few tens of model steps; near the origin the
-    // prediction runs to the 2 s heartbeat (2000 RK4 steps).
-    for (name, x) in [("x0", [1.0, -1.0]), ("near origin, heartbeat", [1e-4, -1e-4])] {
-        let mut ctl = setup.controller.clone();
-        c.bench_function(&format!("on_sample predictive (pi), {name}"), |b| {
-            b.iter(|| black_box(ctl.on_sample(0.0, black_box(&x)).interval_steps))
-        });
-    }
-    // The paper trigger with the nested critic learning on 50 ms of held data.
-    let setup = Setup::build(&RunConfig::new("pendulum")).unwrap();
-    let mut ctl = setup.controller.clone();
-    let mut t = 0.0;
-    c.bench_function("on_sample paper (nested critic, 50 ms held)", |b| {
-        b.iter(|| {
-            t += 0.05;
-            black_box(ctl.on_sample(t, black_box(&[0.3, -0.2])).interval_steps)
-        })
-    });
-}
-
-fn rk4(c: &mut Criterion) {
-    let plant = Plant::pendulum();
-    let mut s = Rk4Scratch::default();
-    let mut x = [1.0, -1.0];
-    c.bench_function("rk4_step pendulum", |b| {
-        b.iter(|| {
-            rk4_step(&plant, black_box(&mut x), black_box(&[0.1]), 1e-3, &mut s);
-            if !x[0].is_finite() || x[0].abs() < 1e-6 {
-                x = [1.0, -1.0];
-            }
-        })
-    });
-}
-
-criterion_group!(benches, sim, train, controller_step, rk4);
+criterion_group!(benches, sim, train);
 criterion_main!(benches);

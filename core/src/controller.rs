@@ -158,13 +158,18 @@ impl Controller {
         self.prepared_used
     }
 
-    /// Touch the step's code and data without changing anything (û at the last sample), so
-    /// that the next `on_sample` after a long sleep does not run cold. Returns û's first entry.
+    /// Touch the step's code and data without changing anything (û and the trigger's
+    /// prediction at the last sample), so that the next `on_sample` after a long sleep does not
+    /// run cold. Costs about one step (with the predictive trigger, its model integration).
+    /// Returns a value to pass to `black_box`.
     pub fn warm(&self) -> f64 {
         let mut u = [0.0; MAX_M];
-        if let Some((_, x, _)) = &self.last {
-            self.critic
-                .control(&self.plant, &x[..self.plant.n], &mut u[..self.plant.m]);
+        if let Some((_, x, u_last)) = &self.last {
+            let (n, m) = (self.plant.n, self.plant.m);
+            self.critic.control(&self.plant, &x[..n], &mut u[..m]);
+            // The trigger's prediction too: measured in the loop, the paper trigger's step at
+            // the sample fell from 7 to 2.5 µs (warm, it is 0.12 µs: cold caches are the cost).
+            u[0] += self.trigger.next_interval_steps(&self.plant, &x[..n], &u_last[..m]) as f64;
         }
         u[0]
     }
