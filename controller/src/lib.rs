@@ -192,7 +192,8 @@ pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<Control
                     seq: s.seq,
                     next_step,
                     next_t_s: d.next_t_s,
-                    t_pub_ns: t_pub,
+                    // (t_pub is 0 only if the command's send failed: its error ends the run.)
+                    t_pub_ns: if t_pub != 0 { t_pub } else { now_ns() },
                 });
                 // With pre-wake the actuator is spinning for the command: wake it (in case it
                 // is blocked) only after the schedule is out.

@@ -169,6 +169,8 @@ impl Controller {
             self.critic.control(&self.plant, &x[..n], &mut u[..m]);
             // The trigger's prediction too: measured in the loop, the paper trigger's step at
             // the sample fell from 7 to 2.5 µs (warm, it is 0.12 µs: cold caches are the cost).
+            // With the predictive trigger this is a whole prediction (≈ 0.1 ms near the origin),
+            // run inside the pre-wake margin, before the sample is due.
             u[0] += self.trigger.next_interval_steps(&self.plant, &x[..n], &u_last[..m]) as f64;
         }
         u[0]

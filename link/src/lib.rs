@@ -657,8 +657,8 @@ pub struct LoopOptions {
     pub resume: bool,
     /// Dead processes are restarted by a supervisor: a peer leaving is not the end of the run.
     pub supervised: bool,
-    /// Controller and actuator sleep to just before the next message is due and spin for it
-    /// (realtime, scheduled triggers).
+    /// Controller and actuator sleep to just before the next message is due and spin for it;
+    /// the sensor wakes ahead of t_k and spins to it (realtime, scheduled triggers).
     pub prewake: bool,
     /// Realtime or virtual.
     pub clock: ClockMode,

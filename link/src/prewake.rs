@@ -47,7 +47,7 @@ pub struct PrewakeStats {
     pub waits: u64,
     /// Of these, found while spinning (we were awake before it came).
     pub hits: u64,
-    /// Already there when we woke (we woke too late; the margin grows).
+    /// Already there when we woke (we woke too late; the lateness is in the margin's window).
     pub late_wakes: u64,
     /// Spins that ran out (fell back to blocking).
     pub misses: u64,
@@ -62,7 +62,8 @@ pub struct PrewakeStats {
 /// The wake-up target is `deadline + early − margin`. `early` is a low quantile of the
 /// observed arrival offsets (arrival − deadline: the producer's own lateness and the hop).
 /// `margin` is a high quantile of this process's own lateness out of clock_nanosleep (the
-/// 99.5th percentile of the last 256, the second largest: one host stall does not move it)
+/// 99.5th percentile of the last 256 — once the window is full, the second largest: one host
+/// stall does not move it; before, the largest)
 /// plus a guard, capped at 1 ms — a spin of a few hundred µs per interval is a fraction of a
 /// percent of a core at 50 ms, while a wake-up that comes after the message costs the whole
 /// lateness. (Measured here: with the 97th percentile of the last 64, 2–5 % of wake-ups came
