@@ -464,28 +464,32 @@ fn counter(v: &Value, role: &str, key: &str) -> u64 {
 
 /// One run of the loop (one trigger): its report object (SPEC section 4 keys).
 /// Plant times in `v[role][key]` (a list) from `after` on.
+/// The earliest of `times` at or after `after`.
+fn earliest_from(times: impl Iterator<Item = f64>, after: f64) -> Option<f64> {
+    times.filter(|&t| t >= after).reduce(f64::min)
+}
+
+/// The earliest entry of the role report's list `key` at or after `after`.
 fn first_after(v: &Value, role: &str, key: &str, after: f64) -> Option<f64> {
-    v.get(role)?
-        .get(key)?
-        .as_array()?
-        .iter()
-        .filter_map(Value::as_f64)
-        .filter(|&t| t >= after)
-        .reduce(f64::min)
+    earliest_from(
+        v.get(role)?.get(key)?.as_array()?.iter().filter_map(Value::as_f64),
+        after,
+    )
 }
 
 /// The `faults` objects of SPEC section 4: when each kill was detected by the loop itself
 /// (a peer's deadline), when the plant input went safe, when the process was restarted.
 fn fault_json(v: &Value, records: &[FaultRecord]) -> Value {
+    // The first safe-state entry of the actuator for `why` at or after `after`.
     let safe_after = |after: f64, why: &str| -> Option<f64> {
-        v.get("actuator")?
-            .get("safe_events")?
-            .as_array()?
-            .iter()
-            .filter(|e| e["why"] == why)
-            .filter_map(|e| e["at_s"].as_f64())
-            .filter(|&t| t >= after)
-            .reduce(f64::min)
+        let events = v.get("actuator")?.get("safe_events")?.as_array()?;
+        earliest_from(
+            events
+                .iter()
+                .filter(|e| e["why"] == why)
+                .filter_map(|e| e["at_s"].as_f64()),
+            after,
+        )
     };
     let list: Vec<Value> = records
         .iter()
