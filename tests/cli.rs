@@ -347,3 +347,14 @@ fn sim_out_writes_csv_traces_with_headers() {
         assert_eq!(line.split(',').count(), 4, "{line}");
     }
 }
+
+#[test]
+fn bench_rejects_an_unknown_mode_naming_the_flag_and_the_choices() {
+    let out = kairos(&["bench", "--modes", "prewake,turbo"]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("--modes") && stderr.contains("\"turbo\""), "{stderr}");
+    assert!(stderr.contains("prewake-pin"), "lists the modes: {stderr}");
+    assert!(out.stdout.is_empty());
+}

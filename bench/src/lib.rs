@@ -75,6 +75,10 @@ pub struct BenchArgs {
     /// Which transports to measure (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "event,spin,uds")]
     pub transports: Vec<Transport>,
+    /// Which loop modes to run (comma-separated) [default: all: periodic, paper, predictive,
+    /// prewake, prewake-paper, prewake-pin].
+    #[arg(long, value_delimiter = ',', value_parser = parse_mode)]
+    pub modes: Vec<String>,
     /// The role this process plays in one measured loop (internal: set by `kairos bench`).
     #[arg(long, hide = true)]
     pub role: Option<Part>,
@@ -101,11 +105,21 @@ impl Default for BenchArgs {
             warmup: 10,
             mode_seconds: None,
             transports: vec![Transport::Event, Transport::Spin, Transport::Uds],
+            modes: Vec::new(),
             role: None,
             transport: None,
             run_id: None,
             root: None,
         }
+    }
+}
+
+fn parse_mode(s: &str) -> Result<String, String> {
+    if modes::MODES.iter().any(|m| m.name == s) {
+        Ok(s.to_string())
+    } else {
+        let names: Vec<&str> = modes::MODES.iter().map(|m| m.name).collect();
+        Err(format!("unknown mode {s:?} (one of {})", names.join(", ")))
     }
 }
 
@@ -505,9 +519,13 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     // The loop modes need the `kairos` binary (its `demo`); the crate's own test binary skips them.
     let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
     let t_end = args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 });
+    let chosen: Vec<&modes::Mode> = modes::MODES
+        .iter()
+        .filter(|m| args.modes.is_empty() || args.modes.iter().any(|n| n == m.name))
+        .collect();
     let run_modes = is_kairos && t_end > 0.0;
     let modes_s = if run_modes {
-        modes::MODES.len() as f64 * (t_end + 1.0)
+        chosen.len() as f64 * (t_end + 1.0)
     } else {
         0.0
     };
@@ -521,7 +539,7 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     let floors = run_floors(&plan, &spawn, progress)?;
     let mut modes = Map::new();
     if run_modes {
-        for (i, mode) in modes::MODES.iter().enumerate() {
+        for (i, mode) in chosen.iter().enumerate() {
             if progress {
                 eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
             }
