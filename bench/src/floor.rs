@@ -27,7 +27,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{Node, PortFactory, ServiceName, ZeroCopySend};
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
-use kairos_link::clock::{now_ns, sleep_until_ns};
+use kairos_link::clock::now_ns;
 use kairos_link::payload::{Command, Sample};
 use kairos_link::{Ipc, RunScope};
 
@@ -258,17 +258,7 @@ pub(crate) fn role(part: Part, spin: bool, scope: &RunScope, spec: &LoopSpec, re
         Part::Sensor => {
             let tx = Tx::<Sample>::open(&node, SAMPLE_SERVICE, event)?;
             kairos_link::wait_for("the controller to subscribe", startup, || tx.subscribers() >= 1)?;
-            let step = spec.interval_ns();
-            let t0 = now_ns() + step;
-            for k in 0..total {
-                if stop_requested() {
-                    bail!("stopped after {k} of {total} samples");
-                }
-                sleep_until_ns(t0 + k * step);
-                let s = spec.probe_sample(k);
-                tx.send(s, |s| s.t_pub_ns = now_ns())?;
-                rep.sent += 1;
-            }
+            spec.pace(rep, |_, s| tx.send(s, |s| s.t_pub_ns = now_ns()))?;
             // Keep the publisher (its shared memory) until the controller has drained and left.
             kairos_link::wait_for("the controller to finish", linger, || tx.subscribers() == 0)?;
         }

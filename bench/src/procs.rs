@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
-use kairos_link::clock::{cpu_time_s, now_ns};
+use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns};
 use kairos_link::payload::{Command, Sample};
 use kairos_link::stats::{DurationHistogram, Percentiles};
 use kairos_link::RunScope;
@@ -46,6 +46,22 @@ impl LoopSpec {
         s.flags = u32::from(k < self.warmup);
         s.t_pub_ns = now_ns();
         s
+    }
+
+    /// The sensor's side of every transport: sleep to each absolute deadline (the first one
+    /// interval from now), hand probe sample k to `send`, count it in `rep.sent`.
+    pub fn pace(&self, rep: &mut RoleReport, mut send: impl FnMut(u64, Sample) -> Result<()>) -> Result<()> {
+        let (total, step) = (self.total(), self.interval_ns());
+        let t0 = now_ns() + step;
+        for k in 0..total {
+            if stop_requested() {
+                bail!("stopped after {k} of {total} samples");
+            }
+            sleep_until_ns(t0 + k * step);
+            send(k, self.probe_sample(k))?;
+            rep.sent += 1;
+        }
+        Ok(())
     }
 
     /// Samples sent in all.

@@ -13,11 +13,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
-use kairos_link::clock::{now_ns, sleep_until_ns};
+use kairos_link::clock::now_ns;
 use kairos_link::RunScope;
 
 use crate::codec::{self, COMMAND_LEN, SAMPLE_LEN};
-use crate::procs::{run_loop, stop_requested, LoopResult, LoopSpec, Meter, RoleReport, Spawn};
+use crate::procs::{run_loop, LoopResult, LoopSpec, Meter, RoleReport, Spawn};
 use crate::{Part, Transport};
 
 /// Measure the Unix-socket loop: three processes started by `spawn`.
@@ -101,19 +101,11 @@ pub(crate) fn role(part: Part, scope: &RunScope, spec: &LoopSpec, rep: &mut Role
     match part {
         Part::Sensor => {
             let mut out = connect(&socket(scope, "controller"), startup, "the controller")?;
-            let step = spec.interval_ns();
             let mut buf = [0u8; SAMPLE_LEN];
-            let t0 = now_ns() + step;
-            for k in 0..total {
-                if stop_requested() {
-                    bail!("stopped after {k} of {total} samples");
-                }
-                sleep_until_ns(t0 + k * step);
-                let s = spec.probe_sample(k);
+            spec.pace(rep, |k, s| {
                 codec::encode_sample(&s, &mut buf);
-                out.write_all(&buf).with_context(|| format!("write sample {k}"))?;
-                rep.sent += 1;
-            }
+                out.write_all(&buf).with_context(|| format!("write sample {k}"))
+            })?;
         }
         Part::Controller => {
             // Downstream first, so a sample never waits for the actuator to appear.
