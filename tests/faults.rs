@@ -22,27 +22,11 @@ const T_END: &str = "12";
 
 /// Run a realtime demo with a fault; return the report of the self-triggered run.
 fn fault_demo(tag: &str, fault: &str, restart: bool) -> Value {
-    let id = run_id(tag);
-    let root = root(&id);
-    let root_s = root.to_str().unwrap().to_string();
-    let mut args = vec![
-        "demo", "--json", "--run-id", &id, "--root", &root_s, "--speed", SPEED, "--t-end", T_END, "--fault", fault,
-    ];
+    let mut args = vec!["--speed", SPEED, "--t-end", T_END, "--fault", fault];
     if restart {
         args.extend_from_slice(&["--restart", "on-failure"]);
     }
-    let out = kairos(&args, Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    let v = json(&out);
-    let left = leftovers(&id, &root);
-    assert!(left.is_empty(), "stale files after the run: {left:?}");
-    let _ = std::fs::remove_dir_all(&root);
-    v
+    common::demo(tag, &args, Duration::from_secs(120))
 }
 
 fn norm(v: &Value) -> f64 {

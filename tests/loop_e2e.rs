@@ -6,27 +6,11 @@ mod common;
 
 use std::time::Duration;
 
-use common::{json, kairos, leftovers, root, run_id};
+use common::{json, kairos, root, run_id};
 use serde_json::Value;
 
-fn demo(tag: &str, extra: &[&str], timeout_s: u64) -> (Value, String, std::path::PathBuf) {
-    let id = run_id(tag);
-    let root = root(&id);
-    let root_s = root.to_str().unwrap().to_string();
-    let mut args = vec!["demo", "--json", "--run-id", &id, "--root", &root_s];
-    args.extend_from_slice(extra);
-    let out = kairos(&args, Duration::from_secs(timeout_s));
-    assert!(
-        out.status.success(),
-        "demo failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    let v = json(&out);
-    let left = leftovers(&id, &root);
-    assert!(left.is_empty(), "files left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(&root);
-    (v, id, root)
+fn demo(tag: &str, extra: &[&str], timeout_s: u64) -> Value {
+    common::demo(tag, extra, Duration::from_secs(timeout_s))
 }
 
 fn sim(args: &[&str]) -> Value {
@@ -50,7 +34,7 @@ fn assert_counts(r: &Value) {
 
 #[test]
 fn virtual_clock_demo_is_the_simulator_distributed() {
-    let (r, _, _) = demo("virt", &["--clock", "virtual"], 120);
+    let r = demo("virt", &["--clock", "virtual"], 120);
     assert_eq!(r["trigger"], "paper");
     assert_counts(&r);
     assert_eq!(
@@ -73,7 +57,7 @@ fn virtual_clock_demo_is_the_simulator_distributed() {
 #[test]
 fn predictive_and_event_run_through_the_same_path() {
     for trig in ["predictive", "event"] {
-        let (r, _, _) = demo(
+        let r = demo(
             trig,
             &[
                 "--clock",
@@ -110,7 +94,7 @@ fn predictive_and_event_run_through_the_same_path() {
 
 #[test]
 fn realtime_short_run_counts_latency_and_leaves_nothing() {
-    let (r, _, _) = demo("rt", &["--t-end", "3", "--speed", "6"], 120);
+    let r = demo("rt", &["--t-end", "3", "--speed", "6"], 120);
     assert_counts(&r);
     let applied = r["commands_applied"].as_u64().unwrap();
     assert_eq!(r["latency_us"]["count"].as_u64().unwrap(), applied);
@@ -129,7 +113,7 @@ fn realtime_short_run_counts_latency_and_leaves_nothing() {
 fn prewake_run_accounts_for_every_wait_and_prepares_every_update() {
     // Speed 2: a wall interval of 25 ms or more, so a loaded CI machine does not make the
     // sensor fall back to its heartbeat (a sample at an unscheduled instant).
-    let (r, _, _) = demo("pw", &["--t-end", "3", "--speed", "2", "--prewake", "--pin"], 120);
+    let r = demo("pw", &["--t-end", "3", "--speed", "2", "--prewake", "--pin"], 120);
     // The layout --pin documents, for the CPUs of this process's affinity mask (what --pin
     // reads; a cgroup quota does not count).
     let cpus = kairos_link::clock::allowed_cpus().len();
@@ -181,14 +165,13 @@ fn prewake_run_accounts_for_every_wait_and_prepares_every_update() {
 
 #[test]
 fn two_demos_at_once_give_two_correct_reports() {
-    let a = std::thread::spawn(|| demo("twoa", &["--clock", "virtual"], 120).0);
+    let a = std::thread::spawn(|| demo("twoa", &["--clock", "virtual"], 120));
     let b = std::thread::spawn(|| {
         demo(
             "twob",
             &["--clock", "virtual", "--trigger", "predictive", "--critic", "pi"],
             120,
         )
-        .0
     });
     let (a, b) = (a.join().unwrap(), b.join().unwrap());
     assert_counts(&a);

@@ -86,3 +86,25 @@ pub fn leftovers(id: &str, root: &std::path::Path) -> Vec<PathBuf> {
     walk(root, &mut v);
     v
 }
+
+/// Run `kairos demo --json` with `extra` flags under a fresh run id and root (killed after
+/// `timeout`); assert it succeeded and left no file behind; return its report.
+pub fn demo(tag: &str, extra: &[&str], timeout: Duration) -> serde_json::Value {
+    let id = run_id(tag);
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let mut args = vec!["demo", "--json", "--run-id", &id, "--root", &root_s];
+    args.extend_from_slice(extra);
+    let out = kairos(&args, timeout);
+    assert!(
+        out.status.success(),
+        "demo failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let v = json(&out);
+    let left = leftovers(&id, &root);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&root);
+    v
+}
