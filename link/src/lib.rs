@@ -408,11 +408,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
     pub fn preload(&self) -> Result<(), LinkError> {
         let mut l = self.loaned.borrow_mut();
         if l.is_none() {
-            *l = Some(
-                self.publisher
-                    .loan_uninit()
-                    .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?,
-            );
+            *l = Some(self.loan()?);
         }
         if let Some(s) = l.as_mut() {
             let p = s.payload_mut().as_mut_ptr() as *mut u8;
@@ -421,6 +417,12 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
             unsafe { std::ptr::write_bytes(p, 0, std::mem::size_of::<T>()) };
         }
         Ok(())
+    }
+
+    fn loan(&self) -> Result<SampleMutUninit<Ipc, std::mem::MaybeUninit<T>, ()>, LinkError> {
+        self.publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(format!("loan on {}", self.name), e))
     }
 
     /// Messages sent.
@@ -465,10 +467,7 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Outbox<T> {
         let held = self.loaned.borrow_mut().take();
         let sample = match held {
             Some(s) => s,
-            None => self
-                .publisher
-                .loan_uninit()
-                .map_err(|e| ipc_err(format!("loan on {}", self.name), e))?,
+            None => self.loan()?,
         };
         let mut sample = sample.write_payload(init);
         fill(sample.payload_mut());
@@ -529,16 +528,20 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
     /// [`Inbox::has_pending`]: the receive path is then the code that was spinning, warm,
     /// when the message lands.
     pub fn take_one(&self) -> Result<bool, LinkError> {
-        if self.stash.get().is_some() {
-            return Ok(true);
+        if self.stash.get().is_none() {
+            self.stash.set(self.receive_one()?);
         }
+        Ok(self.stash.get().is_some())
+    }
+
+    /// One message off the queue (copied out, counted), if any.
+    fn receive_one(&self) -> Result<Option<T>, LinkError> {
         match self.subscriber.receive() {
             Ok(Some(s)) => {
                 self.received.set(self.received.get() + 1);
-                self.stash.set(Some(*s.payload()));
-                Ok(true)
+                Ok(Some(*s.payload()))
             }
-            Ok(None) => Ok(false),
+            Ok(None) => Ok(None),
             Err(e) => Err(ipc_err(format!("receive on {}", self.name), e)),
         }
     }
@@ -569,17 +572,11 @@ impl<T: ZeroCopySend + Debug + Copy + 'static> Inbox<T> {
             k += 1;
             f(&v);
         }
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(s)) => {
-                    self.received.set(self.received.get() + 1);
-                    k += 1;
-                    f(s.payload());
-                }
-                Ok(None) => return Ok(k),
-                Err(e) => return Err(ipc_err(format!("receive on {}", self.name), e)),
-            }
+        while let Some(v) = self.receive_one()? {
+            k += 1;
+            f(&v);
         }
+        Ok(k)
     }
 
     /// The newest pending message, if any (older ones are consumed and counted).
