@@ -355,16 +355,12 @@ fn supervise(
                 continue;
             }
             let Some(status) = c.try_wait()? else { continue };
-            let now_s = if faults.is_empty() {
-                None
-            } else {
-                plant_now_s(scope, &mut epoch, sp.speed)
-            };
+            // (A record exists only for an injected fault: only then is the plant clock read.)
             let mut record = records
                 .iter_mut()
                 .find(|r| r.role == *role && r.at_s.is_some() && r.supervisor_detected_at_s.is_none());
             if let Some(r) = record.as_mut() {
-                r.supervisor_detected_at_s = now_s;
+                r.supervisor_detected_at_s = plant_now_s(scope, &mut epoch, sp.speed);
             }
             let ri = match role {
                 Role::Sensor => 0,
