@@ -177,6 +177,44 @@ pub fn threshold_violated(sigma: f64, epsilon: f64, x: &[f64], x_k: &[f64]) -> b
     e2.sqrt() > sigma * x2.sqrt() + epsilon
 }
 
+/// The check an event-triggered sensor runs on its own: every `every_steps` integration steps
+/// it reads x and transmits when ‖x − x_k‖ > σ‖x‖ + ε. Only the `event` rule has one; the
+/// scheduled rules leave the sensor asleep between the instants the controller names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorCheck {
+    /// Steps between two looks at the plant.
+    pub every_steps: u64,
+    /// Relative threshold σ.
+    pub sigma: f64,
+    /// Absolute dead band ε.
+    pub epsilon: f64,
+}
+
+impl SensorCheck {
+    /// Whether x has left the band around the last transmitted x_k.
+    #[inline]
+    pub fn violated(&self, x: &[f64], x_k: &[f64]) -> bool {
+        threshold_violated(self.sigma, self.epsilon, x, x_k)
+    }
+}
+
+impl TriggerConfig {
+    /// The sensor-side check of this rule, if it has one (`event`): see [`SensorCheck`].
+    pub fn sensor_check(&self) -> Option<SensorCheck> {
+        (self.kind == TriggerKind::Event).then(|| SensorCheck {
+            every_steps: steps(self.event_check_s, self.dt_s),
+            sigma: self.sigma,
+            epsilon: self.epsilon,
+        })
+    }
+
+    /// Whether every t_{k+1} is fixed when u_k goes out (all rules but `event`, whose sensor
+    /// may transmit earlier than the heartbeat).
+    pub fn schedule_known(&self) -> bool {
+        self.sensor_check().is_none()
+    }
+}
+
 /// A trigger ready to run: config, constants, scratch space.
 #[derive(Debug, Clone)]
 pub struct Trigger {
