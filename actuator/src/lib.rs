@@ -1,5 +1,5 @@
 //! The actuator: the physical world. It holds u_k (zero-order hold), integrates the plant
-//! with the core's RK4 [`Integrator`], and publishes the plant state (latest value) that the
+//! with the core's RK4 integrator, and publishes the plant state (latest value) that the
 //! sensor reads when it wakes.
 //!
 //! - Virtual clock: the plant advances only on the sensor's ticks, exactly to each instant
@@ -15,39 +15,30 @@
 //! If it is later than the margin, the actuator enters its safe state (u = 0, or hold) and
 //! reports when. Commands the controller refused, or with a non-finite input, are never
 //! applied: the actuator goes safe instead. |u_i| ≤ u_max is enforced here as well.
+//!
+//! [`role`] is the state machine (no port, no clock), [`driver`] its ports and pace.
 
-use std::collections::VecDeque;
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+pub mod driver;
+pub mod role;
 
-use kairos_core::sim::IntegratorState;
-use kairos_core::trigger::TriggerKind;
-use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
-use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns};
-use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
-use kairos_link::stats::{DurationHistogram, Percentiles};
-use kairos_link::{
-    attach, names, wait_for, wait_once, waitset, ClockMode, Inbox, LinkError, LoopOptions, Outbox, Qos, RunScope,
-    SafeMode,
-};
+use std::time::Instant;
+
+use iceoryx2::node::Node;
+use kairos_core::Setup;
+use kairos_link::clock::cpu_time_s;
+use kairos_link::prewake::PrewakeStats;
+use kairos_link::stats::Percentiles;
+use kairos_link::{Event, LinkError, LoopOptions, RunScope, Transport, Waiter};
 use serde::{Deserialize, Serialize};
 
-/// One stay in the safe state.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct SafeEvent {
-    /// Plant time the safe input was applied, s.
-    pub at_s: f64,
-    /// Why: "deadline" (a command was late past the margin), "refused", "non-finite", "resumed".
-    pub why: String,
-    /// Plant time a valid command ended it, s.
-    pub until_s: Option<f64>,
-}
+use driver::{Driver, Ports};
+pub use role::{Actuator, Checkpoint, SafeEvent};
 
 /// What the actuator measured.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ActuatorReport {
     /// Always "actuator".
-    pub role: &'static str,
+    pub role: String,
     /// Commands received.
     pub command_received: u64,
     /// Commands applied.
@@ -83,7 +74,9 @@ pub struct ActuatorReport {
     /// Whether this process resumed a dead actuator's plant.
     pub resumed: bool,
     /// Pre-wake statistics (with --prewake).
-    pub prewake: Option<kairos_link::prewake::PrewakeStats>,
+    pub prewake: Option<PrewakeStats>,
+    /// The first checkpoint that could not be written, if any (checkpoints on).
+    pub checkpoint_error: Option<String>,
     /// user + sys CPU time of the loop (from the first command applied to the end), s.
     pub cpu_s: f64,
     /// user + sys CPU time of the whole process, start-up included, s.
@@ -94,387 +87,80 @@ pub struct ActuatorReport {
     pub error: Option<String>,
 }
 
-/// What a restarted actuator needs. Counters carry over so the run's totals stay true.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct Checkpoint {
-    plant: IntegratorState,
-    epoch_ns: u64,
-    command_received: u64,
-    applied: u64,
-    plant_sent: u64,
-    refused: u64,
-    saturated: u64,
-    last_seq: Option<u64>,
-    latency_buckets: Vec<(u64, u64)>,
-    safe_events: Vec<SafeEvent>,
-}
-
-struct Plant {
-    integ: Integrator,
-    out: Outbox<PlantState>,
-    epoch_ns: u64,
-    n: usize,
-    sent_base: u64,
-}
-
-impl Plant {
-    fn publish(&self) -> Result<(), LinkError> {
-        let mut x = [0.0; MAX_N];
-        x[..self.n].copy_from_slice(self.integ.x());
-        let seq = self.sent_base + self.out.sent();
-        self.out.send_with(
-            |p| p.t_pub_ns = now_ns(),
-            PlantState {
-                seq,
-                step: self.integ.step(),
-                x,
-                n: self.n as u32,
-                flags: 0,
-                cost: self.integ.cost(),
-                epoch_ns: self.epoch_ns,
-                t_pub_ns: 0,
-            },
-        )
-    }
-
-    fn advance_to(&mut self, step: u64, u: &[f64]) {
-        if step > self.integ.step() {
-            self.integ.advance(u, step - self.integ.step());
-        }
-    }
-}
-
-/// The input being held and what was applied.
-struct Hold {
-    u: [f64; MAX_M],
-    m: usize,
-    u_max: Option<f64>,
-    safe_mode: SafeMode,
-    applied: u64,
-    refused: u64,
-    saturated: u64,
-    last: Option<u64>,
-    latency: DurationHistogram,
-    hop1: DurationHistogram,
-    hop2: DurationHistogram,
-    cpu0: Option<f64>,
-    safe: Option<usize>,
-    events: Vec<SafeEvent>,
-}
-
-impl Hold {
-    fn enter_safe(&mut self, t_s: f64, why: &'static str) {
-        if self.safe.is_none() {
-            if self.safe_mode == SafeMode::Zero || why != "deadline" {
-                self.u = [0.0; MAX_M];
-            }
-            self.events.push(SafeEvent {
-                at_s: t_s,
-                why: why.into(),
-                until_s: None,
-            });
-            self.safe = Some(self.events.len() - 1);
-        }
-    }
-
-    /// Apply a command at plant time `t_s`.
-    fn apply(&mut self, c: &Command, t_s: f64) {
-        if self.cpu0.is_none() {
-            // CPU of the loop is counted from the first command applied on.
-            self.cpu0 = Some(cpu_time_s());
-        }
-        let now = now_ns();
-        self.latency.record_diff_ns(now, c.t_sample_pub_ns);
-        self.hop1.record_diff_ns(c.t_pub_ns, c.t_sample_pub_ns);
-        self.hop2.record_diff_ns(now, c.t_pub_ns);
-        self.last = Some(c.seq);
-        let u = &c.u[..self.m];
-        if c.refusal != 0 {
-            self.refused += 1;
-            self.enter_safe(t_s, "refused");
-            return;
-        }
-        if !u.iter().all(|v| v.is_finite()) {
-            self.refused += 1;
-            self.enter_safe(t_s, "non-finite");
-            return;
-        }
-        self.u = [0.0; MAX_M];
-        self.u[..self.m].copy_from_slice(u);
-        if let Some(umax) = self.u_max {
-            if self.u[..self.m].iter().any(|v| v.abs() > umax) {
-                self.saturated += 1;
-            }
-            for v in &mut self.u[..self.m] {
-                *v = v.clamp(-umax, umax);
-            }
-        }
-        self.applied += 1;
-        if let Some(i) = self.safe.take() {
-            self.events[i].until_s = Some(t_s);
-        }
-    }
-}
-
-/// Run the actuator until the plant reaches t_end.
+/// Run the actuator of the run `scope` until the plant reaches t_end.
 pub fn run(scope: &RunScope, setup: &Setup, opts: LoopOptions) -> Result<ActuatorReport, LinkError> {
     let t0 = Instant::now();
     let node = scope.node("actuator")?;
-    let commands = Inbox::<Command>::open(&node, names::COMMAND, Qos::QUEUE)?;
-    let ticks = match opts.clock {
-        ClockMode::Virtual => Some(Inbox::<Tick>::open(&node, names::TICK, Qos::QUEUE)?),
-        ClockMode::Realtime => None,
-    };
-    let n = setup.plant.n;
-    let m = setup.plant.m;
-    let dt = setup.sim.dt_s;
-    let end = (setup.sim.t_end_s / dt).round() as u64;
-    let mut plant = Plant {
-        integ: Integrator::new(Arc::clone(&setup.plant), dt),
-        out: Outbox::open(&node, names::PLANT, Qos::LATEST)?,
-        epoch_ns: 0,
-        n,
-        sent_base: 0,
-    };
-    let mut hold = Hold {
-        u: [0.0; MAX_M],
-        m,
-        u_max: setup.u_max,
-        safe_mode: opts.safe,
-        applied: 0,
-        refused: 0,
-        saturated: 0,
-        last: None,
-        latency: DurationHistogram::default(),
-        hop1: DurationHistogram::default(),
-        hop2: DurationHistogram::default(),
-        cpu0: None,
-        safe: None,
-        events: Vec::new(),
-    };
-    let mut rx_base = 0u64;
-    let mut pw = kairos_link::prewake::Prewake::default();
-    let ckpt: Option<Checkpoint> = if opts.resume {
-        scope.read_checkpoint("actuator")
-    } else {
-        None
-    };
-    let resumed = ckpt.is_some();
-    if let Some(c) = &ckpt {
-        plant.integ.restore(&c.plant);
-        plant.epoch_ns = c.epoch_ns;
-        plant.sent_base = c.plant_sent;
-        rx_base = c.command_received;
-        hold.applied = c.applied;
-        hold.refused = c.refused;
-        hold.saturated = c.saturated;
-        hold.last = c.last_seq;
-        hold.events = c.safe_events.clone();
-        for &(v, k) in &c.latency_buckets {
-            for _ in 0..k.min(1_000_000) {
-                hold.latency.record_ns(v);
-            }
-        }
-    }
-    let save = |plant: &Plant, hold: &Hold, received: u64| {
-        if opts.checkpoint {
-            let _ = scope.write_checkpoint(
-                "actuator",
-                &Checkpoint {
-                    plant: plant.integ.snapshot(),
-                    epoch_ns: plant.epoch_ns,
-                    command_received: received,
-                    applied: hold.applied,
-                    plant_sent: plant.sent_base + plant.out.sent(),
-                    refused: hold.refused,
-                    saturated: hold.saturated,
-                    last_seq: hold.last,
-                    latency_buckets: hold.latency.buckets(),
-                    safe_events: hold.events.clone(),
-                },
-            );
-        }
-    };
+    run_on(&node, scope, setup, opts, t0)
+}
 
-    let result = (|| -> Result<(), LinkError> {
-        let ws = waitset()?;
-        let _g1 = attach(&ws, &commands.listener)?;
-        let _g2 = match &ticks {
-            Some(t) => Some(attach(&ws, &t.listener)?),
-            None => None,
-        };
-        if !resumed {
-            wait_for("the controller and sensor to connect", opts.startup_timeout, || {
-                commands.publishers() >= 1
-                    && plant.out.subscribers() >= 1
-                    && ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
-            })?;
-        }
-        let mut last_rx = Instant::now();
-        match (opts.clock, setup.trigger.kind) {
-            (ClockMode::Virtual, _) => {
-                plant.publish()?;
-                let ticks = ticks.as_ref().expect("virtual clock has ticks");
-                let mut pending: VecDeque<Tick> = VecDeque::new();
-                while plant.integ.step() < end {
-                    let t_s = plant.integ.t_s();
-                    let mut got = commands.drain(|c| hold.apply(c, t_s))?;
-                    got += ticks.drain(|t| pending.push_back(*t))?;
-                    while let Some(t) = pending.front().copied() {
-                        if t.after_command != NONE_U64 && hold.last.is_none_or(|a| a < t.after_command) {
-                            break;
-                        }
-                        pending.pop_front();
-                        let u = hold.u;
-                        plant.advance_to(t.to_step.min(end), &u[..m]);
-                        plant.publish()?;
-                    }
-                    if plant.integ.step() >= end || plant.integ.diverged_at().is_some() {
-                        break;
-                    }
-                    if got > 0 {
-                        last_rx = Instant::now();
-                    } else if last_rx.elapsed() > opts.peer_timeout {
-                        return Err(LinkError::Timeout(
-                            opts.peer_timeout.as_secs_f64(),
-                            "a command or tick".into(),
-                        ));
-                    }
-                    if !wait_once(&ws, Duration::from_millis(100))? {
-                        return Err(LinkError::Timeout(0.0, "termination request".into()));
-                    }
+/// Run the actuator on `node` (any transport: `ipc` between processes, `local` in one).
+pub fn run_on<S: Transport>(
+    node: &Node<S>,
+    scope: &RunScope,
+    setup: &Setup,
+    opts: LoopOptions,
+    t0: Instant,
+) -> Result<ActuatorReport, LinkError> {
+    let ports = Ports::open(node, opts.make_clock().lockstep())?;
+    let waiter = Waiter::new()?;
+    let _attached = ports.attach(&waiter)?;
+    let ckpt: Option<Checkpoint> = opts.resume.then(|| scope.read_checkpoint("actuator")).flatten();
+    let resumed = ckpt.is_some();
+    let mut a = Actuator::new(setup, opts.safe, ckpt);
+    let mut driver = Driver::new(&ports, &waiter, scope, setup, opts);
+    let result = (|| {
+        driver.start(&mut a, resumed)?;
+        loop {
+            match driver.next(&mut a)? {
+                Event::Command(c) => driver.on_command(&mut a, &c)?,
+                Event::Tick(t) => {
+                    a.on_tick(&t);
+                    driver.advance(&mut a)?;
                 }
-            }
-            (ClockMode::Realtime, kind) => {
-                let event = kind == TriggerKind::Event;
-                let now_step = |epoch: u64| -> u64 { ((opts.plant_s_since(epoch) / dt) as u64).min(end) };
-                let wall_of = |epoch: u64, t_s: f64| epoch + opts.wall_ns(t_s);
-                let margin_ns = opts.margin.as_nanos() as u64;
-                let mut due_ns: Option<u64> = None;
-                let prewake = opts.prewake && !event;
-                let mut next_deadline: Option<u64> = None;
-                let mut missed: Option<u64> = None;
-                if resumed && plant.epoch_ns != 0 {
-                    // The plant went on without its actuator: nothing was applied meanwhile.
-                    hold.enter_safe(plant.integ.t_s(), "resumed");
-                    let to = now_step(plant.epoch_ns);
-                    plant.advance_to(to, &[0.0; MAX_M][..m]);
-                    due_ns = Some(now_ns() + margin_ns);
-                }
-                plant.publish()?;
-                let mut last_save = Instant::now();
-                while plant.integ.step() < end && plant.integ.diverged_at().is_none() {
-                    let mut err = None;
-                    let got = commands.drain(|c| {
-                        if plant.epoch_ns == 0 {
-                            plant.epoch_ns = c.t_sample_pub_ns;
-                        }
-                        // The old input acted until now.
-                        let to = now_step(plant.epoch_ns).max(c.step).min(end);
-                        let u = hold.u;
-                        plant.advance_to(to, &u[..m]);
-                        hold.apply(c, plant.integ.t_s());
-                        if let Some(d) = missed.take() {
-                            pw.arrived_late(d);
-                        }
-                        due_ns = Some(wall_of(plant.epoch_ns, c.next_t_s) + margin_ns);
-                        if prewake && c.step + c.interval_steps < end {
-                            next_deadline = Some(wall_of(plant.epoch_ns, c.next_t_s));
-                        }
-                        if !event && hold.safe.is_none() {
-                            // Everyone knows t_{k+1}: integrate ahead to it under u_k.
-                            let u = hold.u;
-                            plant.advance_to((c.step + c.interval_steps).min(end), &u[..m]);
-                        }
-                        if let Err(e) = plant.publish() {
-                            err = Some(e);
-                        }
-                    })?;
-                    if let Some(e) = err {
-                        return Err(e);
-                    }
-                    if got > 0 {
-                        last_rx = Instant::now();
-                        save(&plant, &hold, rx_base + commands.received());
-                        last_save = Instant::now();
-                    }
-                    if plant.integ.step() >= end {
-                        break;
-                    }
-                    // A command overdue past the margin: the controller (or the sensor) is gone.
-                    if let Some(d) = due_ns {
-                        if hold.safe.is_none() && now_ns() > d {
-                            let u = hold.u;
-                            plant.advance_to(now_step(plant.epoch_ns), &u[..m]);
-                            hold.enter_safe(plant.integ.t_s(), "deadline");
-                            plant.publish()?;
-                        }
-                    }
-                    if (event || hold.safe.is_some()) && plant.epoch_ns != 0 {
-                        // Wall-clock pace: the world goes on.
-                        let to = now_step(plant.epoch_ns);
-                        if to > plant.integ.step() {
-                            let u = hold.u;
-                            plant.advance_to(to, &u[..m]);
-                            plant.publish()?;
-                        }
-                        if last_save.elapsed() > Duration::from_millis(20) {
-                            save(&plant, &hold, rx_base + commands.received());
-                            last_save = Instant::now();
-                        }
-                        let next = wall_of(plant.epoch_ns, (plant.integ.step() + 1) as f64 * dt);
-                        sleep_until_ns(next.min(now_ns() + 1_000_000));
-                    } else {
-                        // Pre-wake: sleep to just before the next command is due, spin for it.
-                        if let Some(deadline) = next_deadline.take() {
-                            if pw.wait(deadline, || commands.take_one().unwrap_or(true)) {
-                                continue;
-                            }
-                            missed = Some(deadline);
-                        }
-                        let timeout = match due_ns {
-                            Some(d) => Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
-                            None => Duration::from_millis(100),
-                        };
-                        if !wait_once(&ws, timeout.min(Duration::from_millis(100)))? {
-                            return Err(LinkError::Timeout(0.0, "termination request".into()));
-                        }
-                    }
-                    // In the safe state the actuator keeps the plant going to t_end whatever
-                    // happened to the others; otherwise silence past the peer timeout ends it.
-                    if hold.safe.is_none() && last_rx.elapsed() > opts.peer_timeout {
-                        return Err(LinkError::Timeout(opts.peer_timeout.as_secs_f64(), "a command".into()));
-                    }
-                }
-                plant.publish()?;
-                save(&plant, &hold, rx_base + commands.received());
+                Event::Deadline => driver.on_deadline(&mut a)?,
+                _ => return driver.finish(&a),
             }
         }
-        Ok(())
     })();
-    Ok(ActuatorReport {
-        role: "actuator",
-        command_received: rx_base + commands.received(),
-        applied: hold.applied,
-        tick_received: ticks.as_ref().map_or(0, |t| t.received()),
-        plant_sent: plant.sent_base + plant.out.sent(),
-        latency_us: hold.latency.percentiles(),
-        latency_buckets: hold.latency.buckets(),
-        hop1_us: hold.hop1.percentiles(),
-        hop2_us: hold.hop2.percentiles(),
-        cost: plant.integ.cost(),
-        final_state: plant.integ.x().to_vec(),
-        t_end_s: plant.integ.t_s(),
-        settling_time_s: plant.integ.settling_time_s(),
-        diverged_at_s: plant.integ.diverged_at().map(|s| s as f64 * dt),
-        refused_commands: hold.refused,
-        saturated_commands: hold.saturated,
-        safe_events: hold.events.clone(),
+    Ok(report(&a, &ports, &driver, resumed, t0, result.err()))
+}
+
+fn report<S: Transport>(
+    a: &Actuator,
+    ports: &Ports<S>,
+    driver: &Driver<S>,
+    resumed: bool,
+    t0: Instant,
+    error: Option<LinkError>,
+) -> ActuatorReport {
+    let w = a.total(ports.wire());
+    let (applied, refused, saturated) = a.counts();
+    let integ = a.integrator();
+    ActuatorReport {
+        role: "actuator".into(),
+        command_received: w.command_received,
+        applied,
+        tick_received: ports.ticks_received(),
+        plant_sent: w.plant_sent,
+        latency_us: a.latency.percentiles(),
+        latency_buckets: a.latency.buckets(),
+        hop1_us: a.hop1.percentiles(),
+        hop2_us: a.hop2.percentiles(),
+        cost: integ.cost(),
+        final_state: integ.x().to_vec(),
+        t_end_s: integ.t_s(),
+        settling_time_s: integ.settling_time_s(),
+        diverged_at_s: integ.diverged_at().map(|s| s as f64 * integ.dt_s()),
+        refused_commands: refused,
+        saturated_commands: saturated,
+        safe_events: a.safe_events().to_vec(),
         resumed,
-        prewake: opts.prewake.then(|| pw.stats()),
-        cpu_s: cpu_time_s() - hold.cpu0.unwrap_or_else(cpu_time_s),
+        prewake: driver.prewake_stats(),
+        checkpoint_error: driver.checkpoint_error.clone(),
+        cpu_s: cpu_time_s() - driver.cpu0.unwrap_or_else(cpu_time_s),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),
-        error: result.err().map(|e| e.to_string()),
-    })
+        error: error.map(|e| e.to_string()),
+    }
 }

@@ -1,69 +1,126 @@
-//! CLOCK_MONOTONIC: timestamps shared by all processes, absolute-deadline sleep, CPU time.
+//! Plant time, injected. A role's handlers never read a clock: its driver holds a [`Clock`]
+//! and passes times in. Two implementations:
+//!
+//! - [`Monotonic`]: plant time follows CLOCK_MONOTONIC × speed from an epoch (the wall instant
+//!   of plant time 0, fixed by the first sample). Every plant instant has a wall deadline.
+//! - [`Virtual`]: lockstep. Plant time advances only when the loop moves it (the sensor's
+//!   ticks), so no instant has a wall deadline and nothing is ever late — only absent.
+//!
+//! The wall-clock primitives (`now_ns`, `sleep_until_ns`, CPU time) live in [`crate::os`] and
+//! are re-exported here.
 
-/// CLOCK_MONOTONIC now, ns.
-#[inline]
-pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: valid pointer to a timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+pub use crate::os::{allowed_cpus, cpu_time_s, now_ns, pin_to_cpu, realtime_priority, sleep_until_ns};
+
+/// Plant time as a role's driver sees it.
+pub trait Clock {
+    /// Plant time now, s (lockstep: the last instant the loop reached; before the epoch: 0).
+    fn now_s(&self) -> f64;
+    /// The wall instant (CLOCK_MONOTONIC ns) at which plant time `t_s` is due, or `None` when
+    /// plant time has no wall pace (lockstep) or no epoch yet.
+    fn wall_of(&self, t_s: f64) -> Option<u64>;
+    /// Wall ns a plant span of `span_s` lasts (0 in lockstep).
+    fn wall_span_ns(&self, span_s: f64) -> u64;
+    /// Whether plant time moves only when the loop moves it.
+    fn lockstep(&self) -> bool;
+    /// Anchor plant time 0 at the wall instant `epoch_ns` (realtime; kept once set).
+    fn set_epoch(&mut self, epoch_ns: u64);
+    /// The wall instant of plant time 0, if anchored (realtime).
+    fn epoch_ns(&self) -> Option<u64>;
+    /// Lockstep: the loop reached plant time `t_s` (ignored in realtime).
+    fn advance_to(&mut self, t_s: f64);
 }
 
-/// Sleep until CLOCK_MONOTONIC reaches `deadline_ns` (clock_nanosleep, TIMER_ABSTIME):
-/// no drift, restarts after signals. Returns at once if the deadline has passed.
-pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
-        let r = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
-        if r != libc::EINTR {
-            return;
+/// Realtime: plant time = (CLOCK_MONOTONIC − epoch) × speed.
+#[derive(Debug, Clone, Copy)]
+pub struct Monotonic {
+    speed: f64,
+    epoch_ns: Option<u64>,
+}
+
+impl Monotonic {
+    /// A clock running `speed` plant seconds per wall second, not yet anchored.
+    pub fn new(speed: f64) -> Monotonic {
+        Monotonic { speed, epoch_ns: None }
+    }
+}
+
+impl Clock for Monotonic {
+    fn now_s(&self) -> f64 {
+        self.epoch_ns
+            .map_or(0.0, |e| now_ns().saturating_sub(e) as f64 * 1e-9 * self.speed)
+    }
+    fn wall_of(&self, t_s: f64) -> Option<u64> {
+        self.epoch_ns.map(|e| e + self.wall_span_ns(t_s))
+    }
+    fn wall_span_ns(&self, span_s: f64) -> u64 {
+        (span_s / self.speed * 1e9) as u64
+    }
+    fn lockstep(&self) -> bool {
+        false
+    }
+    fn set_epoch(&mut self, epoch_ns: u64) {
+        if self.epoch_ns.is_none() && epoch_ns != 0 {
+            self.epoch_ns = Some(epoch_ns);
         }
     }
+    fn epoch_ns(&self) -> Option<u64> {
+        self.epoch_ns
+    }
+    fn advance_to(&mut self, _t_s: f64) {}
 }
 
-/// This process's user + system CPU time, s.
-pub fn cpu_time_s() -> f64 {
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: valid pointer; RUSAGE_SELF always exists.
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(ru.ru_utime) + tv(ru.ru_stime)
+/// Lockstep: plant time is wherever the loop last moved it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Virtual {
+    now_s: f64,
 }
 
-/// The CPUs this process may run on (its affinity mask), in order.
-pub fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: a zeroed cpu_set_t is a valid empty set, filled by sched_getaffinity.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
+impl Clock for Virtual {
+    fn now_s(&self) -> f64 {
+        self.now_s
+    }
+    fn wall_of(&self, _t_s: f64) -> Option<u64> {
+        None
+    }
+    fn wall_span_ns(&self, _span_s: f64) -> u64 {
+        0
+    }
+    fn lockstep(&self) -> bool {
+        true
+    }
+    fn set_epoch(&mut self, _epoch_ns: u64) {}
+    fn epoch_ns(&self) -> Option<u64> {
+        None
+    }
+    fn advance_to(&mut self, t_s: f64) {
+        self.now_s = self.now_s.max(t_s);
     }
 }
 
-/// Pin this process to one CPU (`sched_setaffinity`). Returns false if the kernel refused
-/// (or the CPU does not exist).
-pub fn pin_to_cpu(cpu: usize) -> bool {
-    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes within it.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-    }
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-/// Ask for SCHED_FIFO at `priority` (needs CAP_SYS_NICE or root). Returns whether granted.
-pub fn realtime_priority(priority: i32) -> bool {
-    let p = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: valid sched_param; pid 0 is this process.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
+    #[test]
+    fn monotonic_maps_plant_time_to_wall_deadlines_at_its_speed() {
+        let mut c = Monotonic::new(2.0);
+        assert_eq!(c.wall_of(1.0), None, "no deadline before the epoch");
+        c.set_epoch(1_000);
+        c.set_epoch(5_000); // the first epoch stays
+        assert_eq!(c.epoch_ns(), Some(1_000));
+        assert_eq!(c.wall_of(1.0), Some(1_000 + 500_000_000));
+        assert_eq!(c.wall_span_ns(0.5), 250_000_000);
+        assert!(!c.lockstep());
+    }
+
+    #[test]
+    fn virtual_time_moves_only_forward_and_has_no_deadlines() {
+        let mut c = Virtual::default();
+        c.advance_to(0.25);
+        c.advance_to(0.1);
+        assert_eq!(c.now_s(), 0.25);
+        assert_eq!(c.wall_of(1.0), None);
+        assert_eq!(c.wall_span_ns(1.0), 0);
+        assert!(c.lockstep());
+    }
 }

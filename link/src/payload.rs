@@ -123,3 +123,29 @@ impl Sample {
         }
     }
 }
+
+impl crate::channel::Payload for Sample {
+    fn stamp(&mut self, t_pub_ns: u64) {
+        self.t_pub_ns = t_pub_ns;
+    }
+}
+
+impl crate::channel::Payload for Command {
+    fn stamp(&mut self, t_pub_ns: u64) {
+        self.t_pub_ns = t_pub_ns;
+    }
+}
+
+impl crate::channel::Payload for Schedule {
+    fn stamp(&mut self, t_pub_ns: u64) {
+        self.t_pub_ns = t_pub_ns;
+    }
+}
+
+impl crate::channel::Payload for PlantState {
+    fn stamp(&mut self, t_pub_ns: u64) {
+        self.t_pub_ns = t_pub_ns;
+    }
+}
+
+impl crate::channel::Payload for Tick {}

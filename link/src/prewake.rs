@@ -4,7 +4,7 @@
 //! lateness of this process's own wake-ups and of the message's arrival; a spin that runs out
 //! falls back to blocking on the event (host stalls of several ms happen).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::clock::{now_ns, sleep_until_ns};
 
@@ -41,7 +41,7 @@ impl<const W: usize> Ring<W> {
 }
 
 /// Statistics of the pre-wake, reported per process.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct PrewakeStats {
     /// Messages awaited by pre-waking.
     pub waits: u64,

@@ -1,0 +1,309 @@
+//! The actuator's driver: its ports, the clock, and what moves the plant between commands —
+//! the sensor's ticks in lockstep, the wall clock in realtime (step by step under `event`
+//! and in the safe state; otherwise the plant is integrated on commands and the actuator
+//! sleeps, or pre-wakes, until the next one is due).
+
+use std::time::{Duration, Instant};
+
+use kairos_core::Setup;
+use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
+use kairos_link::payload::{Command, PlantState, Tick};
+use kairos_link::prewake::{Prewake, PrewakeStats};
+use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Wake, Waiter};
+
+use crate::role::{Actuator, Wire};
+
+/// The actuator's ports. `ticks` exists in lockstep only.
+pub struct Ports<S: Transport> {
+    commands: Rx<S, Command>,
+    plant: Tx<S, PlantState>,
+    ticks: Option<Rx<S, Tick>>,
+}
+
+impl<S: Transport> Ports<S> {
+    /// Open the actuator's channels on `node` (with the tick channel when `lockstep`).
+    pub fn open(node: &iceoryx2::node::Node<S>, lockstep: bool) -> Result<Ports<S>, LinkError> {
+        Ok(Ports {
+            commands: Rx::open(node, names::COMMAND, Qos::QUEUE)?,
+            plant: Tx::open(node, names::PLANT, Qos::LATEST)?,
+            ticks: match lockstep {
+                true => Some(Rx::open(node, names::TICK, Qos::QUEUE)?),
+                false => None,
+            },
+        })
+    }
+
+    /// Wake `waiter` on commands and ticks.
+    pub fn attach<'w>(
+        &'w self,
+        waiter: &'w Waiter<S>,
+    ) -> Result<Vec<kairos_link::channel::Attached<'w, 'w, S>>, LinkError> {
+        let mut v = vec![waiter.attach(&self.commands)?];
+        if let Some(t) = &self.ticks {
+            v.push(waiter.attach(t)?);
+        }
+        Ok(v)
+    }
+
+    /// What the ports counted.
+    pub fn wire(&self) -> Wire {
+        Wire {
+            command_received: self.commands.received(),
+            plant_sent: self.plant.sent(),
+        }
+    }
+
+    /// Ticks received (lockstep).
+    pub fn ticks_received(&self) -> u64 {
+        self.ticks.as_ref().map_or(0, |t| t.received())
+    }
+}
+
+/// What the driver knows of time and of its peers.
+pub struct Driver<'a, S: Transport> {
+    ports: &'a Ports<S>,
+    waiter: &'a Waiter<S>,
+    scope: &'a RunScope,
+    opts: LoopOptions,
+    clock: Box<dyn Clock>,
+    dt: f64,
+    prewake_on: bool,
+    /// The pre-wake's statistics and margins.
+    pub prewake: Prewake,
+    due: Option<u64>,
+    next_deadline: Option<u64>,
+    missed: Option<u64>,
+    last_rx: Instant,
+    last_save: Instant,
+    /// CPU time at the first command applied (the loop's CPU is counted from there).
+    pub cpu0: Option<f64>,
+    /// The first checkpoint that could not be written.
+    pub checkpoint_error: Option<String>,
+}
+
+impl<'a, S: Transport> Driver<'a, S> {
+    /// Over `ports`, sleeping in `waiter`; checkpoints go to `scope`.
+    pub fn new(
+        ports: &'a Ports<S>,
+        waiter: &'a Waiter<S>,
+        scope: &'a RunScope,
+        setup: &Setup,
+        opts: LoopOptions,
+    ) -> Self {
+        let clock = opts.make_clock();
+        Driver {
+            prewake_on: opts.prewake_on(clock.as_ref()) && setup.trigger.schedule_known(),
+            ports,
+            waiter,
+            scope,
+            opts,
+            clock,
+            dt: setup.sim.dt_s,
+            prewake: Prewake::default(),
+            due: None,
+            next_deadline: None,
+            missed: None,
+            last_rx: Instant::now(),
+            last_save: Instant::now(),
+            cpu0: None,
+            checkpoint_error: None,
+        }
+    }
+
+    /// Start: wait for the controller and the sensor (unless resumed), and publish the
+    /// first plant state. A resumed actuator's plant went on without it: it runs the plant
+    /// to now with nothing applied (the safe state) until a command comes.
+    pub fn start(&mut self, a: &mut Actuator, resumed: bool) -> Result<(), LinkError> {
+        if !resumed {
+            let p = self.ports;
+            wait_for("the controller and sensor to connect", self.opts.startup_timeout, || {
+                p.commands.publishers() >= 1
+                    && p.plant.subscribers() >= 1
+                    && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
+            })?;
+        }
+        self.clock.set_epoch(a.resumed_epoch_ns);
+        if self.clock.epoch_ns().is_some() {
+            a.on_resume(self.now_step(a));
+            self.due = Some(now_ns() + self.margin_ns());
+        }
+        self.publish(a)
+    }
+
+    fn margin_ns(&self) -> u64 {
+        self.opts.margin.as_nanos() as u64
+    }
+
+    /// The plant step of wall time now (realtime), at most the end.
+    fn now_step(&self, a: &Actuator) -> u64 {
+        ((self.clock.now_s() / self.dt) as u64).min(a.end())
+    }
+
+    /// Publish the plant state.
+    pub fn publish(&self, a: &Actuator) -> Result<(), LinkError> {
+        let epoch = self.clock.epoch_ns().unwrap_or(0);
+        self.ports
+            .plant
+            .send(a.plant_state(self.ports.plant.sent(), epoch), Wake::Now)
+            .map(|_| ())
+    }
+
+    /// Write the checkpoint (when asked), keeping the first failure.
+    pub fn save(&mut self, a: &Actuator) {
+        if self.opts.checkpoint {
+            let c = a.checkpoint(self.ports.wire(), self.clock.epoch_ns().unwrap_or(0));
+            if let Err(e) = self.scope.write_checkpoint("actuator", &c) {
+                self.checkpoint_error.get_or_insert_with(|| e.to_string());
+            }
+        }
+        self.last_save = Instant::now();
+    }
+
+    fn got(&mut self, e: Option<Event>) -> Option<Event> {
+        if e.is_some() {
+            self.last_rx = Instant::now();
+        }
+        e
+    }
+
+    fn receive(&mut self) -> Result<Option<Event>, LinkError> {
+        if let Some(c) = self.ports.commands.next()? {
+            return Ok(self.got(Some(Event::Command(c))));
+        }
+        if let Some(t) = &self.ports.ticks {
+            if let Some(t) = t.next()? {
+                return Ok(self.got(Some(Event::Tick(t))));
+            }
+        }
+        Ok(None)
+    }
+
+    /// The next event: a command, a tick (lockstep), a command overdue past the margin
+    /// ([`Event::Deadline`]), or the end of the run ([`Event::End`]). Between them the
+    /// wall clock moves the plant when it must ([`Actuator::paced_by_wall`]).
+    pub fn next(&mut self, a: &mut Actuator) -> Result<Event, LinkError> {
+        loop {
+            // What is there is handled first (no syscall before the message).
+            if let Some(e) = self.receive()? {
+                return Ok(e);
+            }
+            self.ports.commands.clear_events();
+            if let Some(t) = &self.ports.ticks {
+                t.clear_events();
+            }
+            if let Some(e) = self.receive()? {
+                return Ok(e);
+            }
+            if a.finished() {
+                return Ok(Event::End);
+            }
+            if self.due.is_some_and(|d| !a.is_safe() && now_ns() > d) {
+                return Ok(Event::Deadline);
+            }
+            if a.paced_by_wall() && self.clock.epoch_ns().is_some() {
+                self.pace(a)?;
+            } else if !self.prewait() {
+                self.block()?;
+            }
+            // In the safe state the actuator keeps the plant going to t_end whatever happened
+            // to the others (in realtime); otherwise silence past the peer timeout ends it.
+            let lockstep = self.clock.lockstep();
+            if (lockstep || !a.is_safe()) && self.last_rx.elapsed() > self.opts.peer_timeout {
+                let what = if lockstep { "a command or tick" } else { "a command" };
+                return Err(LinkError::Timeout(self.opts.peer_timeout.as_secs_f64(), what.into()));
+            }
+        }
+    }
+
+    /// Wall-clock pace: the world goes on, one integration step at a time.
+    fn pace(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+        let to = self.now_step(a);
+        if to > a.step() {
+            a.run_to(to);
+            self.publish(a)?;
+        }
+        if self.last_save.elapsed() > Duration::from_millis(20) {
+            self.save(a);
+        }
+        let next = self.clock.wall_of((a.step() + 1) as f64 * self.dt).unwrap_or(0);
+        sleep_until_ns(next.min(now_ns() + 1_000_000));
+        Ok(())
+    }
+
+    /// Pre-wake: sleep to just before the next command is due, spin for it. True if it came.
+    fn prewait(&mut self) -> bool {
+        let Some(deadline) = self.next_deadline.take() else {
+            return false;
+        };
+        let commands = &self.ports.commands;
+        if self.prewake.wait(deadline, || commands.take_one().unwrap_or(true)) {
+            return true;
+        }
+        self.missed = Some(deadline);
+        false
+    }
+
+    /// Block on the command (and tick) events until one fires, the due command is late, or
+    /// 100 ms pass.
+    fn block(&mut self) -> Result<(), LinkError> {
+        let timeout = match self.due {
+            Some(d) => Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
+            None => Duration::from_millis(100),
+        };
+        self.waiter.wait(timeout.min(Duration::from_millis(100)))
+    }
+
+    /// Apply a command: the plant feels it at its wall instant (realtime) or at once
+    /// (lockstep); then the next command's deadline is armed.
+    pub fn on_command(&mut self, a: &mut Actuator, c: &Command) -> Result<(), LinkError> {
+        self.clock.set_epoch(c.t_sample_pub_ns);
+        let now_step = (!self.clock.lockstep()).then(|| self.now_step(a));
+        a.on_command(c, now_ns(), now_step);
+        self.cpu0.get_or_insert_with(cpu_time_s);
+        if let Some(d) = self.missed.take() {
+            self.prewake.arrived_late(d);
+        }
+        let next_wall = self.clock.wall_of(c.next_t_s);
+        self.due = next_wall.map(|w| w + self.margin_ns());
+        if self.prewake_on && c.step + c.interval_steps < a.end() {
+            self.next_deadline = next_wall;
+        }
+        if self.clock.lockstep() {
+            self.advance(a)
+        } else {
+            self.publish(a)?;
+            self.save(a);
+            Ok(())
+        }
+    }
+
+    /// Lockstep: move the plant by every tick whose command is in force, publishing each.
+    pub fn advance(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+        while a.advance_pending() {
+            self.publish(a)?;
+        }
+        Ok(())
+    }
+
+    /// A command overdue: run the plant to now and go safe.
+    pub fn on_deadline(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+        if a.on_deadline(self.now_step(a)) {
+            self.publish(a)?;
+        }
+        Ok(())
+    }
+
+    /// The run ended (realtime: a last state and checkpoint).
+    pub fn finish(&mut self, a: &Actuator) -> Result<(), LinkError> {
+        if !self.clock.lockstep() {
+            self.publish(a)?;
+            self.save(a);
+        }
+        Ok(())
+    }
+
+    /// Pre-wake statistics (when asked for).
+    pub fn prewake_stats(&self) -> Option<PrewakeStats> {
+        self.opts.prewake.then(|| self.prewake.stats())
+    }
+}

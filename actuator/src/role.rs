@@ -1,0 +1,332 @@
+//! The actuator as a state machine: the physical plant (the core's RK4 [`Integrator`]), the
+//! input it holds, and its safe state. No port, no clock: the driver ([`crate::driver`])
+//! hands it commands, ticks and deadlines, with the plant instant they happen at.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use kairos_core::sim::IntegratorState;
+use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
+use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
+use kairos_link::stats::DurationHistogram;
+use kairos_link::SafeMode;
+use serde::{Deserialize, Serialize};
+
+/// One stay in the safe state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SafeEvent {
+    /// Plant time the safe input was applied, s.
+    pub at_s: f64,
+    /// Why: "deadline" (a command was late past the margin), "refused", "non-finite", "resumed".
+    pub why: String,
+    /// Plant time a valid command ended it, s.
+    pub until_s: Option<f64>,
+}
+
+/// What a restarted actuator needs. Counters carry over so the run's totals stay true.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The plant.
+    pub plant: IntegratorState,
+    /// Wall ns of plant time 0 (realtime), 0 before the first command.
+    pub epoch_ns: u64,
+    /// Commands received.
+    pub command_received: u64,
+    /// Commands applied.
+    pub applied: u64,
+    /// Plant states published.
+    pub plant_sent: u64,
+    /// Commands refused.
+    pub refused: u64,
+    /// Commands clamped.
+    pub saturated: u64,
+    /// The last command applied (its seq).
+    pub last_seq: Option<u64>,
+    /// Latency histogram (value ns, count).
+    pub latency_buckets: Vec<(u64, u64)>,
+    /// Safe-state stays.
+    pub safe_events: Vec<SafeEvent>,
+}
+
+/// Messages the actuator's ports counted (this process only).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Wire {
+    /// Commands received.
+    pub command_received: u64,
+    /// Plant states sent.
+    pub plant_sent: u64,
+}
+
+/// The actuator's state.
+#[derive(Debug, Clone)]
+pub struct Actuator {
+    integ: Integrator,
+    n: usize,
+    m: usize,
+    end: u64,
+    /// Every t_{k+1} is known when a command arrives (not `event`): integrate ahead to it.
+    schedule_known: bool,
+    u: [f64; MAX_M],
+    u_max: Option<f64>,
+    safe_mode: SafeMode,
+    applied: u64,
+    refused: u64,
+    saturated: u64,
+    last: Option<u64>,
+    /// Sensor publish → actuator apply.
+    pub latency: DurationHistogram,
+    /// Sensor publish → controller publish.
+    pub hop1: DurationHistogram,
+    /// Controller publish → actuator apply.
+    pub hop2: DurationHistogram,
+    safe: Option<usize>,
+    events: Vec<SafeEvent>,
+    ticks: VecDeque<Tick>,
+    base: Wire,
+    /// Wall ns of plant time 0 from a dead actuator's checkpoint.
+    pub resumed_epoch_ns: u64,
+}
+
+impl Actuator {
+    /// The plant of `setup` at x0 (or a dead actuator's plant, from its checkpoint).
+    pub fn new(setup: &Setup, safe_mode: SafeMode, resume: Option<Checkpoint>) -> Actuator {
+        let dt = setup.sim.dt_s;
+        let mut a = Actuator {
+            integ: Integrator::new(Arc::clone(&setup.plant), dt),
+            n: setup.plant.n,
+            m: setup.plant.m,
+            end: (setup.sim.t_end_s / dt).round() as u64,
+            schedule_known: setup.trigger.schedule_known(),
+            u: [0.0; MAX_M],
+            u_max: setup.u_max,
+            safe_mode,
+            applied: 0,
+            refused: 0,
+            saturated: 0,
+            last: None,
+            latency: DurationHistogram::default(),
+            hop1: DurationHistogram::default(),
+            hop2: DurationHistogram::default(),
+            safe: None,
+            events: Vec::new(),
+            ticks: VecDeque::new(),
+            base: Wire::default(),
+            resumed_epoch_ns: 0,
+        };
+        if let Some(c) = resume {
+            a.restore(c);
+        }
+        a
+    }
+
+    fn restore(&mut self, c: Checkpoint) {
+        self.integ.restore(&c.plant);
+        self.resumed_epoch_ns = c.epoch_ns;
+        self.base = Wire {
+            command_received: c.command_received,
+            plant_sent: c.plant_sent,
+        };
+        self.applied = c.applied;
+        self.refused = c.refused;
+        self.saturated = c.saturated;
+        self.last = c.last_seq;
+        self.events = c.safe_events;
+        for &(v, k) in &c.latency_buckets {
+            for _ in 0..k.min(1_000_000) {
+                self.latency.record_ns(v);
+            }
+        }
+    }
+
+    /// The plant reached the end of the run, or diverged.
+    pub fn finished(&self) -> bool {
+        self.integ.step() >= self.end || self.integ.diverged_at().is_some()
+    }
+
+    /// The plant reached the end of the run.
+    pub fn at_end(&self) -> bool {
+        self.integ.step() >= self.end
+    }
+
+    /// Whether the safe input is applied.
+    pub fn is_safe(&self) -> bool {
+        self.safe.is_some()
+    }
+
+    /// Whether the plant must follow the wall clock step by step: in the safe state, and
+    /// under `event` (the sensor may sample any time); otherwise it is integrated on
+    /// commands only.
+    pub fn paced_by_wall(&self) -> bool {
+        !self.schedule_known || self.is_safe()
+    }
+
+    /// The plant, integration steps taken.
+    pub fn step(&self) -> u64 {
+        self.integ.step()
+    }
+
+    /// The plant.
+    pub fn integrator(&self) -> &Integrator {
+        &self.integ
+    }
+
+    /// The end of the run, in steps.
+    pub fn end(&self) -> u64 {
+        self.end
+    }
+
+    /// Run the plant on to `step` (at most the end) under the input held.
+    pub fn run_to(&mut self, step: u64) {
+        let step = step.min(self.end);
+        if step > self.integ.step() {
+            let u = self.u;
+            self.integ.advance(&u[..self.m], step - self.integ.step());
+        }
+    }
+
+    fn enter_safe(&mut self, why: &'static str) {
+        if self.safe.is_none() {
+            if self.safe_mode == SafeMode::Zero || why != "deadline" {
+                self.u = [0.0; MAX_M];
+            }
+            self.events.push(SafeEvent {
+                at_s: self.integ.t_s(),
+                why: why.into(),
+                until_s: None,
+            });
+            self.safe = Some(self.events.len() - 1);
+        }
+    }
+
+    /// A command arrives at wall time `now_ns`. In realtime `now_step` is where the plant
+    /// is on the wall clock: the old input acted until then (the plant feels the latency),
+    /// and with t_{k+1} known the plant is integrated ahead to it under u_k. In lockstep
+    /// (`None`) only ticks move the plant.
+    pub fn on_command(&mut self, c: &Command, now_ns: u64, now_step: Option<u64>) {
+        if let Some(now) = now_step {
+            self.run_to(now.max(c.step));
+        }
+        self.apply(c, now_ns);
+        if now_step.is_some() && self.schedule_known && !self.is_safe() {
+            self.run_to(c.step + c.interval_steps);
+        }
+    }
+
+    /// Apply a command at the plant's instant. Commands the controller refused, or with a
+    /// non-finite input, are never applied: the actuator goes safe instead. |u_i| ≤ u_max
+    /// is enforced here as well.
+    fn apply(&mut self, c: &Command, now_ns: u64) {
+        self.latency.record_diff_ns(now_ns, c.t_sample_pub_ns);
+        self.hop1.record_diff_ns(c.t_pub_ns, c.t_sample_pub_ns);
+        self.hop2.record_diff_ns(now_ns, c.t_pub_ns);
+        self.last = Some(c.seq);
+        let u = &c.u[..self.m];
+        if c.refusal != 0 || !u.iter().all(|v| v.is_finite()) {
+            self.refused += 1;
+            self.enter_safe(if c.refusal != 0 { "refused" } else { "non-finite" });
+            return;
+        }
+        self.u = [0.0; MAX_M];
+        self.u[..self.m].copy_from_slice(u);
+        if let Some(umax) = self.u_max {
+            if self.u[..self.m].iter().any(|v| v.abs() > umax) {
+                self.saturated += 1;
+            }
+            for v in &mut self.u[..self.m] {
+                *v = v.clamp(-umax, umax);
+            }
+        }
+        self.applied += 1;
+        if let Some(i) = self.safe.take() {
+            self.events[i].until_s = Some(self.integ.t_s());
+        }
+    }
+
+    /// Lockstep: a tick asks to move the plant (once its command is in force).
+    pub fn on_tick(&mut self, t: &Tick) {
+        self.ticks.push_back(*t);
+    }
+
+    /// Lockstep: move the plant by the next tick whose command is in force. True if it moved
+    /// (publish the state then).
+    pub fn advance_pending(&mut self) -> bool {
+        let Some(t) = self.ticks.front().copied() else {
+            return false;
+        };
+        if t.after_command != NONE_U64 && self.last.is_none_or(|a| a < t.after_command) {
+            return false;
+        }
+        self.ticks.pop_front();
+        self.run_to(t.to_step);
+        true
+    }
+
+    /// A command overdue past the margin at plant step `now_step`: the controller (or the
+    /// sensor) is gone. The plant runs to now under the old input, then the safe input
+    /// applies. True if the actuator just went safe.
+    pub fn on_deadline(&mut self, now_step: u64) -> bool {
+        if self.is_safe() {
+            return false;
+        }
+        self.run_to(now_step);
+        self.enter_safe("deadline");
+        true
+    }
+
+    /// A restarted actuator: the plant went on without it to `now_step`, with nothing applied.
+    pub fn on_resume(&mut self, now_step: u64) {
+        self.enter_safe("resumed");
+        self.run_to(now_step);
+    }
+
+    /// The plant state to publish (update `seq` of this process, plant epoch `epoch_ns`).
+    pub fn plant_state(&self, sent: u64, epoch_ns: u64) -> PlantState {
+        let mut x = [0.0; MAX_N];
+        x[..self.n].copy_from_slice(self.integ.x());
+        PlantState {
+            seq: self.base.plant_sent + sent,
+            step: self.integ.step(),
+            x,
+            n: self.n as u32,
+            flags: 0,
+            cost: self.integ.cost(),
+            epoch_ns,
+            t_pub_ns: 0,
+        }
+    }
+
+    /// The counters so far, as a restarted actuator reloads them.
+    pub fn checkpoint(&self, wire: Wire, epoch_ns: u64) -> Checkpoint {
+        let w = self.total(wire);
+        Checkpoint {
+            plant: self.integ.snapshot(),
+            epoch_ns,
+            command_received: w.command_received,
+            applied: self.applied,
+            plant_sent: w.plant_sent,
+            refused: self.refused,
+            saturated: self.saturated,
+            last_seq: self.last,
+            latency_buckets: self.latency.buckets(),
+            safe_events: self.events.clone(),
+        }
+    }
+
+    /// This process's counts plus its predecessors'.
+    pub fn total(&self, wire: Wire) -> Wire {
+        Wire {
+            command_received: self.base.command_received + wire.command_received,
+            plant_sent: self.base.plant_sent + wire.plant_sent,
+        }
+    }
+
+    /// Commands applied, refused, saturated.
+    pub fn counts(&self) -> (u64, u64, u64) {
+        (self.applied, self.refused, self.saturated)
+    }
+
+    /// Every stay in the safe state.
+    pub fn safe_events(&self) -> &[SafeEvent] {
+        &self.events
+    }
+}

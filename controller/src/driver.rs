@@ -1,0 +1,249 @@
+//! The controller's driver: its ports, the clock, and how it waits for the next sample —
+//! blocking on the sample event, or (pre-wake) sleeping to just before the sample is due and
+//! spinning for it.
+
+use std::time::{Duration, Instant};
+
+use kairos_core::Setup;
+use kairos_link::clock::{cpu_time_s, now_ns, Clock};
+use kairos_link::payload::{Command, Sample, Schedule};
+use kairos_link::prewake::{Prewake, PrewakeStats};
+use kairos_link::stats::DurationHistogram;
+use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Wake, Waiter};
+
+use crate::role::{Answer, Controller, Wire};
+
+/// The controller's ports.
+pub struct Ports<S: Transport> {
+    samples: Rx<S, Sample>,
+    commands: Tx<S, Command>,
+    schedules: Tx<S, Schedule>,
+}
+
+impl<S: Transport> Ports<S> {
+    /// Open the controller's channels on `node`.
+    pub fn open(node: &iceoryx2::node::Node<S>) -> Result<Ports<S>, LinkError> {
+        Ok(Ports {
+            samples: Rx::open(node, names::SAMPLE, Qos::QUEUE)?,
+            commands: Tx::open(node, names::COMMAND, Qos::QUEUE)?,
+            schedules: Tx::open(node, names::SCHEDULE, Qos::QUEUE)?,
+        })
+    }
+
+    /// The sample receiver (to attach to a waiter).
+    pub fn samples(&self) -> &Rx<S, Sample> {
+        &self.samples
+    }
+
+    /// What the ports counted.
+    pub fn wire(&self) -> Wire {
+        Wire {
+            sample_received: self.samples.received(),
+            command_sent: self.commands.sent(),
+            schedule_sent: self.schedules.sent(),
+        }
+    }
+
+    fn preload(&self) {
+        let _ = self.commands.preload();
+        let _ = self.schedules.preload();
+    }
+}
+
+/// What the driver knows of time and of its peers.
+pub struct Driver<'a, S: Transport> {
+    ports: &'a Ports<S>,
+    waiter: &'a Waiter<S>,
+    opts: LoopOptions,
+    clock: Box<dyn Clock>,
+    /// Pre-wake applies (asked for, realtime, a scheduled rule).
+    prewake_on: bool,
+    /// Every t_{k+1} is fixed when u_k goes out (not `event`).
+    schedule_known: bool,
+    /// Plant time of the sample that came later than the margin (the last deadline event).
+    late_t_s: f64,
+    /// The pre-wake's statistics and margins.
+    pub prewake: Prewake,
+    /// Wall time of one step: sample handled → command published.
+    pub step_hist: DurationHistogram,
+    /// When the next sample is due (wall ns, past the margin) and its plant time.
+    due: Option<(u64, f64)>,
+    next_deadline: Option<u64>,
+    missed: Option<u64>,
+    last_rx: Instant,
+    /// CPU time at the first sample handled (the loop's CPU is counted from there).
+    pub cpu0: Option<f64>,
+}
+
+impl<'a, S: Transport> Driver<'a, S> {
+    /// Over `ports`, sleeping in `waiter`.
+    pub fn new(ports: &'a Ports<S>, waiter: &'a Waiter<S>, setup: &Setup, opts: LoopOptions) -> Self {
+        let clock = opts.make_clock();
+        Driver {
+            prewake_on: opts.prewake_on(clock.as_ref()) && setup.trigger.schedule_known(),
+            schedule_known: setup.trigger.schedule_known(),
+            late_t_s: 0.0,
+            ports,
+            waiter,
+            opts,
+            clock,
+            prewake: Prewake::default(),
+            step_hist: DurationHistogram::default(),
+            due: None,
+            next_deadline: None,
+            missed: None,
+            last_rx: Instant::now(),
+            cpu0: None,
+        }
+    }
+
+    /// Wait (start-up) for the sensor and the actuator.
+    pub fn await_peers(&self) -> Result<(), LinkError> {
+        let p = self.ports;
+        wait_for("the sensor and actuator to connect", self.opts.startup_timeout, || {
+            p.samples.publishers() >= 1 && p.commands.subscribers() >= 1 && p.schedules.subscribers() >= 1
+        })
+    }
+
+    fn got(&mut self, s: Option<Sample>) -> Option<Event> {
+        s.map(|s| {
+            self.last_rx = Instant::now();
+            Event::Sample(s)
+        })
+    }
+
+    /// The next event: a sample, the due sample later than the margin ([`Event::Deadline`]),
+    /// or the sensor gone ([`Event::PeerGone`]). Errors: a termination request, or no sample
+    /// for the peer timeout.
+    pub fn next(&mut self, ctl: &mut Controller) -> Result<Event, LinkError> {
+        loop {
+            // What is there is handled first (no syscall before the message), then the
+            // coalesced notifications are consumed, then anything that came in between.
+            if let Some(e) = self.got(self.ports.samples.next()?) {
+                return Ok(e);
+            }
+            self.ports.samples.clear_events();
+            if let Some(e) = self.got(self.ports.samples.next()?) {
+                return Ok(e);
+            }
+            if self.sensor_gone(ctl) {
+                return Ok(Event::PeerGone);
+            }
+            if self.prewait(ctl) {
+                continue;
+            }
+            if let Some(e) = self.block()? {
+                return Ok(e);
+            }
+        }
+    }
+
+    /// The sensor left (after its last look, or it died and nobody restarts it).
+    fn sensor_gone(&self, ctl: &Controller) -> bool {
+        // (Under `event` only the sensor knows when the run is over, and it says so by
+        // leaving; a supervised sensor that died comes back.)
+        ctl.samples() > 0
+            && self.ports.samples.publishers() == 0
+            && (!self.schedule_known || !self.opts.supervised)
+    }
+
+    /// Pre-wake: sleep to just before the next sample is due, then spin for it. True if it
+    /// came.
+    fn prewait(&mut self, ctl: &mut Controller) -> bool {
+        let Some(deadline) = self.next_deadline.take() else {
+            return false;
+        };
+        let ports = self.ports;
+        let mut warmed = false;
+        let ready = || {
+            if !warmed {
+                // First thing after the pre-wake sleep: warm the step's caches and the chunks
+                // the answer will be written into.
+                std::hint::black_box(ctl.warm());
+                ports.preload();
+                warmed = true;
+            }
+            // (An error is surfaced by the receive that follows.)
+            ports.samples.take_one().unwrap_or(true)
+        };
+        if self.prewake.wait(deadline, ready) {
+            return true;
+        }
+        self.missed = Some(deadline);
+        false
+    }
+
+    /// Block on the sample event until it fires, the due sample is late, or 100 ms pass.
+    fn block(&mut self) -> Result<Option<Event>, LinkError> {
+        if !self.clock.lockstep() {
+            // Loan the answer's chunks now rather than after the wake-up.
+            self.ports.preload();
+        }
+        let timeout = match self.due {
+            Some((d, _)) => Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
+            None => Duration::from_millis(100),
+        };
+        self.waiter.wait(timeout.min(Duration::from_millis(100)))?;
+        if let Some((d, t_due)) = self.due {
+            if now_ns() > d {
+                self.due = None;
+                self.late_t_s = t_due;
+                return Ok(Some(Event::Deadline));
+            }
+        }
+        if self.last_rx.elapsed() > self.opts.peer_timeout {
+            return Err(LinkError::Timeout(self.opts.peer_timeout.as_secs_f64(), "a sample".into()));
+        }
+        Ok(None)
+    }
+
+    /// Plant time the sample of the last [`Event::Deadline`] was due at.
+    pub fn late_t_s(&self) -> f64 {
+        self.late_t_s
+    }
+
+    /// Answer sample `s`: run the step, send command and schedule, then prepare the next
+    /// update and arm the next deadline. Returns the answer.
+    pub fn answer(&mut self, ctl: &mut Controller, s: &Sample) -> Result<Answer, LinkError> {
+        let t_start = now_ns();
+        let a = ctl.on_sample(s);
+        let quiet = if self.prewake_on { Wake::Later } else { Wake::Now };
+        let t_pub = self.ports.commands.send(a.command, quiet)?;
+        self.step_hist.record_diff_ns(t_pub, t_start);
+        if self.prewake_on {
+            // The actuator may be spinning on this core: hand it the CPU now.
+            std::thread::yield_now();
+        }
+        self.ports.schedules.send(a.schedule, Wake::Now)?;
+        if self.prewake_on {
+            // The actuator is spinning for the command: wake it (in case it is blocked) only
+            // after the schedule is out.
+            self.ports.commands.notify()?;
+        }
+        if let Some(d) = self.missed.take() {
+            self.prewake.arrived_late(d);
+        }
+        ctl.prepare_next(&a);
+        // The sensor's epoch: its sample 0 left at plant time 0 (within µs).
+        self.clock
+            .set_epoch(s.t_pub_ns.saturating_sub(self.clock.wall_span_ns(s.t_s)));
+        let next_wall = self.clock.wall_of(a.next_t_s);
+        if self.prewake_on {
+            self.next_deadline = next_wall.filter(|_| !a.last);
+        }
+        let margin = self.opts.margin.as_nanos() as u64;
+        self.due = next_wall.map(|w| (w + margin, a.next_t_s));
+        self.cpu0.get_or_insert_with(cpu_time_s);
+        Ok(a)
+    }
+
+    /// The margin in plant seconds.
+    pub fn margin_s(&self) -> f64 {
+        self.opts.margin_plant_s()
+    }
+
+    /// Pre-wake statistics (when asked for).
+    pub fn prewake_stats(&self) -> Option<PrewakeStats> {
+        self.opts.prewake.then(|| self.prewake.stats())
+    }
+}

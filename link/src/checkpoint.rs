@@ -1,0 +1,39 @@
+//! Checkpoints: what a restarted role reloads. One JSON file per role under the run's root,
+//! named with the run's prefix (so the run's cleanup removes it), written atomically
+//! (write, then rename) and owner-only.
+
+use std::path::PathBuf;
+
+use crate::scope::RunScope;
+
+impl RunScope {
+    /// Path of a role's checkpoint file (under the root, named with the run's prefix, so
+    /// the run's cleanup removes it).
+    pub fn checkpoint_path(&self, role: &str) -> PathBuf {
+        self.root.join(format!("{}{role}.ckpt", self.prefix))
+    }
+
+    /// Write a role's checkpoint atomically (write, then rename), owner-only.
+    pub fn write_checkpoint<T: serde::Serialize>(&self, role: &str, value: &T) -> std::io::Result<()> {
+        use std::io::Write;
+        use std::os::unix::fs::OpenOptionsExt;
+        let path = self.checkpoint_path(role);
+        let tmp = path.with_extension("ckpt.tmp");
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(&tmp)?;
+        f.write_all(&serde_json::to_vec(value).map_err(std::io::Error::other)?)?;
+        drop(f);
+        std::fs::rename(tmp, path)
+    }
+
+    /// Read a role's checkpoint, if one was written.
+    pub fn read_checkpoint<T: serde::de::DeserializeOwned>(&self, role: &str) -> Option<T> {
+        let bytes = std::fs::read(self.checkpoint_path(role)).ok()?;
+        serde_json::from_slice(&bytes).ok()
+    }
+
+}

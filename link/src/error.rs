@@ -1,0 +1,46 @@
+//! What can go wrong on the wire, as values a caller can match on.
+
+use thiserror::Error;
+
+/// What can go wrong on the wire.
+#[derive(Debug, Error)]
+pub enum LinkError {
+    /// The run id cannot form an iceoryx2 prefix or path.
+    #[error("--run-id: '{0}' must be 1–24 characters of [A-Za-z0-9_-], not starting with '-'")]
+    BadRunId(String),
+    /// The root path is unusable.
+    #[error("--root: {0}")]
+    BadRoot(String),
+    /// A service exists with another payload type: a peer from a different kairos version.
+    #[error(
+        "service {service}: incompatible payload type on the wire (a peer built from a different kairos version?)"
+    )]
+    Incompatible {
+        /// The service name.
+        service: String,
+    },
+    /// Any other iceoryx2 failure.
+    #[error("{what}: {reason}")]
+    Ipc {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// Peers did not show up, or an expected message did not come, in time.
+    #[error("timed out after {0:.1} s waiting for {1}")]
+    Timeout(f64, String),
+    /// A termination request (SIGINT, SIGTERM) arrived while waiting.
+    #[error("terminated by a signal")]
+    Terminated,
+}
+
+impl LinkError {
+    /// An iceoryx2 failure while doing `what`.
+    pub fn ipc(what: impl Into<String>, e: impl std::fmt::Debug) -> LinkError {
+        LinkError::Ipc {
+            what: what.into(),
+            reason: format!("{e:?}"),
+        }
+    }
+}

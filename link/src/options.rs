@@ -1,0 +1,94 @@
+//! What every loop process is configured by besides the run itself: its clock, its fault
+//! margins, checkpointing and supervision, the wake-up strategy.
+
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::clock::{Clock, Monotonic, Virtual};
+
+/// How plant time relates to wall time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ClockMode {
+    /// Plant time runs with CLOCK_MONOTONIC, scaled by `speed`.
+    Realtime,
+    /// Lockstep: the sensor's ticks advance the plant exactly to each instant.
+    Virtual,
+}
+
+impl ClockMode {
+    /// The name on the CLI and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockMode::Realtime => "realtime",
+            ClockMode::Virtual => "virtual",
+        }
+    }
+}
+
+/// What the actuator applies when commands stop coming.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum SafeMode {
+    /// u = 0.
+    Zero,
+    /// Keep the last u.
+    Hold,
+}
+
+impl SafeMode {
+    /// The name on the CLI and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            SafeMode::Zero => "zero",
+            SafeMode::Hold => "hold",
+        }
+    }
+}
+
+/// Options every loop process shares.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct LoopOptions {
+    /// How late (wall time) a due message may be before its absence counts as a fault.
+    pub margin: Duration,
+    /// What the actuator applies in its safe state.
+    pub safe: SafeMode,
+    /// Write checkpoints (so a restarted process can resume) and resume from them.
+    pub checkpoint: bool,
+    /// This process replaces one that died: resume from its checkpoint.
+    pub resume: bool,
+    /// Dead processes are restarted by a supervisor: a peer leaving is not the end of the run.
+    pub supervised: bool,
+    /// Controller and actuator sleep to just before the next message is due and spin for it;
+    /// the sensor wakes ahead of t_k and spins to it (realtime, scheduled triggers).
+    pub prewake: bool,
+    /// Realtime or virtual.
+    pub clock: ClockMode,
+    /// Plant seconds per wall second (realtime).
+    pub speed: f64,
+    /// How long to wait for peers at start-up.
+    pub startup_timeout: Duration,
+    /// How long a process waits for an expected message before it gives up (wall time).
+    pub peer_timeout: Duration,
+}
+
+impl LoopOptions {
+    /// The run's clock, not yet anchored (the roles anchor it at the first sample).
+    pub fn make_clock(&self) -> Box<dyn Clock> {
+        match self.clock {
+            ClockMode::Realtime => Box::new(Monotonic::new(self.speed)),
+            ClockMode::Virtual => Box::new(Virtual::default()),
+        }
+    }
+
+    /// Whether pre-wake applies: asked for, and plant time has wall deadlines to wake to.
+    pub fn prewake_on(&self, clock: &dyn Clock) -> bool {
+        self.prewake && !clock.lockstep()
+    }
+
+    /// The margin in plant seconds (a wall span at the clock's speed).
+    pub fn margin_plant_s(&self) -> f64 {
+        self.margin.as_secs_f64() * self.speed
+    }
+}

@@ -1,0 +1,216 @@
+//! A run's iceoryx2 scope: its own file prefix and root path, so runs never collide; nodes of
+//! the run; dead-node cleanup; and removal of everything the run left in /dev/shm and the root.
+
+use std::path::{Path, PathBuf};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::{
+    CallbackProgression, Config, FileName, Node, NodeBuilder, NodeName, NodeState, SemanticString, SignalHandlingMode,
+};
+use iceoryx2::service::Service;
+
+use crate::error::LinkError;
+use crate::Ipc;
+
+fn ipc_err(what: impl Into<String>, e: impl std::fmt::Debug) -> LinkError {
+    LinkError::ipc(what, e)
+}
+
+/// Longest run id (the prefix and root path must fit Unix socket paths).
+pub const MAX_RUN_ID: usize = 24;
+
+/// A run's iceoryx2 scope: its own file prefix and root path.
+#[derive(Debug, Clone)]
+pub struct RunScope {
+    run_id: String,
+    pub(crate) prefix: String,
+    pub(crate) root: PathBuf,
+    config: Config,
+}
+
+impl RunScope {
+    /// Files of the run are named `kairos_<run_id>_…` in /dev/shm and live under `root`.
+    pub fn new(run_id: &str, root: &Path) -> Result<RunScope, LinkError> {
+        if run_id.is_empty()
+            || run_id.len() > MAX_RUN_ID
+            || !run_id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(LinkError::BadRunId(run_id.into()));
+        }
+        let prefix = format!("kairos_{run_id}_");
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ipc_err("prefix", e))?;
+        let mut root_s = root
+            .to_str()
+            .ok_or_else(|| LinkError::BadRoot("not UTF-8".into()))?
+            .to_string();
+        if !root.is_absolute() {
+            return Err(LinkError::BadRoot(format!("'{root_s}' must be an absolute path")));
+        }
+        if !root_s.ends_with('/') {
+            root_s.push('/');
+        }
+        // iceoryx2's event sockets live at <root><prefix><30 digits>.event, and a Unix
+        // socket path has at most 107 bytes.
+        if root_s.len() + prefix.len() + 37 > 107 {
+            return Err(LinkError::BadRoot(format!(
+                "'{root_s}' is too long: with the run's prefix '{prefix}' it must stay within {} bytes (Unix socket paths)",
+                70 - prefix.len()
+            )));
+        }
+        std::fs::create_dir_all(root)
+            .map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", root.display())))?;
+        // Owner-only: nothing of the run is readable by others.
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let _ = std::fs::set_permissions(root, std::fs::Permissions::from_mode(0o700));
+        }
+        let path = iceoryx2::prelude::Path::new(root_s.as_bytes()).map_err(|e| LinkError::BadRoot(format!("{e:?}")))?;
+        config.global.set_root_path(&path);
+        Ok(RunScope {
+            run_id: run_id.into(),
+            prefix,
+            root: root.to_path_buf(),
+            config,
+        })
+    }
+
+    /// The run id.
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// The file prefix in /dev/shm.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The root path.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The iceoryx2 config of the run.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// A node of this run. iceoryx2's own log is set to errors only: kairos reports what
+    /// matters in its JSON.
+    pub fn node(&self, name: &str) -> Result<Node<Ipc>, LinkError> {
+        self.node_of::<Ipc>(name)
+    }
+
+    /// A node of this run over any iceoryx2 service type (`ipc` between processes, `local`
+    /// between the threads of one process, as the roles' in-process tests use).
+    pub fn node_of<S: Service>(&self, name: &str) -> Result<Node<S>, LinkError> {
+        iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+        let node_name = NodeName::new(name).map_err(|e| ipc_err("node name", e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<S>()
+            .map_err(|e| ipc_err(format!("create node {name}"), e))?;
+        self.tighten_permissions();
+        Ok(node)
+    }
+
+    /// Make every file of the run in /dev/shm owner-only (0600). iceoryx2 creates its data
+    /// segments 0600 but its global management segment world-writable (0666).
+    pub fn tighten_permissions(&self) -> usize {
+        use std::os::unix::fs::PermissionsExt;
+        let mut changed = 0;
+        for f in self.leftovers() {
+            if let Ok(md) = std::fs::metadata(&f) {
+                let mode = md.permissions().mode() & 0o777;
+                if mode & 0o077 != 0 {
+                    let _ = std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode & 0o700));
+                    changed += 1;
+                }
+            }
+        }
+        changed
+    }
+
+    /// Find nodes of this run whose process died and remove their stale resources
+    /// (iceoryx2 dead-node detection). Returns how many dead nodes were cleaned.
+    pub fn remove_dead_nodes(&self) -> usize {
+        let mut dead = Vec::new();
+        let _ = Node::<Ipc>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                dead.push(view);
+            }
+            CallbackProgression::Continue
+        });
+        let n = dead.len();
+        for view in dead {
+            let _ = view.try_remove_stale_resources();
+        }
+        n
+    }
+
+    /// Names of the run's nodes that are alive now.
+    pub fn alive_nodes(&self) -> Vec<String> {
+        let mut alive = Vec::new();
+        let _ = Node::<Ipc>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                if let Some(d) = view.details() {
+                    alive.push(d.name().to_string());
+                }
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    }
+
+    /// Files of this run (named with its prefix) in /dev/shm and under the root path.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let mut out = Vec::new();
+        if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+            for e in rd.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                    out.push(e.path());
+                }
+            }
+        }
+        fn walk(p: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+            if let Ok(rd) = std::fs::read_dir(p) {
+                for e in rd.flatten() {
+                    let path = e.path();
+                    if path.is_dir() {
+                        walk(&path, prefix, out);
+                    } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                        out.push(path);
+                    }
+                }
+            }
+        }
+        walk(&self.root, &self.prefix, &mut out);
+        out
+    }
+
+    /// Remove everything the run left behind (after every process of it has ended).
+    /// Returns how many files were removed.
+    pub fn cleanup(&self) -> usize {
+        let files = self.leftovers();
+        for f in &files {
+            let _ = std::fs::remove_file(f);
+        }
+        // Remove directories left empty (the root may be shared by other runs).
+        fn prune(p: &Path) {
+            if let Ok(rd) = std::fs::read_dir(p) {
+                for e in rd.flatten() {
+                    if e.path().is_dir() {
+                        prune(&e.path());
+                    }
+                }
+            }
+            let _ = std::fs::remove_dir(p);
+        }
+        prune(&self.root);
+        files.len()
+    }
+}

@@ -1,0 +1,244 @@
+//! The sensor as a state machine: which instant comes next, what to transmit there, and what
+//! it counted. No port, no clock: the driver ([`crate::driver`]) wakes it at the instants it
+//! asks for and hands it what it read there.
+
+use kairos_core::trigger::SensorCheck;
+use kairos_core::{Setup, MAX_N};
+use kairos_link::payload::{PlantState, Sample, Schedule, NONE_U64};
+use kairos_link::stats::DurationHistogram;
+use serde::{Deserialize, Serialize};
+
+/// What the sensor does next.
+#[derive(Debug, Clone, Copy)]
+pub enum Next {
+    /// Transmit this sample (the driver stamps the wake and publish times).
+    Publish(Sample),
+    /// Sleep to plant step `step` and read the plant there. In lockstep the plant is first
+    /// moved there, once command `after_command` (or [`NONE_U64`]) is in force.
+    Wake {
+        /// The instant, in integration steps.
+        step: u64,
+        /// The command that must be applied before the plant moves (lockstep).
+        after_command: u64,
+    },
+    /// The run is over; in lockstep the plant is still moved to `step` first.
+    End {
+        /// The last instant.
+        step: u64,
+        /// As for [`Next::Wake`].
+        after_command: u64,
+    },
+}
+
+/// What the driver read when the sensor woke.
+#[derive(Debug, Clone, Copy)]
+pub struct Reading {
+    /// The newest plant state.
+    pub plant: PlantState,
+    /// Wake-up minus planned deadline, ns (realtime).
+    pub late_ns: Option<u64>,
+    /// The deadline had passed before the sensor went to sleep.
+    pub overran: bool,
+}
+
+/// What a restarted sensor needs: where the sequence stands and the run's counters.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The next sample's k.
+    pub next_seq: u64,
+    /// Samples published (by this sensor and the ones before it).
+    pub sample_sent: u64,
+    /// Schedules received.
+    pub schedule_received: u64,
+    /// Plant-state updates received.
+    pub plant_received: u64,
+    /// Wake-ups.
+    pub wakeups: u64,
+    /// Overruns.
+    pub overruns: u64,
+    /// Stale reads.
+    pub stale: u64,
+    /// Wake jitter histogram (value ns, count).
+    pub jitter_buckets: Vec<(u64, u64)>,
+    /// Plant times the controller was silent.
+    pub controller_silent_at_s: Vec<f64>,
+    /// Plant times the actuator was silent.
+    pub actuator_silent_at_s: Vec<f64>,
+}
+
+/// Messages the sensor's ports counted (this process only).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Wire {
+    /// Samples sent.
+    pub sample_sent: u64,
+    /// Schedules received.
+    pub schedule_received: u64,
+    /// Plant states received.
+    pub plant_received: u64,
+}
+
+/// The sensor's state.
+#[derive(Debug, Clone)]
+pub struct Sensor {
+    n: usize,
+    dt: f64,
+    end: u64,
+    period: u64,
+    margin_steps: u64,
+    check: Option<SensorCheck>,
+    /// The next sample's k.
+    seq: u64,
+    /// The instant the sensor is at (its last wake-up), steps.
+    step: u64,
+    /// The state last transmitted.
+    x_k: [f64; MAX_N],
+    /// The instant the controller scheduled (event: the heartbeat), steps.
+    scheduled: u64,
+    /// Event rule: looking at the plant every check period until the threshold fails.
+    watching: bool,
+    base: Checkpoint,
+    wakeups: u64,
+    overruns: u64,
+    stale: u64,
+    jitter: DurationHistogram,
+    controller_silent: Vec<f64>,
+    actuator_silent: Vec<f64>,
+}
+
+impl Sensor {
+    /// A sensor for `setup`; `margin_s` is how stale (plant s) a plant state may be before the
+    /// actuator counts as silent. `resume` carries a dead sensor's checkpoint on.
+    pub fn new(setup: &Setup, margin_s: f64, resume: Option<Checkpoint>) -> Sensor {
+        let dt = setup.sim.dt_s;
+        let base = resume.unwrap_or_default();
+        let mut jitter = DurationHistogram::default();
+        for &(v, k) in &base.jitter_buckets {
+            for _ in 0..k.min(1_000_000) {
+                jitter.record_ns(v);
+            }
+        }
+        Sensor {
+            n: setup.plant.n,
+            dt,
+            end: (setup.sim.t_end_s / dt).round() as u64,
+            period: ((setup.trigger.period_s / dt).round() as u64).max(1),
+            margin_steps: (margin_s / dt) as u64,
+            check: setup.trigger.sensor_check(),
+            seq: base.next_seq,
+            step: 0,
+            x_k: [0.0; MAX_N],
+            scheduled: 0,
+            watching: false,
+            wakeups: base.wakeups,
+            overruns: base.overruns,
+            stale: base.stale,
+            jitter,
+            controller_silent: base.controller_silent_at_s.clone(),
+            actuator_silent: base.actuator_silent_at_s.clone(),
+            base,
+        }
+    }
+
+    /// The first sample, from the first plant state. A resumed sensor samples at once, at the
+    /// plant's current instant; a new one at t = 0.
+    pub fn start(&mut self, first: &PlantState, resumed: bool) -> Next {
+        self.step = if resumed { first.step } else { 0 };
+        self.x_k[..self.n].copy_from_slice(&first.x[..self.n]);
+        self.wakeups += 1;
+        self.jitter.record_ns(1);
+        Next::Publish(self.sample())
+    }
+
+    /// The k of the sample whose schedule the sensor awaits.
+    pub fn awaiting(&self) -> u64 {
+        self.seq
+    }
+
+    fn sample(&self) -> Sample {
+        let mut s = Sample::zeroed();
+        s.seq = self.seq;
+        s.step = self.step;
+        s.t_s = self.step as f64 * self.dt;
+        s.x = self.x_k;
+        s.n = self.n as u32;
+        s
+    }
+
+    /// The controller answered the awaited sample (`Some`), or stayed silent past the margin
+    /// at plant time `now_s` (`None`: sample again after one period, a heartbeat that lets a
+    /// restarted controller pick the loop up at once).
+    pub fn on_schedule(&mut self, s: Option<&Schedule>, now_s: f64) -> Next {
+        let next = match s {
+            Some(s) => s.next_step,
+            None => {
+                self.controller_silent.push(now_s);
+                self.step + self.period
+            }
+        };
+        self.watching = self.check.is_some() && s.is_some();
+        self.scheduled = next.min(self.end);
+        self.seq += 1;
+        self.next_wake(self.seq - 1)
+    }
+
+    fn next_wake(&self, after_command: u64) -> Next {
+        let step = match (self.watching, self.check) {
+            (true, Some(c)) => (self.step + c.every_steps).min(self.scheduled),
+            _ => self.scheduled,
+        };
+        if step >= self.end {
+            Next::End { step, after_command }
+        } else {
+            Next::Wake { step, after_command }
+        }
+    }
+
+    /// The sensor woke at `step` (plant time `now_s`) and read `r`.
+    pub fn on_tick(&mut self, step: u64, r: &Reading, now_s: f64) -> Next {
+        self.wakeups += 1;
+        self.overruns += r.overran as u64;
+        if let Some(late) = r.late_ns {
+            self.jitter.record_ns(late);
+        }
+        let p = &r.plant;
+        if p.step < step {
+            self.stale += 1;
+            if p.step + self.margin_steps < step {
+                self.actuator_silent.push(now_s);
+            }
+        }
+        self.step = step;
+        let x = &p.x[..self.n];
+        let transmit = match (self.watching, self.check) {
+            (true, Some(c)) => c.violated(x, &self.x_k[..self.n]) || step >= self.scheduled,
+            _ => true,
+        };
+        if transmit {
+            self.x_k[..self.n].copy_from_slice(x);
+            Next::Publish(self.sample())
+        } else {
+            self.next_wake(NONE_U64)
+        }
+    }
+
+    /// The counters so far, as a restarted sensor reloads them.
+    pub fn checkpoint(&self, wire: Wire) -> Checkpoint {
+        Checkpoint {
+            next_seq: self.seq,
+            sample_sent: self.base.sample_sent + wire.sample_sent,
+            schedule_received: self.base.schedule_received + wire.schedule_received,
+            plant_received: self.base.plant_received + wire.plant_received,
+            wakeups: self.wakeups,
+            overruns: self.overruns,
+            stale: self.stale,
+            jitter_buckets: self.jitter.buckets(),
+            controller_silent_at_s: self.controller_silent.clone(),
+            actuator_silent_at_s: self.actuator_silent.clone(),
+        }
+    }
+
+    /// The wake jitter so far.
+    pub fn jitter(&self) -> &DurationHistogram {
+        &self.jitter
+    }
+}
