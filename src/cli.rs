@@ -1,0 +1,120 @@
+//! The command line: `kairos <command> [flags]`. Each command's body is in [`crate::cmd`]
+//! (`demo` and the roles in [`crate::demo`]); the flags they share are in [`crate::args`].
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+use crate::args::{LoopArgs, RunArgs};
+use crate::demo;
+
+/// kairos — self-triggered ADP control as a real multi-process loop.
+#[derive(Debug, Parser)]
+#[command(name = "kairos", version, about, propagate_version = true)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Cmd {
+    /// Simulate one run in a single process (fast, deterministic).
+    Sim {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Print one JSON object instead of the summary.
+        #[arg(long)]
+        json: bool,
+        /// Write CSV traces (trace.csv, samples.csv) and report.json to this directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Run `sim` over several δ (Table I) and print it beside the paper's numbers.
+    Sweep {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Comma-separated δ values.
+        #[arg(long, value_delimiter = ',', default_value = "0.1,0.3,0.5,0.7,0.9,1")]
+        deltas: Vec<f64>,
+        /// Print {"rows": [...]} instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write each row's traces to this directory (delta_<δ>_*.csv).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// The three-process loop over iceoryx2: the chosen trigger, then the periodic baseline.
+    Demo {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+        /// Print one JSON object (its `baseline` key holds the periodic run).
+        #[arg(long)]
+        json: bool,
+        /// Write demo.json and latency histograms (CSV) to this directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Inject a fault into the self-triggered run: kill-sensor@T, kill-controller@T or
+        /// kill-actuator@T (SIGKILL at plant time T s; realtime clock). Repeatable.
+        #[arg(long)]
+        fault: Vec<demo::Fault>,
+        /// What the supervisor does when a process dies: never | on-failure (restart it; it
+        /// resumes from its checkpoint).
+        #[arg(long, value_enum, default_value = "never")]
+        restart: demo::Restart,
+        /// Skip the periodic baseline run (`baseline` is then null).
+        #[arg(long)]
+        no_baseline: bool,
+    },
+    /// The sensor process. Run the three roles with the same flags and --run-id, one per
+    /// terminal (or under a supervisor), in any order: each waits for its peers. Prints its
+    /// report as one JSON line when the run ends.
+    Sensor {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+    },
+    /// The controller process (see `kairos sensor --help`).
+    Controller {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+    },
+    /// The actuator process: holds u and integrates the plant (see `kairos sensor --help`).
+    Actuator {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+    },
+    /// Figures (PNG and SVG) from the traces of `sim --out`, `sweep --out` or `demo --out`.
+    Plot {
+        /// The directory the traces were written to.
+        dir: PathBuf,
+        /// Write the figures to this directory instead of DIR.
+        #[arg(long)]
+        to: Option<PathBuf>,
+        /// End of the time axis of the weight, state and control figures, in s (default: about
+        /// 1.5× the slower settling time, or the whole run).
+        #[arg(long)]
+        t_max: Option<f64>,
+        /// Print {"dir", "figures", "files"} instead of the summary line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
+    Train {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Loop latency: the iceoryx2 transport floor (event-driven, busy-polled) and the same loop over Unix sockets.
+    Bench(kairos_bench::BenchArgs),
+}

@@ -1,0 +1,110 @@
+//! A small chart model, drawn the same way on both backends ([`super::draw`]): a figure is
+//! one or more panels side by side, a panel a set of series with its axes and legend.
+
+use plotters::prelude::*;
+
+/// How a series is drawn.
+#[derive(Clone, Copy, PartialEq)]
+pub(super) enum Style {
+    Line,
+    Dashed,
+    Markers,
+    LineMarkers,
+}
+
+/// One series: its points, look and legend label (none: not in the legend).
+pub(super) struct Series {
+    pub(super) label: Option<String>,
+    pub(super) pts: Vec<(f64, f64)>,
+    pub(super) color: RGBColor,
+    pub(super) style: Style,
+    pub(super) width: u32,
+}
+
+impl Series {
+    /// A series 2 px wide; an empty label keeps it out of the legend.
+    pub(super) fn new(label: impl Into<String>, pts: Vec<(f64, f64)>, color: RGBColor, style: Style) -> Series {
+        let label = label.into();
+        Series {
+            label: (!label.is_empty()).then_some(label),
+            pts,
+            color,
+            style,
+            width: 2,
+        }
+    }
+    /// The same series `w` px wide.
+    pub(super) fn width(mut self, w: u32) -> Series {
+        self.width = w;
+        self
+    }
+}
+
+/// Where a panel's legend sits: the preferred corner if no data is under it, else the first
+/// free corner, else the preferred upper corner with head room added above the data.
+#[derive(Clone, Copy, PartialEq)]
+pub(super) enum Corner {
+    UpperLeft,
+    UpperRight,
+    LowerLeft,
+    LowerRight,
+}
+
+impl Corner {
+    /// plotters' name for it.
+    pub(super) fn position(self) -> SeriesLabelPosition {
+        match self {
+            Corner::UpperLeft => SeriesLabelPosition::UpperLeft,
+            Corner::UpperRight => SeriesLabelPosition::UpperRight,
+            Corner::LowerLeft => SeriesLabelPosition::LowerLeft,
+            Corner::LowerRight => SeriesLabelPosition::LowerRight,
+        }
+    }
+}
+
+/// One chart: title, axes and series.
+pub(super) struct Panel {
+    pub(super) title: String,
+    pub(super) x_desc: String,
+    pub(super) y_desc: String,
+    pub(super) log_x: bool,
+    pub(super) x_range: Option<(f64, f64)>,
+    pub(super) y_range: Option<(f64, f64)>,
+    /// Force 0 into the y range.
+    pub(super) y_zero: bool,
+    pub(super) legend: Corner,
+    pub(super) series: Vec<Series>,
+}
+
+impl Panel {
+    /// An empty panel: linear axes fitted to the data, legend preferably upper right.
+    pub(super) fn new(title: impl Into<String>, x_desc: &str, y_desc: &str) -> Panel {
+        Panel {
+            title: title.into(),
+            x_desc: x_desc.into(),
+            y_desc: y_desc.into(),
+            log_x: false,
+            x_range: None,
+            y_range: None,
+            y_zero: false,
+            legend: Corner::UpperRight,
+            series: Vec::new(),
+        }
+    }
+}
+
+/// One figure, written as NAME.png and NAME.svg.
+pub(super) struct Figure {
+    pub(super) name: String,
+    pub(super) panels: Vec<Panel>,
+}
+
+impl Figure {
+    /// A figure of one panel.
+    pub(super) fn single(name: &str, panel: Panel) -> Figure {
+        Figure {
+            name: name.into(),
+            panels: vec![panel],
+        }
+    }
+}

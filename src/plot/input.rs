@@ -1,0 +1,181 @@
+//! The traces `kairos plot` reads (docs/traces.md lists the files): CSV tables of numbers and
+//! the runs of `sim --out` and `sweep --out`, with their report.json.
+
+use std::fs;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde_json::Value;
+
+use crate::error::user_msg;
+
+/// A CSV file of numbers with a header row.
+pub(super) struct Table {
+    header: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    /// Read `path`; a missing header, a field that is not a number or a row of the wrong
+    /// length is a user error naming the file and line.
+    pub(super) fn read(path: &Path) -> Result<Table> {
+        let text = fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let header: Vec<String> = lines
+            .next()
+            .filter(|l| !l.trim().is_empty())
+            .ok_or_else(|| user_msg(format!("plot: {}: empty file (no header)", path.display())))?
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .collect();
+        let mut rows = Vec::new();
+        for (i, line) in lines.enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let row: Vec<f64> = line
+                .split(',')
+                .map(|s| s.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| user_msg(format!("plot: {}: line {}: not a number", path.display(), i + 2)))?;
+            if row.len() != header.len() {
+                return Err(user_msg(format!(
+                    "plot: {}: line {}: {} fields, the header has {}",
+                    path.display(),
+                    i + 2,
+                    row.len(),
+                    header.len()
+                )));
+            }
+            rows.push(row);
+        }
+        Ok(Table { header, rows })
+    }
+
+    /// The column named `name`, if there is one.
+    pub(super) fn col(&self, name: &str) -> Option<Vec<f64>> {
+        let j = self.header.iter().position(|h| h == name)?;
+        Some(self.rows.iter().map(|r| r[j]).collect())
+    }
+
+    /// Columns `{prefix}1`, `{prefix}2`, … in order, as long as they exist.
+    pub(super) fn indexed(&self, prefix: &str) -> Vec<Vec<f64>> {
+        (1..).map_while(|i| self.col(&format!("{prefix}{i}"))).collect()
+    }
+
+    /// The column named `name`; its absence is a user error naming `file`.
+    pub(super) fn need(&self, name: &str, file: &Path) -> Result<Vec<f64>> {
+        self.col(name)
+            .ok_or_else(|| user_msg(format!("plot: {}: no column {name}", file.display())))
+    }
+}
+
+/// One single-process run: `[TAG_]trace.csv`, `[TAG_]samples.csv`, `[TAG_]report.json`.
+pub(super) struct Run {
+    /// t_s of trace.csv (every 10 ms).
+    pub(super) trace_t: Vec<f64>,
+    /// x1..xn of trace.csv.
+    pub(super) trace_x: Vec<Vec<f64>>,
+    /// t_k of samples.csv.
+    pub(super) t: Vec<f64>,
+    /// u1..um at t_k.
+    pub(super) u: Vec<Vec<f64>>,
+    /// Δ_k planned at t_k.
+    pub(super) interval: Vec<f64>,
+    /// w1..wl after the update at t_k.
+    pub(super) w: Vec<Vec<f64>>,
+    pub(super) report: Value,
+}
+
+impl Run {
+    /// The run tagged `tag` in `dir` ("" for the plain file names), if its samples.csv exists.
+    pub(super) fn load(dir: &Path, tag: &str) -> Result<Option<Run>> {
+        let name = |f: &str| {
+            dir.join(if tag.is_empty() {
+                f.to_string()
+            } else {
+                format!("{tag}_{f}")
+            })
+        };
+        let samples_path = name("samples.csv");
+        if !samples_path.is_file() {
+            return Ok(None);
+        }
+        let samples = Table::read(&samples_path)?;
+        let trace_path = name("trace.csv");
+        let trace = if trace_path.is_file() {
+            Table::read(&trace_path)?
+        } else {
+            Table {
+                header: Vec::new(),
+                rows: Vec::new(),
+            }
+        };
+        let report_path = name("report.json");
+        let report = match fs::read_to_string(&report_path) {
+            Ok(s) => serde_json::from_str(&s)
+                .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", report_path.display())))?,
+            Err(_) => Value::Null,
+        };
+        Ok(Some(Run {
+            trace_t: trace.col("t_s").unwrap_or_default(),
+            trace_x: trace.indexed("x"),
+            t: samples.need("t_s", &samples_path)?,
+            u: samples.indexed("u"),
+            interval: samples.need("interval_s", &samples_path)?,
+            w: samples.indexed("w"),
+            report,
+        }))
+    }
+
+    /// The run's end: its report's `t_end_s`, else its last trace or sample time.
+    pub(super) fn t_end(&self) -> f64 {
+        self.report["t_end_s"]
+            .as_f64()
+            .or_else(|| self.trace_t.last().copied())
+            .or_else(|| self.t.last().copied())
+            .unwrap_or(1.0)
+    }
+
+    /// Its trigger, for legends and titles.
+    pub(super) fn label(&self) -> String {
+        trigger_label(&self.report)
+    }
+
+    /// Its report's settling time, s.
+    pub(super) fn settling(&self) -> Option<f64> {
+        self.report["settling_time_s"].as_f64()
+    }
+}
+
+/// "self-triggered, δ = 0.7", "periodic, h = 0.05 s", … from a report's trigger keys.
+pub(super) fn trigger_label(r: &Value) -> String {
+    let p = &r["trigger_params"];
+    match r["trigger"].as_str() {
+        Some("periodic") => p["period_s"]
+            .as_f64()
+            .map_or("periodic".into(), |h| format!("periodic, h = {h} s")),
+        Some("paper") => p["delta"]
+            .as_f64()
+            .map_or("self-triggered (paper)".into(), |d| format!("self-triggered, δ = {d}")),
+        Some("event") => "event-triggered".into(),
+        Some("predictive") => "self-triggered (predictive)".into(),
+        Some(other) => other.to_string(),
+        None => "run".into(),
+    }
+}
+
+/// `delta_<δ>_report.json` files in `dir`, as (δ, tag), sorted by δ.
+pub(super) fn sweep_tags(dir: &Path) -> Result<Vec<(f64, String)>> {
+    let mut tags = Vec::new();
+    for e in fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
+        let name = e?.file_name().to_string_lossy().to_string();
+        if let Some(d) = name.strip_prefix("delta_").and_then(|s| s.strip_suffix("_report.json")) {
+            if let Ok(v) = d.parse::<f64>() {
+                tags.push((v, format!("delta_{d}")));
+            }
+        }
+    }
+    tags.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(tags)
+}

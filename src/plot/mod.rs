@@ -1,0 +1,110 @@
+//! `kairos plot DIR`: figures from the traces that `sim`, `sweep` and `demo` write with `--out`.
+//!
+//! Every figure is written twice, as `NAME.png` (plotters' bitmap backend) and `NAME.svg` (its
+//! SVG backend). Text is drawn with DejaVu Sans embedded in the binary (the `dejavu` crate,
+//! through plotters' `ab_glyph` feature): no system fonts or fontconfig are needed.
+//!
+//! What is plotted depends on what DIR holds (docs/traces.md lists the files):
+//! - `samples.csv`, `trace.csv`, `report.json` (`sim --out`), with `periodic_*` beside them:
+//!   `weights`, `states`, `control`, `samples`, `intervals` (the paper's Figs. 1–5 / 6–10;
+//!   [`sim`]);
+//! - `delta_<δ>_*` (`sweep --out`): `sweep_tradeoff`, `sweep_samples`, `sweep_intervals`
+//!   ([`sweep`]);
+//! - `demo.json`, `latency_st.csv`, `latency_pe.csv` (`demo --out`): `latency` ([`latency`]).
+//!
+//! [`input`] reads the files; the figures are built as a small chart model ([`chart`]) and
+//! drawn on both backends by [`draw`], with [`legend`] placement, [`axes`] numbers and the
+//! [`theme`] (size, colours, layout, font) every figure shares.
+
+mod axes;
+mod chart;
+mod draw;
+mod input;
+mod latency;
+mod legend;
+mod series;
+mod sim;
+mod sweep;
+mod theme;
+
+use std::fs;
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use serde_json::Value;
+
+use crate::error::user_msg;
+use chart::Figure;
+use input::{sweep_tags, Run};
+
+/// `kairos plot DIR [--to OUT] [--t-max S]`.
+pub fn cmd_plot(dir: &Path, to: Option<&Path>, t_max: Option<f64>, json: bool) -> Result<ExitCode> {
+    if !dir.is_dir() {
+        return Err(user_msg(format!("plot: no such directory: {}", dir.display())));
+    }
+    if let Some(t) = t_max {
+        if !(t.is_finite() && t > 0.0) {
+            return Err(user_msg(format!(
+                "plot: --t-max must be a positive number of seconds, got {t}"
+            )));
+        }
+    }
+    let figs = figures(dir, t_max)?;
+    if figs.is_empty() {
+        return Err(user_msg(format!(
+            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json) or `demo --out` (demo.json)",
+            dir.display()
+        )));
+    }
+    let out = to.unwrap_or(dir);
+    fs::create_dir_all(out).with_context(|| format!("--to: cannot create {}", out.display()))?;
+    theme::register_fonts()?;
+    let mut written = Vec::new();
+    for f in &figs {
+        written.extend(draw::save(f, out)?);
+    }
+    let names: Vec<&str> = figs.iter().map(|f| f.name.as_str()).collect();
+    if json {
+        let files: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
+        println!(
+            "{}",
+            serde_json::json!({"dir": out.display().to_string(), "figures": names, "files": files})
+        );
+    } else {
+        println!(
+            "kairos plot: {} figures (PNG + SVG) in {}: {}",
+            figs.len(),
+            out.display(),
+            names.join(", ")
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Every figure the files in `dir` make: those of a sim run, of a sweep, of a demo, in that
+/// order.
+fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
+    let mut figs = Vec::new();
+    if let Some(run) = Run::load(dir, "")? {
+        let base = Run::load(dir, "periodic")?;
+        figs.extend(sim::sim_figures(&run, base.as_ref(), t_max));
+    }
+    let mut rows = Vec::new();
+    for (d, tag) in sweep_tags(dir)? {
+        if let Some(r) = Run::load(dir, &tag)? {
+            rows.push((d, r));
+        }
+    }
+    if !rows.is_empty() {
+        figs.extend(sweep::sweep_figures(&rows));
+    }
+    let demo_path = dir.join("demo.json");
+    if demo_path.is_file() {
+        let text = fs::read_to_string(&demo_path)?;
+        let demo: Value = serde_json::from_str(&text)
+            .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", demo_path.display())))?;
+        figs.extend(latency::demo_figures(dir, &demo)?);
+    }
+    Ok(figs)
+}
