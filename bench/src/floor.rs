@@ -31,7 +31,8 @@ use kairos_link::clock::now_ns;
 use kairos_link::payload::{Command, Sample};
 use kairos_link::{Ipc, RunScope};
 
-use crate::procs::{run_loop, stop_requested, LoopResult, LoopSpec, Meter, RoleReport, Spawn};
+use crate::measure::{stop_requested, LoopSpec, Meter, RoleReport};
+use crate::procs::{run_loop, LoopResult, Spawn};
 use crate::{codec, Part, Transport};
 
 /// sensor → controller.

@@ -1,20 +1,27 @@
 //! kairos-bench: `kairos bench`, the measured transport floor of the loop and the same loop
-//! over Unix domain sockets (SPEC sections 3–4).
+//! over Unix domain sockets, beside the real kairos loop in its modes, all measured in one run
+//! on the machine printed with them.
 //!
 //! - [`floor`]: two raw iceoryx2 hops between three processes with the loop's payloads, no
 //!   kairos logic, event-driven (WaitSet) and busy-polled.
 //! - [`uds`]: the same three-process loop over Unix stream sockets, serializing and copying.
 //! - [`procs`]: one measured loop as three re-executed processes, each run under its own
 //!   `RunScope`, with a hard timeout, every child reaped and every file removed.
+//! - [`measure`]: what the parent and the roles share: the loop's spec, the roles' reports,
+//!   the actuator's meter and the stop flag.
+//! - `role`: the hidden `--role` entry of one role process.
 //! - [`codec`]: the socket loop's serializer.
+//! - [`modes`]: the real three-process loop (`kairos demo`) per loop mode.
 //!
-//! The loop modes (`modes` in the JSON) are measured elsewhere and reported through
-//! [`bench_json`], [`table_header`] and [`percentiles_row`], in the same format.
+//! The loop modes (`modes` in the JSON), each a real `kairos demo` ([`modes`]), are reported
+//! through [`bench_json`], [`table_header`] and [`percentiles_row`] in the floors' format.
 
 pub mod codec;
 pub mod floor;
+pub mod measure;
 pub mod modes;
 pub mod procs;
+mod role;
 pub mod uds;
 
 use std::io::IsTerminal;
@@ -26,7 +33,8 @@ use clap::{Args, ValueEnum};
 use kairos_link::stats::Percentiles;
 use serde_json::{json, Map, Value};
 
-pub use procs::{LoopResult, LoopSpec, RoleReport, Spawn};
+pub use measure::{LoopSpec, RoleReport};
+pub use procs::{LoopResult, Spawn};
 
 const DEFAULTS: &str = "\
 Each transport (floor event, floor spin, uds) runs twice, as three processes each time:
@@ -507,46 +515,79 @@ pub fn bench_json(machine: Value, plan: &Plan, floors: &Floors, modes: Map<Strin
     })
 }
 
+/// The loop modes a `kairos bench` run measures, and for how long.
+struct ModeRuns {
+    /// The modes asked for (all by default), in [`modes::MODES`] order.
+    chosen: Vec<&'static modes::Mode>,
+    /// Plant (= wall) seconds per mode.
+    t_end: f64,
+    /// Whether they run: they need the `kairos` binary (its `demo`), so the crate's own test
+    /// binary skips them, as does `--mode-seconds 0`.
+    run: bool,
+}
+
+impl ModeRuns {
+    fn from_args(args: &BenchArgs, spawn: &Spawn) -> ModeRuns {
+        let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
+        let t_end = args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 });
+        let chosen = modes::MODES
+            .iter()
+            .filter(|m| args.modes.is_empty() || args.modes.iter().any(|n| n == m.name))
+            .collect();
+        ModeRuns {
+            chosen,
+            t_end,
+            run: is_kairos && t_end > 0.0,
+        }
+    }
+
+    /// Roughly how long they take, s.
+    fn estimate_s(&self) -> f64 {
+        if self.run {
+            self.chosen.len() as f64 * (self.t_end + 1.0)
+        } else {
+            0.0
+        }
+    }
+
+    /// Run each mode as a real `kairos demo`: `{mode name: its JSON}` (empty when they do not
+    /// run). With `progress`, one line per mode goes to stderr before it starts.
+    fn measure(&self, spawn: &Spawn, progress: bool) -> Result<Map<String, Value>> {
+        let mut out = Map::new();
+        if !self.run {
+            return Ok(out);
+        }
+        let t_end = self.t_end;
+        for (i, mode) in self.chosen.iter().enumerate() {
+            if progress {
+                eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
+            }
+            let v = modes::run_mode(&spawn.exe, mode, t_end, &format!("m{i}"))?;
+            out.insert(mode.name.into(), v);
+        }
+        Ok(out)
+    }
+}
+
 /// `kairos bench` (and, with the hidden `--role`, one process of a measured loop).
 pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     if let Some(part) = args.role {
-        return procs::role_main(&args, part);
+        return role::role_main(&args, part);
     }
     let plan = Plan::from_args(&args);
     let spawn = Spawn::current()?;
     let m = machine();
     let progress = !args.json || std::io::stderr().is_terminal();
-    // The loop modes need the `kairos` binary (its `demo`); the crate's own test binary skips them.
-    let is_kairos = spawn.exe.file_stem().is_some_and(|s| s == "kairos");
-    let t_end = args.mode_seconds.unwrap_or(if args.quick { 3.0 } else { 50.0 });
-    let chosen: Vec<&modes::Mode> = modes::MODES
-        .iter()
-        .filter(|m| args.modes.is_empty() || args.modes.iter().any(|n| n == m.name))
-        .collect();
-    let run_modes = is_kairos && t_end > 0.0;
-    let modes_s = if run_modes {
-        chosen.len() as f64 * (t_end + 1.0)
-    } else {
-        0.0
-    };
+    let mode_runs = ModeRuns::from_args(&args, &spawn);
     if progress {
         eprintln!(
             "kairos bench: about {:.0} s; {}",
-            plan.estimate_s() + modes_s,
+            plan.estimate_s() + mode_runs.estimate_s(),
             machine_line(&m)
         );
     }
     let floors = run_floors(&plan, &spawn, progress)?;
-    let mut modes = Map::new();
-    if run_modes {
-        for (i, mode) in chosen.iter().enumerate() {
-            if progress {
-                eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
-            }
-            let v = modes::run_mode(&spawn.exe, mode, t_end, &format!("m{i}"))?;
-            modes.insert(mode.name.into(), v);
-        }
-    }
+    let modes = mode_runs.measure(&spawn, progress)?;
     let left = floors.leftovers();
     if !left.is_empty() {
         eprintln!(
@@ -557,37 +598,43 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     if args.json {
         println!("{}", serde_json::to_string(&bench_json(m, &plan, &floors, modes))?);
     } else {
-        println!("kairos bench: sensor → controller → actuator, first publish → final receive");
-        println!("{}", machine_line(&m));
-        println!("{}", table_header());
-        for r in floors.rows() {
-            println!("{r}");
-        }
-        for (name, v) in &modes {
-            let p: Percentiles = serde_json::from_value(v["latency_us"].clone()).unwrap_or_default();
-            let cpu = &v["cpu_s"];
-            let c = |k: &str| cpu[k].as_f64().map_or("-".to_string(), |v| format!("{v:.4}"));
-            println!(
-                "{}   cpu s: sensor {} controller {} actuator {}",
-                percentiles_row(&format!("loop {name}"), None, &p, None),
-                c("sensor"),
-                c("controller"),
-                c("actuator")
-            );
-        }
-        let t = targets(&floors, &modes);
-        if let Some(t) = t.as_object().filter(|t| !t.is_empty()) {
-            println!("targets (ratios within this run):");
-            for (k, v) in t {
-                println!(
-                    "  {k:<44} {:>9.4}  {} {}  {}",
-                    v["value"].as_f64().unwrap_or(f64::NAN),
-                    if v["at_most"] == true { "<=" } else { ">=" },
-                    v["target"],
-                    if v["met"] == true { "met" } else { "MISSED" }
-                );
-            }
-        }
+        print_table(&m, &floors, &modes);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The human-readable result: the machine, a row per floor run and per loop mode, and the
+/// targets.
+fn print_table(m: &Value, floors: &Floors, modes: &Map<String, Value>) {
+    println!("kairos bench: sensor → controller → actuator, first publish → final receive");
+    println!("{}", machine_line(m));
+    println!("{}", table_header());
+    for r in floors.rows() {
+        println!("{r}");
+    }
+    for (name, v) in modes {
+        let p: Percentiles = serde_json::from_value(v["latency_us"].clone()).unwrap_or_default();
+        let cpu = &v["cpu_s"];
+        let c = |k: &str| cpu[k].as_f64().map_or("-".to_string(), |v| format!("{v:.4}"));
+        println!(
+            "{}   cpu s: sensor {} controller {} actuator {}",
+            percentiles_row(&format!("loop {name}"), None, &p, None),
+            c("sensor"),
+            c("controller"),
+            c("actuator")
+        );
+    }
+    let t = targets(floors, modes);
+    if let Some(t) = t.as_object().filter(|t| !t.is_empty()) {
+        println!("targets (ratios within this run):");
+        for (k, v) in t {
+            println!(
+                "  {k:<44} {:>9.4}  {} {}  {}",
+                v["value"].as_f64().unwrap_or(f64::NAN),
+                if v["at_most"] == true { "<=" } else { ">=" },
+                v["target"],
+                if v["met"] == true { "met" } else { "MISSED" }
+            );
+        }
+    }
 }

@@ -17,7 +17,8 @@ use kairos_link::clock::now_ns;
 use kairos_link::RunScope;
 
 use crate::codec::{self, COMMAND_LEN, SAMPLE_LEN};
-use crate::procs::{run_loop, LoopResult, LoopSpec, Meter, RoleReport, Spawn};
+use crate::measure::{LoopSpec, Meter, RoleReport};
+use crate::procs::{run_loop, LoopResult, Spawn};
 use crate::{Part, Transport};
 
 /// Measure the Unix-socket loop: three processes started by `spawn`.
