@@ -24,7 +24,8 @@ import time
 
 import numpy as np
 
-# Pendulum (SPEC section 2): x1' = x2, x2' = -A sin x1 - B x2 + C u.
+# Torsional pendulum (paper Example 1; Plant::pendulum in core/src/plant.rs):
+# x1' = x2, x2' = -A sin x1 - B x2 + C u.
 MASS, LEN, FD, GRAV = 1.0 / 3.0, 2.0 / 3.0, 0.2, 9.8
 J = 4.0 / 3.0 * MASS * LEN * LEN
 A, B, C = MASS * GRAV * LEN / J, FD / J, 1.0 / J
