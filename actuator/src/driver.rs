@@ -9,7 +9,7 @@ use kairos_core::Setup;
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
 use kairos_link::payload::{Command, PlantState, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
-use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Wake, Waiter};
+use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Actuator, Wire};
 
@@ -116,11 +116,15 @@ impl<'a, S: Transport> Driver<'a, S> {
     pub fn start(&mut self, a: &mut Actuator, resumed: bool) -> Result<(), LinkError> {
         if !resumed {
             let p = self.ports;
-            wait_for("the controller and sensor to connect", self.opts.startup_timeout, || {
-                p.commands.publishers() >= 1
-                    && p.plant.subscribers() >= 1
-                    && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
-            })?;
+            wait_for(
+                "the controller and sensor to connect",
+                self.opts.startup_timeout,
+                || {
+                    p.commands.publishers() >= 1
+                        && p.plant.subscribers() >= 1
+                        && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
+                },
+            )?;
         }
         self.clock.set_epoch(a.resumed_epoch_ns);
         if self.clock.epoch_ns().is_some() {

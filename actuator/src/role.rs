@@ -330,3 +330,128 @@ impl Actuator {
         &self.events
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kairos_core::trigger::TriggerKind;
+    use kairos_core::RunConfig;
+
+    fn setup(trigger: TriggerKind) -> Setup {
+        let mut c = RunConfig::new("pendulum");
+        c.trigger = Some(trigger);
+        c.t_end_s = Some(5.0);
+        Setup::build(&c).expect("preset builds")
+    }
+
+    fn command(seq: u64, step: u64, interval: u64, u: f64) -> Command {
+        let mut us = [0.0; MAX_M];
+        us[0] = u;
+        Command {
+            seq,
+            step,
+            interval_steps: interval,
+            next_t_s: (step + interval) as f64 * 1e-3,
+            u: us,
+            m: 1,
+            refusal: 0,
+            t_sample_pub_ns: 1_000,
+            t_pub_ns: 3_000,
+        }
+    }
+
+    #[test]
+    fn a_missed_deadline_puts_the_plant_in_its_safe_state_until_a_command_comes() {
+        let mut a = Actuator::new(&setup(TriggerKind::Paper), SafeMode::Zero, None);
+        // Realtime: the command lands at step 2; the plant is integrated ahead to t_1 = 200.
+        a.on_command(&command(0, 0, 200, 1.5), 10_000, Some(2));
+        assert_eq!(a.step(), 200);
+        assert!(!a.is_safe());
+        assert_eq!(a.latency.count(), 1);
+        // Sample publish → apply: 9 µs (the histogram keeps 3 significant digits).
+        assert!(
+            (a.latency.percentiles().max - 9.0).abs() < 0.01,
+            "{:?}",
+            a.latency.percentiles()
+        );
+        // No command by t_1 + margin: at step 260 the plant goes safe (u = 0).
+        assert!(a.on_deadline(260));
+        assert!(!a.on_deadline(270), "already safe");
+        assert_eq!(a.step(), 260);
+        assert!(a.is_safe() && a.paced_by_wall());
+        let ev = a.safe_events().to_vec();
+        assert_eq!(ev.len(), 1);
+        assert_eq!(
+            (ev[0].why.as_str(), ev[0].at_s, ev[0].until_s),
+            ("deadline", 0.26, None)
+        );
+        // The next valid command ends the stay.
+        a.on_command(&command(1, 300, 100, -0.5), 20_000, Some(300));
+        assert!(!a.is_safe());
+        assert_eq!(a.safe_events()[0].until_s, Some(0.3));
+        assert_eq!(a.counts(), (2, 0, 0));
+    }
+
+    #[test]
+    fn hold_keeps_the_last_input_through_a_deadline_and_refusals_are_never_applied() {
+        let st = setup(TriggerKind::Paper);
+        let mut hold = Actuator::new(&st, SafeMode::Hold, None);
+        hold.on_command(&command(0, 0, 100, 1.0), 0, Some(0));
+        hold.on_deadline(150);
+        let mut zero = Actuator::new(&st, SafeMode::Zero, None);
+        zero.on_command(&command(0, 0, 100, 1.0), 0, Some(0));
+        zero.on_deadline(150);
+        hold.run_to(400);
+        zero.run_to(400);
+        assert_ne!(hold.integrator().x(), zero.integrator().x(), "hold keeps u = 1");
+        let mut bad = command(1, 400, 100, 2.0);
+        bad.refusal = 3;
+        zero.on_command(&bad, 0, Some(400));
+        let mut nan = command(2, 500, 100, f64::NAN);
+        nan.refusal = 0;
+        zero.on_command(&nan, 0, Some(500));
+        assert_eq!(zero.counts(), (1, 2, 0));
+    }
+
+    #[test]
+    fn lockstep_ticks_wait_for_their_command() {
+        let mut a = Actuator::new(&setup(TriggerKind::Paper), SafeMode::Zero, None);
+        a.on_tick(&Tick {
+            seq: 0,
+            to_step: 350,
+            after_command: 0,
+        });
+        assert!(!a.advance_pending(), "command 0 is not in force yet");
+        assert_eq!(a.step(), 0);
+        a.on_command(&command(0, 0, 350, 0.7), 0, None);
+        assert_eq!(a.step(), 0, "in lockstep only ticks move the plant");
+        assert!(a.advance_pending());
+        assert_eq!(a.step(), 350);
+        assert!(!a.advance_pending());
+    }
+
+    #[test]
+    fn a_checkpoint_resumes_the_plant_exactly() {
+        let st = setup(TriggerKind::Paper);
+        let mut a = Actuator::new(&st, SafeMode::Zero, None);
+        a.on_command(&command(0, 0, 300, 1.2), 5_000, Some(0));
+        let wire = Wire {
+            command_received: 1,
+            plant_sent: 3,
+        };
+        let c = a.checkpoint(wire, 123);
+        let back: Checkpoint = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        let mut b = Actuator::new(&st, SafeMode::Zero, Some(back));
+        assert_eq!(b.resumed_epoch_ns, 123);
+        assert_eq!(b.step(), 300);
+        assert_eq!(b.integrator().x(), a.integrator().x());
+        assert_eq!(b.total(Wire::default()).plant_sent, 3);
+        assert_eq!(b.plant_state(2, 123).seq, 5);
+        // The plant went on without it: safe ("resumed") from its checkpoint's instant.
+        b.on_resume(450);
+        assert_eq!(b.step(), 450);
+        assert_eq!(b.safe_events()[0].why, "resumed");
+        assert_eq!(b.safe_events()[0].at_s, 0.3);
+        assert_eq!(b.latency.count(), 1);
+    }
+}

@@ -9,7 +9,7 @@ use kairos_link::clock::{cpu_time_s, now_ns, Clock};
 use kairos_link::payload::{Command, Sample, Schedule};
 use kairos_link::prewake::{Prewake, PrewakeStats};
 use kairos_link::stats::DurationHistogram;
-use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Wake, Waiter};
+use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Answer, Controller, Wire};
 
@@ -142,9 +142,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     fn sensor_gone(&self, ctl: &Controller) -> bool {
         // (Under `event` only the sensor knows when the run is over, and it says so by
         // leaving; a supervised sensor that died comes back.)
-        ctl.samples() > 0
-            && self.ports.samples.publishers() == 0
-            && (!self.schedule_known || !self.opts.supervised)
+        ctl.samples() > 0 && self.ports.samples.publishers() == 0 && (!self.schedule_known || !self.opts.supervised)
     }
 
     /// Pre-wake: sleep to just before the next sample is due, then spin for it. True if it
@@ -192,7 +190,10 @@ impl<'a, S: Transport> Driver<'a, S> {
             }
         }
         if self.last_rx.elapsed() > self.opts.peer_timeout {
-            return Err(LinkError::Timeout(self.opts.peer_timeout.as_secs_f64(), "a sample".into()));
+            return Err(LinkError::Timeout(
+                self.opts.peer_timeout.as_secs_f64(),
+                "a sample".into(),
+            ));
         }
         Ok(None)
     }

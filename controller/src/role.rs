@@ -24,6 +24,9 @@ pub fn refusal_code(r: Option<Refusal>) -> u32 {
 pub struct Checkpoint {
     /// Critic weights.
     pub weights: Vec<f64>,
+    /// The critic's ε̂_M.
+    #[serde(default)]
+    pub eps_m: f64,
     /// (t_k, x_k, u_k) of the last sample answered.
     pub last: Option<(f64, Vec<f64>, Vec<f64>)>,
     /// The run's samples so far.
@@ -100,7 +103,7 @@ impl Controller {
             base: Wire::default(),
         };
         if let Some(k) = resume {
-            c.ctl.resume(&k.weights, k.last);
+            c.ctl.resume(&k.weights, k.eps_m, k.last);
             c.log = k.log;
             c.refused = k.refused;
             c.silent = k.sensor_silent_at_s;
@@ -192,6 +195,7 @@ impl Controller {
         let w = self.total(wire);
         Checkpoint {
             weights: self.ctl.weights().to_vec(),
+            eps_m: self.ctl.eps_m(),
             last: self.ctl.last_sample(),
             log: self.log.clone(),
             sample_received: w.sample_received,
@@ -229,5 +233,118 @@ impl Controller {
     /// Plant times the sensor was silent.
     pub fn sensor_silent_at_s(&self) -> &[f64] {
         &self.silent
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kairos_core::trigger::TriggerKind;
+    use kairos_core::RunConfig;
+
+    fn setup(trigger: TriggerKind) -> Setup {
+        let mut c = RunConfig::new("pendulum");
+        c.trigger = Some(trigger);
+        c.t_end_s = Some(5.0);
+        Setup::build(&c).expect("preset builds")
+    }
+
+    fn sample(seq: u64, step: u64, x: &[f64]) -> Sample {
+        let mut s = Sample::zeroed();
+        s.seq = seq;
+        s.step = step;
+        s.t_s = step as f64 * 1e-3;
+        s.x[..x.len()].copy_from_slice(x);
+        s.n = x.len() as u32;
+        s.t_pub_ns = 777;
+        s
+    }
+
+    #[test]
+    fn a_sample_is_answered_with_the_core_controllers_input_and_instant() {
+        let st = setup(TriggerKind::Paper);
+        let mut ctl = Controller::new(&st, None);
+        let mut reference = st.controller.clone();
+        let x = [0.5, -0.5];
+        let a = ctl.on_sample(&sample(0, 0, &x));
+        let d = reference.on_sample(0.0, &x);
+        assert_eq!(a.command.u[0], d.u[0]);
+        assert_eq!((a.command.seq, a.schedule.seq), (0, 0));
+        assert_eq!(a.command.interval_steps, d.interval_steps);
+        assert_eq!(a.schedule.next_step, d.interval_steps);
+        assert_eq!(a.command.t_sample_pub_ns, 777, "latency is measured from the sample");
+        assert_eq!(a.command.refusal, 0);
+        assert!(!a.last);
+        assert_eq!(ctl.samples(), 1);
+    }
+
+    #[test]
+    fn an_update_prepared_before_the_sample_gives_the_same_answer() {
+        let st = setup(TriggerKind::Predictive);
+        let mut early = Controller::new(&st, None);
+        let mut plain = Controller::new(&st, None);
+        let x0 = [0.5, -0.5];
+        let a = early.on_sample(&sample(0, 0, &x0));
+        plain.on_sample(&sample(0, 0, &x0));
+        assert!(early.prepare_next(&a).is_some(), "a scheduled rule knows t_1");
+        let k = a.schedule.next_step;
+        let x1 = [0.4, -0.3];
+        let b1 = early.on_sample(&sample(1, k, &x1));
+        let b2 = plain.on_sample(&sample(1, k, &x1));
+        assert_eq!(b1.command.u[0].to_bits(), b2.command.u[0].to_bits());
+        assert_eq!(early.core().weights(), plain.core().weights());
+        assert_eq!(early.core().prepared_used(), 1);
+    }
+
+    #[test]
+    fn under_event_only_the_sensor_knows_the_end() {
+        let st = setup(TriggerKind::Event);
+        let mut ctl = Controller::new(&st, None);
+        let a = ctl.on_sample(&sample(0, 4_990, &[0.01, 0.0]));
+        assert!(a.last, "the heartbeat lies past t_end");
+        assert!(!ctl.done_after(&a));
+        assert!(ctl.prepare_next(&a).is_none());
+    }
+
+    #[test]
+    fn a_non_finite_state_is_refused_and_recorded_once() {
+        let st = setup(TriggerKind::Paper);
+        let mut ctl = Controller::new(&st, None);
+        let a = ctl.on_sample(&sample(0, 0, &[f64::NAN, 0.0]));
+        assert_ne!(a.command.refusal, 0);
+        ctl.on_sample(&sample(1, 50, &[f64::INFINITY, 0.0]));
+        assert_eq!(ctl.refused().map(|r| r.0), Some(0.0));
+    }
+
+    #[test]
+    fn a_checkpoint_resumes_weights_log_and_counters() {
+        let st = setup(TriggerKind::Paper);
+        let mut ctl = Controller::new(&st, None);
+        let mut x = [0.5, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut step = 0;
+        for k in 0..4 {
+            let a = ctl.on_sample(&sample(k, step, &x[..2]));
+            step = a.schedule.next_step;
+            x[0] *= 0.8;
+        }
+        ctl.on_deadline(1.0, 0.05);
+        let wire = Wire {
+            sample_received: 4,
+            command_sent: 4,
+            schedule_sent: 4,
+        };
+        let c = ctl.checkpoint(wire);
+        // Through JSON, as the checkpoint file carries it.
+        let back: Checkpoint = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        let mut resumed = Controller::new(&st, Some(back));
+        assert_eq!(resumed.core().weights(), ctl.core().weights());
+        assert_eq!(resumed.log().hash_hex(), ctl.log().hash_hex());
+        assert_eq!(resumed.sensor_silent_at_s(), &[1.05]);
+        assert_eq!(resumed.total(Wire::default()).command_sent, 4);
+        // Both learn the same from the next sample: the resumed one carries (t_k, x_k, u_k).
+        let s = sample(4, step, &x[..2]);
+        let (a, b) = (ctl.on_sample(&s), resumed.on_sample(&s));
+        assert_eq!(a.command.u[0].to_bits(), b.command.u[0].to_bits());
+        assert_eq!(ctl.core().weights(), resumed.core().weights());
     }
 }

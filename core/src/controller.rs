@@ -122,9 +122,17 @@ impl Controller {
         self.last.map(|(t, x, u)| (t, x[..n].to_vec(), u[..m].to_vec()))
     }
 
-    /// Resume a controller: weights and the last sample it answered.
-    pub fn resume(&mut self, w: &[f64], last: Option<(f64, Vec<f64>, Vec<f64>)>) {
+    /// The critic's ε̂_M (saved with the weights: see [`Controller::resume`]).
+    pub fn eps_m(&self) -> f64 {
+        self.critic.eps_m()
+    }
+
+    /// Resume a controller: weights, ε̂_M and the last sample it answered — all the state
+    /// the next update depends on, so a resumed controller learns exactly as its predecessor
+    /// would have.
+    pub fn resume(&mut self, w: &[f64], eps_m: f64, last: Option<(f64, Vec<f64>, Vec<f64>)>) {
         self.set_weights(w);
+        self.critic.set_eps_m(eps_m);
         self.last = last.map(|(t, x, u)| {
             let (mut xs, mut us) = ([0.0; MAX_N], [0.0; MAX_M]);
             let (n, m) = (x.len().min(MAX_N), u.len().min(MAX_M));

@@ -98,6 +98,16 @@ impl Critic {
         &self.w
     }
 
+    /// The robust term's estimate ε̂_M (a restarted controller reloads it with the weights).
+    pub fn eps_m(&self) -> f64 {
+        self.eps_m
+    }
+
+    /// Resume ε̂_M (see [`Critic::eps_m`]).
+    pub fn set_eps_m(&mut self, eps_m: f64) {
+        self.eps_m = eps_m;
+    }
+
     /// The gains.
     pub fn gains(&self) -> CriticGains {
         self.gains

@@ -17,8 +17,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{
-    CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder, WaitSetGuard,
-    ZeroCopySend,
+    CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
 };
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
@@ -46,7 +45,8 @@ macro_rules! transport {
                 ws: &'w WaitSet<Self>,
                 l: &'a Listener<Self>,
             ) -> Result<WaitSetGuard<'w, 'a, Self>, LinkError> {
-                ws.attach_notification(l).map_err(|e| LinkError::ipc("attach to waitset", e))
+                ws.attach_notification(l)
+                    .map_err(|e| LinkError::ipc("attach to waitset", e))
             }
         }
     };
@@ -418,7 +418,8 @@ pub fn attach<'w, 'a>(
     ws: &'w WaitSet<crate::Ipc>,
     l: &'a Listener<crate::Ipc>,
 ) -> Result<WaitSetGuard<'w, 'a, crate::Ipc>, LinkError> {
-    ws.attach_notification(l).map_err(|e| LinkError::ipc("attach to waitset", e))
+    ws.attach_notification(l)
+        .map_err(|e| LinkError::ipc("attach to waitset", e))
 }
 
 /// Sleep in a raw WaitSet (see [`waitset`]). Returns false on a termination request.

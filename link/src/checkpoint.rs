@@ -35,5 +35,4 @@ impl RunScope {
         let bytes = std::fs::read(self.checkpoint_path(role)).ok()?;
         serde_json::from_slice(&bytes).ok()
     }
-
 }

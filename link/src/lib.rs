@@ -24,7 +24,7 @@ pub mod prewake;
 pub mod scope;
 pub mod stats;
 
-pub use channel::{attach, wait_for, wait_once, waitset, Payload, Qos, Rx, Transport, Tx, Wake, Waiter};
+pub use channel::{attach, wait_for, wait_once, waitset, Payload, Qos, Rx, Transport, Tx, Waiter, Wake};
 pub use clock::Clock;
 pub use error::LinkError;
 pub use event::Event;

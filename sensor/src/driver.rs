@@ -5,11 +5,11 @@
 use std::time::{Duration, Instant};
 
 use kairos_core::Setup;
-use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock, Monotonic, Virtual};
 use kairos_link::channel::Attached;
+use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock, Monotonic, Virtual};
 use kairos_link::payload::{PlantState, Sample, Schedule, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
-use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Wake, Waiter};
+use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Reading, Wire};
 
@@ -94,9 +94,11 @@ impl<'a, S: Transport> Link<'a, S> {
 
     /// Wait (start-up) for the controller and the actuator.
     pub fn await_peers(&self) -> Result<(), LinkError> {
-        wait_for("the controller and actuator to connect", self.opts.startup_timeout, || {
-            self.ports.connected()
-        })
+        wait_for(
+            "the controller and actuator to connect",
+            self.opts.startup_timeout,
+            || self.ports.connected(),
+        )
     }
 
     /// The newest plant state (read now).
@@ -224,7 +226,10 @@ impl<S: Transport> Pace<S> for WallPace {
     }
 
     fn reach(&mut self, link: &mut Link<S>, step: u64, _after: u64) -> Result<Reading, LinkError> {
-        let d = self.clock.wall_of(step as f64 * self.dt).expect("anchored at the first state");
+        let d = self
+            .clock
+            .wall_of(step as f64 * self.dt)
+            .expect("anchored at the first state");
         let overran = now_ns() > d;
         // The sample's chunk is loaned before sleeping, off the path from wake-up to publish.
         let _ = link.ports.samples.preload();

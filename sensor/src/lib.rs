@@ -99,7 +99,16 @@ pub fn run_on<S: Transport>(
         let r = drive(&mut sensor, &mut pace, &mut link, &mut saver, resumed);
         (r, Pace::<S>::prewake(&pace))
     };
-    Ok(report(&sensor, &ports, &link, prewake, resumed, saver.error, t0, result.err()))
+    Ok(report(
+        &sensor,
+        &ports,
+        &link,
+        prewake,
+        resumed,
+        saver.error,
+        t0,
+        result.err(),
+    ))
 }
 
 /// Writes checkpoints (when asked) and keeps the first failure.

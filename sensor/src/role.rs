@@ -242,3 +242,160 @@ impl Sensor {
         &self.jitter
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use kairos_core::trigger::TriggerKind;
+    use kairos_core::RunConfig;
+
+    fn setup(trigger: TriggerKind, t_end: f64) -> Setup {
+        let mut c = RunConfig::new("pendulum");
+        c.trigger = Some(trigger);
+        c.t_end_s = Some(t_end);
+        Setup::build(&c).expect("preset builds")
+    }
+
+    fn plant_at(step: u64, x: &[f64]) -> PlantState {
+        let mut p = PlantState {
+            seq: 0,
+            step,
+            x: [0.0; MAX_N],
+            n: x.len() as u32,
+            flags: 0,
+            cost: 0.0,
+            epoch_ns: 0,
+            t_pub_ns: 0,
+        };
+        p.x[..x.len()].copy_from_slice(x);
+        p
+    }
+
+    fn reading(step: u64, x: &[f64]) -> Reading {
+        Reading {
+            plant: plant_at(step, x),
+            late_ns: Some(1_000),
+            overran: false,
+        }
+    }
+
+    fn schedule(seq: u64, next_step: u64) -> Schedule {
+        Schedule {
+            seq,
+            next_step,
+            next_t_s: next_step as f64 * 1e-3,
+            t_pub_ns: 0,
+        }
+    }
+
+    #[test]
+    fn a_scheduled_sensor_wakes_only_at_the_instants_it_is_given() {
+        let mut s = Sensor::new(&setup(TriggerKind::Paper, 1.0), 0.05, None);
+        let Next::Publish(first) = s.start(&plant_at(0, &[0.5, -0.5]), false) else {
+            panic!("the first thing is a sample")
+        };
+        assert_eq!((first.seq, first.step, first.x[0]), (0, 0, 0.5));
+        // The controller names t_1 = 0.35 s: the sensor sleeps to exactly that step.
+        let next = s.on_schedule(Some(&schedule(0, 350)), 0.0);
+        let Next::Wake { step, after_command } = next else {
+            panic!("{next:?}")
+        };
+        assert_eq!((step, after_command), (350, 0));
+        let next = s.on_tick(350, &reading(350, &[0.4, -0.3]), 0.35);
+        let Next::Publish(k1) = next else { panic!("{next:?}") };
+        assert_eq!((k1.seq, k1.step, k1.x[1]), (1, 350, -0.3));
+        assert!((k1.t_s - 0.35).abs() < 1e-12);
+        // An instant at or past t_end ends the run instead of waking.
+        let next = s.on_schedule(Some(&schedule(1, 5_000)), 0.35);
+        assert!(
+            matches!(
+                next,
+                Next::End {
+                    step: 1000,
+                    after_command: 1
+                }
+            ),
+            "{next:?}"
+        );
+        let c = s.checkpoint(Wire::default());
+        assert_eq!((c.wakeups, c.next_seq, c.stale), (2, 2, 0));
+    }
+
+    #[test]
+    fn a_silent_controller_is_answered_by_a_heartbeat_one_period_on() {
+        let st = setup(TriggerKind::Paper, 10.0);
+        let period = (st.trigger.period_s / st.sim.dt_s).round() as u64;
+        let mut s = Sensor::new(&st, 0.05, None);
+        s.start(&plant_at(0, &[0.5, -0.5]), false);
+        assert_eq!(s.awaiting(), 0);
+        let next = s.on_schedule(None, 0.05);
+        assert!(matches!(next, Next::Wake { step, .. } if step == period), "{next:?}");
+        assert_eq!(s.checkpoint(Wire::default()).controller_silent_at_s, vec![0.05]);
+    }
+
+    #[test]
+    fn the_event_sensor_looks_every_check_and_transmits_only_past_the_threshold() {
+        let st = setup(TriggerKind::Event, 10.0);
+        let check = st.trigger.sensor_check().expect("event has a sensor check");
+        let mut s = Sensor::new(&st, 0.05, None);
+        s.start(&plant_at(0, &[1.0, 0.0]), false);
+        let Next::Wake { step, .. } = s.on_schedule(Some(&schedule(0, 2_000)), 0.0) else {
+            panic!()
+        };
+        assert_eq!(step, check.every_steps);
+        // Within σ‖x‖ + ε of x_k: look again, no transmission, no command to wait for.
+        let next = s.on_tick(step, &reading(step, &[0.9, 0.0]), 0.001);
+        assert!(
+            matches!(next, Next::Wake { step: s2, after_command: NONE_U64 } if s2 == 2 * check.every_steps),
+            "{next:?}"
+        );
+        // Far from x_k: transmit.
+        let next = s.on_tick(2 * check.every_steps, &reading(2, &[0.1, 0.0]), 0.002);
+        assert!(
+            matches!(next, Next::Publish(k) if k.seq == 1 && k.x[0] == 0.1),
+            "{next:?}"
+        );
+    }
+
+    #[test]
+    fn a_stale_plant_state_past_the_margin_marks_the_actuator_silent() {
+        let mut s = Sensor::new(&setup(TriggerKind::Periodic, 10.0), 0.05, None);
+        s.start(&plant_at(0, &[0.5, -0.5]), false);
+        s.on_schedule(Some(&schedule(0, 100)), 0.0);
+        // 10 steps old: stale, within the 50-step margin.
+        s.on_tick(100, &reading(90, &[0.5, -0.5]), 0.1);
+        s.on_schedule(Some(&schedule(1, 200)), 0.1);
+        // 150 steps old: past the margin.
+        s.on_tick(200, &reading(50, &[0.5, -0.5]), 0.2);
+        let c = s.checkpoint(Wire::default());
+        assert_eq!(c.stale, 2);
+        assert_eq!(c.actuator_silent_at_s, vec![0.2]);
+    }
+
+    #[test]
+    fn a_checkpoint_resumes_the_sequence_and_every_counter() {
+        let st = setup(TriggerKind::Paper, 10.0);
+        let mut s = Sensor::new(&st, 0.05, None);
+        s.start(&plant_at(0, &[0.5, -0.5]), false);
+        s.on_schedule(Some(&schedule(0, 300)), 0.0);
+        s.on_tick(300, &reading(300, &[0.3, -0.2]), 0.3);
+        let wire = Wire {
+            sample_sent: 2,
+            schedule_received: 1,
+            plant_received: 5,
+        };
+        let c = s.checkpoint(wire);
+        let json = serde_json::to_string(&c).unwrap();
+        let back: Checkpoint = serde_json::from_str(&json).unwrap();
+        let mut r = Sensor::new(&st, 0.05, Some(back));
+        let Next::Publish(k) = r.start(&plant_at(420, &[0.2, -0.1]), true) else {
+            panic!()
+        };
+        // A resumed sensor samples at once, at the plant's instant, with the next k.
+        assert_eq!((k.seq, k.step), (1, 420));
+        let c2 = r.checkpoint(Wire::default());
+        assert_eq!((c2.sample_sent, c2.schedule_received, c2.plant_received), (2, 1, 5));
+        assert_eq!(c2.wakeups, c.wakeups + 1);
+        assert_eq!(r.jitter().count(), s.jitter().count() + 1);
+    }
+}
