@@ -110,22 +110,19 @@ impl<'a, S: Transport> Driver<'a, S> {
         }
     }
 
-    /// Start: wait for the controller and the sensor (unless resumed), and publish the
-    /// first plant state. A resumed actuator's plant went on without it: it runs the plant
-    /// to now with nothing applied (the safe state) until a command comes.
-    pub fn start(&mut self, a: &mut Actuator, resumed: bool) -> Result<(), LinkError> {
-        if !resumed {
-            let p = self.ports;
-            wait_for(
-                "the controller and sensor to connect",
-                self.opts.startup_timeout,
-                || {
-                    p.commands.publishers() >= 1
-                        && p.plant.subscribers() >= 1
-                        && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
-                },
-            )?;
-        }
+    /// Wait (start-up) for the controller and the sensor.
+    pub fn await_peers(&self) -> Result<(), LinkError> {
+        let p = self.ports;
+        wait_for("the controller and sensor to connect", self.opts.startup_timeout, || {
+            p.commands.publishers() >= 1
+                && p.plant.subscribers() >= 1
+                && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
+        })
+    }
+
+    /// Start: publish the first plant state. A resumed actuator's plant went on without it:
+    /// it runs the plant to now with nothing applied (the safe state) until a command comes.
+    pub fn start(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
         self.clock.set_epoch(a.resumed_epoch_ns);
         if self.clock.epoch_ns().is_some() {
             a.on_resume(self.now_step(a));

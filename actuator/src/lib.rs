@@ -109,21 +109,34 @@ pub fn run_on<S: Transport>(
     let resumed = ckpt.is_some();
     let mut a = Actuator::new(setup, opts.safe, ckpt);
     let mut driver = Driver::new(&ports, &waiter, scope, setup, opts);
-    let result = (|| {
-        driver.start(&mut a, resumed)?;
-        loop {
-            match driver.next(&mut a)? {
-                Event::Command(c) => driver.on_command(&mut a, &c)?,
-                Event::Tick(t) => {
-                    a.on_tick(&t);
-                    driver.advance(&mut a)?;
-                }
-                Event::Deadline => driver.on_deadline(&mut a)?,
-                _ => return driver.finish(&a),
-            }
-        }
-    })();
+    // Before the first state: the peers are there and run this configuration (a mismatch is
+    // the caller's error, not a report).
+    let joined = match resumed {
+        true => Ok(()),
+        false => driver.await_peers(),
+    }
+    .and_then(|_| scope.verify_peers("actuator"));
+    if let Err(e @ LinkError::Mismatch { .. }) = joined {
+        return Err(e);
+    }
+    let result = joined.and_then(|_| serve(&mut a, &mut driver));
     Ok(report(&a, &ports, &driver, resumed, t0, result.err()))
+}
+
+/// The loop: commands, ticks and deadlines until the plant reaches the end of the run.
+fn serve<S: Transport>(a: &mut Actuator, driver: &mut Driver<S>) -> Result<(), LinkError> {
+    driver.start(a)?;
+    loop {
+        match driver.next(a)? {
+            Event::Command(c) => driver.on_command(a, &c)?,
+            Event::Tick(t) => {
+                a.on_tick(&t);
+                driver.advance(a)?;
+            }
+            Event::Deadline => driver.on_deadline(a)?,
+            _ => return driver.finish(a),
+        }
+    }
 }
 
 fn report<S: Transport>(

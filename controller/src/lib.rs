@@ -93,32 +93,49 @@ pub fn run_on<S: Transport>(
     let mut ctl = Controller::new(setup, ckpt);
     let mut driver = Driver::new(&ports, &waiter, setup, opts);
     let mut ckpt_error = None;
-    let result = (|| {
-        if !resumed {
-            driver.await_peers()?;
-        }
-        loop {
-            match driver.next(&mut ctl)? {
-                Event::Sample(s) => {
-                    let a = driver.answer(&mut ctl, &s)?;
-                    if opts.checkpoint {
-                        if let Err(e) = scope.write_checkpoint("controller", &ctl.checkpoint(ports.wire())) {
-                            ckpt_error.get_or_insert_with(|| e.to_string());
-                        }
-                    }
-                    if ctl.done_after(&a) {
-                        return Ok(());
-                    }
-                }
-                Event::Deadline => ctl.on_deadline(driver.late_t_s(), driver.margin_s()),
-                _ => return Ok(()),
-            }
-        }
-    })();
+    // Before the first sample: the peers are there and run this configuration (a mismatch is
+    // the caller's error, not a report).
+    let joined = match resumed {
+        true => Ok(()),
+        false => driver.await_peers(),
+    }
+    .and_then(|_| scope.verify_peers("controller"));
+    if let Err(e @ LinkError::Mismatch { .. }) = joined {
+        return Err(e);
+    }
+    let result = joined.and_then(|_| serve(&mut ctl, &mut driver, scope, &ports, opts, &mut ckpt_error));
     let mut r = report(&ctl, &ports, &driver, setup.sim.dt_s, t0, result.err());
     r.resumed = resumed;
     r.checkpoint_error = ckpt_error;
     Ok(r)
+}
+
+/// The loop: answer every sample until the run is answered to its end or the sensor leaves.
+fn serve<S: Transport>(
+    ctl: &mut Controller,
+    driver: &mut Driver<S>,
+    scope: &RunScope,
+    ports: &Ports<S>,
+    opts: LoopOptions,
+    ckpt_error: &mut Option<String>,
+) -> Result<(), LinkError> {
+    loop {
+        match driver.next(ctl)? {
+            Event::Sample(s) => {
+                let a = driver.answer(ctl, &s)?;
+                if opts.checkpoint {
+                    if let Err(e) = scope.write_checkpoint("controller", &ctl.checkpoint(ports.wire())) {
+                        ckpt_error.get_or_insert_with(|| e.to_string());
+                    }
+                }
+                if ctl.done_after(&a) {
+                    return Ok(());
+                }
+            }
+            Event::Deadline => ctl.on_deadline(driver.late_t_s(), driver.margin_s()),
+            _ => return Ok(()),
+        }
+    }
 }
 
 fn report<S: Transport>(

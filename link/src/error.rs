@@ -30,6 +30,22 @@ pub enum LinkError {
     /// Peers did not show up, or an expected message did not come, in time.
     #[error("timed out after {0:.1} s waiting for {1}")]
     Timeout(f64, String),
+    /// Someone else holds what this process claims (a role of the run, a run id).
+    #[error("{what} is already running ({holder}); one per run")]
+    Taken {
+        /// What was claimed.
+        what: String,
+        /// Who holds it.
+        holder: String,
+    },
+    /// A peer runs another configuration.
+    #[error("the {peer} of this run has another configuration: {fields}")]
+    Mismatch {
+        /// The peer's role.
+        peer: String,
+        /// The fields that differ, with both values.
+        fields: String,
+    },
     /// A termination request (SIGINT, SIGTERM) arrived while waiting.
     #[error("terminated by a signal")]
     Terminated,

@@ -17,10 +17,12 @@ pub mod checkpoint;
 pub mod clock;
 pub mod error;
 pub mod event;
+pub mod membership;
 pub mod options;
 pub mod os;
 pub mod payload;
 pub mod prewake;
+pub mod root;
 pub mod scope;
 pub mod stats;
 
@@ -29,7 +31,7 @@ pub use clock::Clock;
 pub use error::LinkError;
 pub use event::Event;
 pub use options::{ClockMode, LoopOptions, SafeMode};
-pub use scope::{RunScope, MAX_RUN_ID};
+pub use scope::{check_run_id, RunScope, MAX_RUN_ID};
 
 /// The iceoryx2 service type between processes: inter-process, shared memory.
 pub type Ipc = iceoryx2::service::ipc::Service;

@@ -29,50 +29,38 @@ pub struct RunScope {
 }
 
 impl RunScope {
-    /// Files of the run are named `kairos_<run_id>_…` in /dev/shm and live under `root`.
+    /// Files of the run are named `kairos_<run_id>_…` in /dev/shm and live in the run's own
+    /// directory `<root>/<run_id>/` (see [`crate::root`]).
     pub fn new(run_id: &str, root: &Path) -> Result<RunScope, LinkError> {
-        if run_id.is_empty()
-            || run_id.len() > MAX_RUN_ID
-            || !run_id
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-        {
-            return Err(LinkError::BadRunId(run_id.into()));
-        }
+        check_run_id(run_id)?;
         let prefix = format!("kairos_{run_id}_");
         let mut config = Config::default();
         config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ipc_err("prefix", e))?;
-        let mut root_s = root
+        let root_s = root
             .to_str()
             .ok_or_else(|| LinkError::BadRoot("not UTF-8".into()))?
+            .trim_end_matches('/')
             .to_string();
         if !root.is_absolute() {
             return Err(LinkError::BadRoot(format!("'{root_s}' must be an absolute path")));
         }
-        if !root_s.ends_with('/') {
-            root_s.push('/');
-        }
-        // iceoryx2's event sockets live at <root><prefix><30 digits>.event, and a Unix
-        // socket path has at most 107 bytes.
-        if root_s.len() + prefix.len() + 37 > 107 {
+        // iceoryx2's event sockets live at <dir><prefix><30 digits>.event, and a Unix socket
+        // path has at most 107 bytes.
+        let dir_len = root_s.len() + 1 + run_id.len() + 1;
+        if dir_len + prefix.len() + 37 > 107 {
             return Err(LinkError::BadRoot(format!(
-                "'{root_s}' is too long: with the run's prefix '{prefix}' it must stay within {} bytes (Unix socket paths)",
-                70 - prefix.len()
+                "'{root_s}' is too long for run id '{run_id}': the two together must stay within {} bytes (Unix socket paths)",
+                107 - 37 - prefix.len() - 2
             )));
         }
-        std::fs::create_dir_all(root)
-            .map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", root.display())))?;
-        // Owner-only: nothing of the run is readable by others.
-        {
-            use std::os::unix::fs::PermissionsExt;
-            let _ = std::fs::set_permissions(root, std::fs::Permissions::from_mode(0o700));
-        }
-        let path = iceoryx2::prelude::Path::new(root_s.as_bytes()).map_err(|e| LinkError::BadRoot(format!("{e:?}")))?;
+        let dir = crate::root::prepare(root, run_id)?;
+        let dir_s = format!("{}/", dir.to_str().unwrap_or_default());
+        let path = iceoryx2::prelude::Path::new(dir_s.as_bytes()).map_err(|e| LinkError::BadRoot(format!("{e:?}")))?;
         config.global.set_root_path(&path);
         Ok(RunScope {
             run_id: run_id.into(),
             prefix,
-            root: root.to_path_buf(),
+            root: dir,
             config,
         })
     }
@@ -87,7 +75,7 @@ impl RunScope {
         &self.prefix
     }
 
-    /// The root path.
+    /// The run's own directory (`<root>/<run_id>/`), where its files live.
     pub fn root(&self) -> &Path {
         &self.root
     }
@@ -192,18 +180,19 @@ impl RunScope {
         out
     }
 
-    /// Remove everything the run left behind (after every process of it has ended).
-    /// Returns how many files were removed.
+    /// Remove everything the run left behind (after every process of it has ended): its files
+    /// in /dev/shm and in its directory, then the directory if it is empty. Returns how many
+    /// files were removed.
     pub fn cleanup(&self) -> usize {
         let files = self.leftovers();
         for f in &files {
             let _ = std::fs::remove_file(f);
         }
-        // Remove directories left empty (the root may be shared by other runs).
+        // Then the directories left empty, the run's own last (never the root above it).
         fn prune(p: &Path) {
             if let Ok(rd) = std::fs::read_dir(p) {
                 for e in rd.flatten() {
-                    if e.path().is_dir() {
+                    if e.file_type().is_ok_and(|t| t.is_dir()) {
                         prune(&e.path());
                     }
                 }
@@ -212,5 +201,21 @@ impl RunScope {
         }
         prune(&self.root);
         files.len()
+    }
+}
+
+/// A run id names files and directories: 1–24 of [A-Za-z0-9_-], not starting with '-' (it
+/// would read as a flag).
+pub fn check_run_id(run_id: &str) -> Result<(), LinkError> {
+    let ok = !run_id.is_empty()
+        && run_id.len() <= MAX_RUN_ID
+        && !run_id.starts_with('-')
+        && run_id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if ok {
+        Ok(())
+    } else {
+        Err(LinkError::BadRunId(run_id.into()))
     }
 }

@@ -91,7 +91,19 @@ pub fn run_on<S: Transport>(
     let mut sensor = Sensor::new(setup, opts.margin_plant_s(), ckpt);
     let mut link = Link::new(&ports, &waiter, opts);
     let mut saver = Saver::new(scope, opts.checkpoint);
-    let (result, prewake) = if lockstep {
+    // Before the first sample: the peers are there and run this configuration (a mismatch is
+    // the caller's error, not a report).
+    let joined = match resumed {
+        true => Ok(()),
+        false => link.await_peers(),
+    }
+    .and_then(|_| scope.verify_peers("sensor"));
+    if let Err(e @ LinkError::Mismatch { .. }) = joined {
+        return Err(e);
+    }
+    let (result, prewake) = if let Err(e) = joined {
+        (Err(e), None)
+    } else if lockstep {
         let mut pace = Lockstep::new(setup);
         (drive(&mut sensor, &mut pace, &mut link, &mut saver, resumed), None)
     } else {
@@ -140,9 +152,6 @@ fn drive<S: Transport>(
     saver: &mut Saver,
     resumed: bool,
 ) -> Result<(), LinkError> {
-    if !resumed {
-        link.await_peers()?;
-    }
     let first = pace.first(link, resumed)?;
     let mut next = sensor.start(&first, resumed);
     loop {

@@ -1,0 +1,179 @@
+//! Who is in a run: exactly one process per role, and all of them on the same configuration.
+//!
+//! Each role holds an exclusive `flock` on `<run dir>/<prefix><role>.lock` for as long as it
+//! lives (the kernel releases it when the process dies, so a restarted role is accepted) and
+//! writes its configuration's fingerprint into it. Before its first sample a role reads the
+//! lock files its peers hold and refuses to run if any field differs. A `kairos demo` holds a
+//! lock on its run id the same way.
+
+use std::fs::File;
+use std::io::{Read, Seek, Write};
+use std::os::unix::fs::OpenOptionsExt;
+use std::os::unix::io::AsRawFd;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::error::LinkError;
+use crate::scope::RunScope;
+
+/// The roles of a run.
+pub const ROLES: [&str; 3] = ["sensor", "controller", "actuator"];
+
+/// A held claim (released when dropped, or by the kernel when the process dies).
+#[derive(Debug)]
+pub struct Claim {
+    _file: File,
+    path: PathBuf,
+    remove_on_drop: bool,
+}
+
+impl Drop for Claim {
+    fn drop(&mut self) {
+        if self.remove_on_drop {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+fn open_lock(path: &Path) -> std::io::Result<File> {
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)
+}
+
+/// Try a non-blocking flock; false if another process holds it.
+fn try_flock(f: &File, op: libc::c_int) -> bool {
+    // SAFETY: a valid open descriptor.
+    unsafe { libc::flock(f.as_raw_fd(), op | libc::LOCK_NB) == 0 }
+}
+
+/// What a lock file says of its holder, waiting briefly for a holder that is writing it.
+fn read_holder(path: &Path) -> Option<Value> {
+    let t0 = Instant::now();
+    loop {
+        let mut s = String::new();
+        if let Ok(mut f) = File::open(path) {
+            let _ = f.read_to_string(&mut s);
+        }
+        if let Ok(v) = serde_json::from_str::<Value>(&s) {
+            return Some(v);
+        }
+        if t0.elapsed() > Duration::from_secs(1) {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn holder_pid(path: &Path) -> String {
+    read_holder(path)
+        .and_then(|v| v["pid"].as_u64())
+        .map_or("another process".into(), |p| format!("pid {p}"))
+}
+
+/// Take the exclusive lock `path`, writing `content` (with this pid) into it. `what` names
+/// the thing claimed in the error.
+fn claim_file(path: PathBuf, what: String, content: Value, remove_on_drop: bool) -> Result<Claim, LinkError> {
+    let mut f = open_lock(&path).map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", path.display())))?;
+    if !try_flock(&f, libc::LOCK_EX) {
+        return Err(LinkError::Taken {
+            what,
+            holder: holder_pid(&path),
+        });
+    }
+    let body = serde_json::json!({"pid": std::process::id(), "config": content});
+    let _ = f.set_len(0);
+    let _ = f.rewind();
+    let _ = f.write_all(body.to_string().as_bytes());
+    Ok(Claim {
+        _file: f,
+        path,
+        remove_on_drop,
+    })
+}
+
+/// Hold the run id `run_id` under `root` for a supervisor (`kairos demo`): a second one on the
+/// same id is refused, naming the holder. The lock file goes when the claim is dropped.
+pub fn claim_run_id(root: &Path, run_id: &str) -> Result<Claim, LinkError> {
+    crate::scope::check_run_id(run_id)?;
+    let path = root.join(format!("kairos_{run_id}.lock"));
+    claim_file(path, format!("run id '{run_id}'"), Value::Null, true)
+}
+
+/// The top-level fields in which two fingerprints differ.
+fn differing(a: &Value, b: &Value) -> Vec<String> {
+    match (a.as_object(), b.as_object()) {
+        (Some(a), Some(b)) => {
+            let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter()
+                .filter(|k| a.get(*k) != b.get(*k))
+                .map(|k| {
+                    let show = |v: Option<&Value>| v.map_or("-".into(), Value::to_string);
+                    format!("{k} (here {}, there {})", show(a.get(k)), show(b.get(k)))
+                })
+                .collect()
+        }
+        _ if a == b => Vec::new(),
+        _ => vec!["the whole configuration".into()],
+    }
+}
+
+impl RunScope {
+    fn lock_path(&self, role: &str) -> PathBuf {
+        self.root.join(format!("{}{role}.lock", self.prefix))
+    }
+
+    /// Claim `role` in this run with configuration `fingerprint`: refused (naming the holder)
+    /// while another live process holds it.
+    pub fn claim(&self, role: &str, fingerprint: &Value) -> Result<Claim, LinkError> {
+        let what = format!("the {role} of run '{}'", self.run_id());
+        claim_file(self.lock_path(role), what, fingerprint.clone(), false)
+    }
+
+    /// Compare this role's configuration with every live peer's; an error names the fields
+    /// that differ. Peers not (or no longer) running are skipped.
+    pub fn verify_peers(&self, role: &str) -> Result<(), LinkError> {
+        let Some(mine) = read_holder(&self.lock_path(role)) else {
+            return Ok(()); // not claimed (in-process tests): nothing to compare with
+        };
+        for peer in ROLES.iter().filter(|r| **r != role) {
+            let path = self.lock_path(peer);
+            let Ok(f) = File::open(&path) else { continue };
+            if try_flock(&f, libc::LOCK_SH) {
+                continue; // nobody holds it: a stale file
+            }
+            let Some(theirs) = read_holder(&path) else { continue };
+            let fields = differing(&mine["config"], &theirs["config"]);
+            if !fields.is_empty() {
+                return Err(LinkError::Mismatch {
+                    peer: peer.to_string(),
+                    fields: fields.join(", "),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn differing_names_each_field_once() {
+        let a = serde_json::json!({"plant": "crane", "dt_s": 0.001, "t_end_s": 5});
+        let b = serde_json::json!({"plant": "pendulum", "dt_s": 0.001, "extra": 1});
+        let d = differing(&a, &b);
+        assert_eq!(d.len(), 3, "{d:?}");
+        assert!(d[0].starts_with("extra") && d[1].starts_with("plant") && d[2].starts_with("t_end_s"));
+    }
+}
