@@ -9,9 +9,9 @@ use crate::basis::Basis;
 use crate::controller::Controller;
 use crate::critic::{Critic, CriticGains, CriticLaw};
 use crate::error::ConfigError;
-use crate::plant::Plant;
+use crate::plant::{Plant, PlantDefaults, MAX_STATE};
 use crate::sim::SimOptions;
-use crate::train::{policy_iteration, InitPolicy, TrainOptions, TrainReport};
+use crate::train::{policy_iteration, training_states, InitPolicy, TrainOptions, TrainReport};
 use crate::trigger::{PaperConstants, Trigger, TriggerConfig, TriggerKind};
 
 /// Everything `kairos sim` (and every loop process) is configured by. `None` means: the
@@ -109,6 +109,10 @@ pub struct Setup {
     pub u_max: Option<f64>,
 }
 
+/// Most training states accepted (`--states`): policy iteration holds a states × basis-terms
+/// matrix and its SVD (about 0.9 GB at the bound for n = 8).
+pub const MAX_STATES: usize = 1_000_000;
+
 fn check(field: &str, v: f64, ok: bool, want: &str) -> Result<f64, ConfigError> {
     if v.is_finite() && ok {
         Ok(v)
@@ -117,16 +121,18 @@ fn check(field: &str, v: f64, ok: bool, want: &str) -> Result<f64, ConfigError> 
     }
 }
 
-impl Setup {
-    /// Resolve and validate a configuration.
-    pub fn build(cfg: &RunConfig) -> Result<Setup, ConfigError> {
-        let plant = Plant::load(&cfg.plant)?;
-        Setup::build_with(cfg, plant)
-    }
+/// The scalar settings of a run, validated, with the plant's defaults filled in.
+struct Numbers {
+    dt: f64,
+    delta: f64,
+    lambda: f64,
+    period: f64,
+    min_interval: f64,
+    t_end: f64,
+}
 
-    /// Resolve a configuration against an already loaded plant.
-    pub fn build_with(cfg: &RunConfig, plant: Plant) -> Result<Setup, ConfigError> {
-        let d = plant.defaults.clone();
+impl Numbers {
+    fn resolve(cfg: &RunConfig, d: &PlantDefaults) -> Result<Numbers, ConfigError> {
         let dt = check("--dt", cfg.dt_s, cfg.dt_s > 0.0 && cfg.dt_s <= 0.1, "in (0, 0.1] s")?;
         let delta = cfg.delta.unwrap_or(d.delta);
         check("--delta", delta, delta > 0.0 && delta <= 1.0, "in (0, 1]")?;
@@ -157,29 +163,108 @@ impl Setup {
             check("--u-max", u, u > 0.0, "> 0")?;
         }
         if let Some(r) = cfg.region {
-            check("--region", r, r > 0.0, "> 0")?;
+            check("--region", r, r > 0.0 && r <= MAX_STATE, "in (0, 1e6]")?;
         }
-        let basis = if cfg.paper_basis || d.paper_basis {
-            if plant.name != "crane" {
-                return Err(ConfigError::invalid(
-                    "--basis",
-                    "the paper basis exists only for the crane",
-                ));
-            }
-            Basis::paper_crane()
-        } else {
-            Basis::quadratic(plant.n)
-        };
-        if cfg.states < basis.len() {
+        Ok(Numbers {
+            dt,
+            delta,
+            lambda,
+            period,
+            min_interval,
+            t_end,
+        })
+    }
+}
+
+/// The critic's basis, and a `--states` that can determine it.
+fn basis_of(cfg: &RunConfig, plant: &Plant) -> Result<Basis, ConfigError> {
+    let basis = if cfg.paper_basis || plant.defaults.paper_basis {
+        if plant.name != "crane" {
             return Err(ConfigError::invalid(
-                "--states",
-                format!(
-                    "needs at least {} states (basis terms), got {}",
-                    basis.len(),
-                    cfg.states
-                ),
+                "--basis",
+                "the paper basis exists only for the crane",
             ));
         }
+        Basis::paper_crane()
+    } else {
+        Basis::quadratic(plant.n)
+    };
+    if cfg.states < basis.len() {
+        return Err(ConfigError::invalid(
+            "--states",
+            format!(
+                "needs at least {} states (basis terms), got {}",
+                basis.len(),
+                cfg.states
+            ),
+        ));
+    }
+    if cfg.states > MAX_STATES {
+        return Err(ConfigError::invalid(
+            "--states",
+            format!(
+                "must be ≤ {MAX_STATES} (policy iteration holds a states × basis-terms matrix), got {}",
+                cfg.states
+            ),
+        ));
+    }
+    Ok(basis)
+}
+
+/// Policy iteration for `pi` (None for the other laws), refused when it ends on a value
+/// function that is not positive definite.
+fn train(
+    cfg: &RunConfig,
+    plant: &Plant,
+    basis: &Basis,
+    region: &[f64],
+    w0: &[f64],
+) -> Result<TrainReport, ConfigError> {
+    let opts = TrainOptions {
+        half: region.to_vec(),
+        states: cfg.states,
+        max_iterations: 50,
+        tolerance: 1e-9,
+        seed: 1,
+        init: cfg.init,
+        w0: w0.to_vec(),
+    };
+    plant.check_at(
+        &training_states(&opts),
+        &format!("a training state in Ω = ±{:.3e} (--region)", region[0]),
+    )?;
+    let t = policy_iteration(plant, basis, &opts).map_err(|e| {
+        let s = e.to_string();
+        match s.split_once(": ") {
+            Some((field, rest)) if field.starts_with("--") => ConfigError::invalid(field, rest),
+            _ => ConfigError::invalid("--critic pi", s),
+        }
+    })?;
+    if !t.positive_definite && cfg.init != InitPolicy::W0 {
+        return Err(ConfigError::invalid(
+            "--region",
+            format!(
+                "policy iteration over ±{:.3} ended on a value function that is not positive definite \
+                 (the basis cannot represent V* there, HJB residual {:.2e}); use a smaller --region",
+                region[0], t.hjb_residual
+            ),
+        ));
+    }
+    Ok(t)
+}
+
+impl Setup {
+    /// Resolve and validate a configuration.
+    pub fn build(cfg: &RunConfig) -> Result<Setup, ConfigError> {
+        let plant = Plant::load(&cfg.plant)?;
+        Setup::build_with(cfg, plant)
+    }
+
+    /// Resolve a configuration against an already loaded plant.
+    pub fn build_with(cfg: &RunConfig, plant: Plant) -> Result<Setup, ConfigError> {
+        let d = plant.defaults.clone();
+        let num = Numbers::resolve(cfg, &d)?;
+        let basis = basis_of(cfg, &plant)?;
         let w0 = if basis.len() == d.w0.len() {
             d.w0.clone()
         } else {
@@ -198,58 +283,37 @@ impl Setup {
             Some(r) => vec![r; plant.n],
             None => plant.default_region(),
         };
-        let train = if law == CriticLaw::Pi {
-            let opts = TrainOptions {
-                half: region.clone(),
-                states: cfg.states,
-                max_iterations: 50,
-                tolerance: 1e-9,
-                seed: 1,
-                init: cfg.init,
-                w0: w0.clone(),
-            };
-            Some(policy_iteration(&plant, &basis, &opts).map_err(|e| {
-                let s = e.to_string();
-                match s.split_once(": ") {
-                    Some((field, rest)) if field.starts_with("--") => ConfigError::invalid(field, rest),
-                    _ => ConfigError::invalid("--critic pi", s),
-                }
-            })?)
-        } else {
-            None
+        // D_f, D_g, D_u are estimated over the box spanned by |x0| (docs/method.md,
+        // "Input bounds"): f and g must be defined at every state the estimate visits.
+        let x0_box = plant.default_region();
+        plant.check_at(
+            &PaperConstants::states(plant.n, &x0_box),
+            "a state of the box spanned by |x0| (where D_f, D_g, D_u are estimated)",
+        )?;
+        let train = match law {
+            CriticLaw::Pi => Some(train(cfg, &plant, &basis, &region, &w0)?),
+            _ => None,
         };
-        if let Some(t) = &train {
-            if !t.positive_definite && cfg.init != InitPolicy::W0 {
-                return Err(ConfigError::invalid(
-                    "--region",
-                    format!(
-                        "policy iteration over ±{:.3} ended on a value function that is not positive definite \
-                         (the basis cannot represent V* there, HJB residual {:.2e}); use a smaller --region",
-                        region[0], t.hjb_residual
-                    ),
-                ));
-            }
-        }
         let w_start = train.as_ref().map_or(w0, |t| t.weights.clone());
         let tcfg = TriggerConfig {
             kind,
-            period_s: period,
-            delta,
-            lambda,
+            period_s: num.period,
+            delta: num.delta,
+            lambda: num.lambda,
             grid: cfg.grid,
             sigma: cfg.sigma,
             epsilon: cfg.epsilon,
             max_interval_s: cfg.max_interval_s,
-            min_interval_s: min_interval,
+            min_interval_s: num.min_interval,
             event_check_s: cfg.event_check_s,
-            dt_s: dt,
+            dt_s: num.dt,
         };
-        let constants = PaperConstants::estimate(&plant, &basis, &w_start, &plant.default_region(), &d.n_band);
+        let constants = PaperConstants::estimate(&plant, &basis, &w_start, &x0_box, &d.n_band);
         let gains = CriticGains {
             l_c: d.l_c,
             l_eps: d.l_eps,
             gamma: d.gamma,
-            dt_s: dt,
+            dt_s: num.dt,
         };
         let plant = Arc::new(plant);
         let critic = Critic::new(basis.clone(), law, gains, w_start);
@@ -262,8 +326,8 @@ impl Setup {
             plant,
             controller,
             sim: SimOptions {
-                t_end_s: t_end,
-                dt_s: dt,
+                t_end_s: num.t_end,
+                dt_s: num.dt,
                 trace_every_steps: None,
             },
             trigger: tcfg,

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use crate::critic::{Critic, Learned};
+pub use crate::integrate::EXPLODE_FACTOR;
 use crate::linalg::vnorm;
 use crate::plant::{Plant, MAX_M, MAX_N};
 use crate::trigger::Trigger;
@@ -53,9 +54,6 @@ pub struct Decision {
     /// Set when no input may be applied.
     pub refusal: Option<Refusal>,
 }
-
-/// ‖x‖ above `EXPLODE_FACTOR · max(1, ‖x0‖)` counts as diverged.
-pub const EXPLODE_FACTOR: f64 = 1e3;
 
 /// The self-triggered approximate optimal controller.
 #[derive(Debug, Clone)]

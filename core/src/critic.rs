@@ -6,42 +6,19 @@ use serde::{Deserialize, Serialize};
 use crate::basis::{Basis, MAX_L};
 use crate::plant::{Plant, MAX_M, MAX_N};
 
-/// Which critic runs in the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum CriticLaw {
-    /// The nested law with the usual normalisation θ/(1+θᵀθ)² (default of the online laws).
-    Nested,
-    /// The nested law exactly as printed (eqs. 16–17), no normalisation.
-    Faithful,
-    /// Policy iteration offline (Algorithm 1), then fixed weights in the loop.
-    Pi,
-    /// W0 held fixed: no learning (isolates the trigger).
-    Fixed,
-}
-
-impl std::str::FromStr for CriticLaw {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "nested" => Ok(CriticLaw::Nested),
-            "faithful" => Ok(CriticLaw::Faithful),
-            "pi" => Ok(CriticLaw::Pi),
-            "fixed" => Ok(CriticLaw::Fixed),
-            other => Err(format!("unknown critic '{other}' (nested, faithful, pi, fixed)")),
-        }
-    }
-}
-
-impl CriticLaw {
-    /// The name used on the CLI and in reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            CriticLaw::Nested => "nested",
-            CriticLaw::Faithful => "faithful",
-            CriticLaw::Pi => "pi",
-            CriticLaw::Fixed => "fixed",
-        }
+crate::names::named_enum! {
+    /// Which critic runs in the loop (docs/method.md, "Critic laws").
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+    #[serde(rename_all = "lowercase")]
+    pub enum CriticLaw ("critic") {
+        /// The nested law with the usual normalisation θ/(1+θᵀθ)² (default of the online laws).
+        Nested = "nested",
+        /// The nested law exactly as printed (eqs. 16–17), no normalisation.
+        Faithful = "faithful",
+        /// Policy iteration offline (Algorithm 1), then fixed weights in the loop.
+        Pi = "pi",
+        /// W0 held fixed: no learning (isolates the trigger).
+        Fixed = "fixed",
     }
 }
 

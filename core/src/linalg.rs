@@ -7,13 +7,17 @@ pub fn spectral_abscissa(a: &DMatrix<f64>) -> f64 {
     if a.nrows() == 0 {
         return f64::NEG_INFINITY;
     }
+    if !a.iter().all(|v| v.is_finite()) {
+        // nalgebra's Schur iteration does not terminate on non-finite input.
+        return f64::NAN;
+    }
     a.complex_eigenvalues()
         .iter()
         .map(|z| z.re)
         .fold(f64::NEG_INFINITY, f64::max)
 }
 
-/// All eigenvalues in the open left half plane.
+/// All eigenvalues in the open left half plane (false for a non-finite matrix).
 pub fn is_hurwitz(a: &DMatrix<f64>) -> bool {
     spectral_abscissa(a) < 0.0
 }
@@ -40,10 +44,14 @@ pub fn lyapunov(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     Some((&p + p.transpose()) * 0.5)
 }
 
-/// Largest singular value (the induced 2-norm).
+/// Largest singular value (the induced 2-norm); infinite for a matrix with a non-finite
+/// entry (nalgebra's SVD does not terminate on one).
 pub fn norm2(a: &DMatrix<f64>) -> f64 {
     if a.is_empty() {
         return 0.0;
+    }
+    if !a.iter().all(|v| v.is_finite()) {
+        return f64::INFINITY;
     }
     a.singular_values().iter().cloned().fold(0.0, f64::max)
 }

@@ -22,8 +22,9 @@ pub enum CareError {
     NotStabilisable,
 }
 
-/// The stabilising solution P (symmetric) of the CARE.
-pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>, CareError> {
+/// Dimensions agree and every entry is finite (nalgebra's decompositions need not terminate
+/// on a non-finite matrix); returns n.
+fn check_inputs(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<usize, CareError> {
     let n = a.nrows();
     let m = b.ncols();
     if !a.is_square() || b.nrows() != n || q.shape() != (n, n) || r.shape() != (m, m) {
@@ -35,6 +36,15 @@ pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f6
             r.shape()
         )));
     }
+    if ![a, b, q, r].iter().all(|m| m.iter().all(|v| v.is_finite())) {
+        return Err(CareError::NotStabilisable);
+    }
+    Ok(n)
+}
+
+/// The stabilising solution P (symmetric) of the CARE.
+pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>, CareError> {
+    let n = check_inputs(a, b, q, r)?;
     let r_inv = r.clone().try_inverse().ok_or(CareError::NotStabilisable)?;
     let g = b * &r_inv * b.transpose();
     let mut h = DMatrix::<f64>::zeros(2 * n, 2 * n);

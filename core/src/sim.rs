@@ -1,56 +1,16 @@
-//! The single-process simulator: fixed-step RK4 with zero-order hold between samples.
-//! [`Integrator`] is the plant side (the actuator process drives the same one);
-//! [`simulate`] closes the loop through a [`Controller`].
+//! The single-process simulator: [`simulate`] closes the loop through a [`Controller`],
+//! holding u_k between samples. The plant side, RK4 and the [`Integrator`] (which the
+//! actuator process drives too), lives in [`crate::integrate`] and is re-exported here.
 
 use std::sync::Arc;
 
 use serde::Serialize;
 
-use crate::controller::{Controller, Refusal, EXPLODE_FACTOR};
+use crate::controller::{Controller, Refusal};
 use crate::hash::TrajectoryHash;
-use crate::linalg::vnorm;
-use crate::plant::{Plant, MAX_N};
+pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
+use crate::plant::MAX_N;
 use crate::trigger::{threshold_violated, TriggerKind};
-
-/// Scratch space of one RK4 step (no allocation in the hot loop).
-#[derive(Debug, Clone, Default)]
-pub struct Rk4Scratch {
-    k: [[f64; MAX_N]; 4],
-    tmp: [f64; MAX_N],
-}
-
-#[inline(always)]
-fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) -> f64 {
-    let n = plant.n;
-    let mut cost = 0.0;
-    let weights = [1.0, 2.0, 2.0, 1.0];
-    let offsets = [0.0, 0.5, 0.5, 1.0];
-    for stage in 0..4 {
-        if stage == 0 {
-            s.tmp[..n].copy_from_slice(&x[..n]);
-        } else {
-            let prev = s.k[stage - 1];
-            for ((t, xi), ki) in s.tmp[..n].iter_mut().zip(&x[..n]).zip(&prev[..n]) {
-                *t = xi + offsets[stage] * dt * ki;
-            }
-        }
-        let (tmp, k) = (&s.tmp, &mut s.k[stage]);
-        plant.xdot(&tmp[..n], u, &mut k[..n]);
-        if COST {
-            cost += weights[stage] * plant.running_cost(&tmp[..n], u);
-        }
-    }
-    for (i, xi) in x[..n].iter_mut().enumerate() {
-        *xi += dt / 6.0 * (s.k[0][i] + 2.0 * s.k[1][i] + 2.0 * s.k[2][i] + s.k[3][i]);
-    }
-    cost * dt / 6.0
-}
-
-/// One classical RK4 step of ẋ = f(x) + g(x)u with u held.
-#[inline]
-pub fn rk4_step(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) {
-    rk4::<false>(plant, x, u, dt, s);
-}
 
 /// Why a run was declared diverged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -70,141 +30,6 @@ impl Divergence {
                 format!("state or cost blew up (‖x‖ > {EXPLODE_FACTOR:.0e}·max(1, ‖x0‖) or not finite)")
             }
             Divergence::Controller(r) => r.describe().to_string(),
-        }
-    }
-}
-
-/// A resumable snapshot of an [`Integrator`].
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-pub struct IntegratorState {
-    /// Steps taken.
-    pub step: u64,
-    /// State.
-    pub x: Vec<f64>,
-    /// Cost so far.
-    pub cost: f64,
-    /// Last step with ‖x‖ above the settling band.
-    pub last_outside: Option<u64>,
-    /// Step of divergence.
-    pub diverged_at: Option<u64>,
-}
-
-/// The plant: state, accumulated cost, settling and divergence bookkeeping.
-#[derive(Debug, Clone)]
-pub struct Integrator {
-    plant: Arc<Plant>,
-    x: [f64; MAX_N],
-    cost: f64,
-    step: u64,
-    dt_s: f64,
-    scratch: Rk4Scratch,
-    settle_norm: f64,
-    explode_norm: f64,
-    last_outside: Option<u64>,
-    diverged_at: Option<u64>,
-}
-
-impl Integrator {
-    /// A plant at x0, t = 0.
-    pub fn new(plant: Arc<Plant>, dt_s: f64) -> Integrator {
-        let n = plant.n;
-        let mut x = [0.0; MAX_N];
-        x[..n].copy_from_slice(&plant.x0);
-        let x0n = vnorm(&plant.x0);
-        let mut it = Integrator {
-            settle_norm: 0.02 * x0n,
-            explode_norm: EXPLODE_FACTOR * x0n.max(1.0),
-            plant,
-            x,
-            cost: 0.0,
-            step: 0,
-            dt_s,
-            scratch: Rk4Scratch::default(),
-            last_outside: None,
-            diverged_at: None,
-        };
-        it.observe();
-        it
-    }
-
-    /// Everything needed to resume this plant elsewhere (a restarted actuator).
-    pub fn snapshot(&self) -> IntegratorState {
-        IntegratorState {
-            step: self.step,
-            x: self.x().to_vec(),
-            cost: self.cost,
-            last_outside: self.last_outside,
-            diverged_at: self.diverged_at,
-        }
-    }
-
-    /// Resume from a snapshot.
-    pub fn restore(&mut self, s: &IntegratorState) {
-        let n = self.plant.n.min(s.x.len());
-        self.x[..n].copy_from_slice(&s.x[..n]);
-        self.step = s.step;
-        self.cost = s.cost;
-        self.last_outside = s.last_outside;
-        self.diverged_at = s.diverged_at;
-    }
-
-    fn observe(&mut self) {
-        let nx = vnorm(&self.x[..self.plant.n]);
-        // Written so that a NaN norm counts as diverged and as not settled.
-        let within = |bound: f64| nx <= bound;
-        if !within(self.explode_norm) || !self.cost.is_finite() {
-            self.diverged_at.get_or_insert(self.step);
-        }
-        if !within(self.settle_norm) {
-            self.last_outside = Some(self.step);
-        }
-    }
-
-    /// Advance `steps` integration steps under the held input u. Stops early (returning
-    /// false) once the state diverges.
-    pub fn advance(&mut self, u: &[f64], steps: u64) -> bool {
-        let n = self.plant.n;
-        for _ in 0..steps {
-            if self.diverged_at.is_some() {
-                return false;
-            }
-            self.cost += rk4::<true>(&self.plant, &mut self.x[..n], u, self.dt_s, &mut self.scratch);
-            self.step += 1;
-            self.observe();
-        }
-        self.diverged_at.is_none()
-    }
-
-    /// The state.
-    pub fn x(&self) -> &[f64] {
-        &self.x[..self.plant.n]
-    }
-    /// ∫ xᵀQx + uᵀRu so far.
-    pub fn cost(&self) -> f64 {
-        self.cost
-    }
-    /// Integration steps taken.
-    pub fn step(&self) -> u64 {
-        self.step
-    }
-    /// Plant time, s.
-    pub fn t_s(&self) -> f64 {
-        self.step as f64 * self.dt_s
-    }
-    /// Integration step, s.
-    pub fn dt_s(&self) -> f64 {
-        self.dt_s
-    }
-    /// Step at which the state diverged.
-    pub fn diverged_at(&self) -> Option<u64> {
-        self.diverged_at
-    }
-    /// First t after which ‖x‖ stays ≤ 2% of ‖x0‖ (None while it has not settled).
-    pub fn settling_time_s(&self) -> Option<f64> {
-        match self.last_outside {
-            None => Some(0.0),
-            Some(s) if s >= self.step => None,
-            Some(s) => Some((s + 1) as f64 * self.dt_s),
         }
     }
 }
@@ -244,7 +69,7 @@ pub struct Traces {
     pub samples: Vec<SampleRow>,
 }
 
-/// What one run measured (SPEC section 4 key names).
+/// What one run measured (the `--json` key names; docs/traces.md lists them).
 #[derive(Debug, Clone, Serialize)]
 pub struct SimReport {
     /// Sampling instants in [0, t_end), t_0 included.
@@ -328,72 +153,54 @@ impl SampleLog {
     }
 }
 
-/// Close the loop in one process: sample, decide, hold, integrate, until t_end.
-pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
-    let plant = Arc::clone(controller.plant());
-    let (n, m) = (plant.n, plant.m);
-    let dt = opts.dt_s;
-    let end = (opts.t_end_s / dt).round() as u64;
-    let mut integ = Integrator::new(Arc::clone(&plant), dt);
-    let mut log = SampleLog::default();
-    let mut traces = opts.trace_every_steps.map(|_| Traces::default());
-    let every = opts.trace_every_steps.unwrap_or(u64::MAX).max(1);
-    let kind = controller.trigger().config.kind;
-    let (sigma, eps) = (controller.trigger().config.sigma, controller.trigger().config.epsilon);
-    let check = controller.trigger().event_check_steps();
-    let mut divergence: Option<(u64, Divergence)> = None;
-
-    let record_states = |traces: &mut Option<Traces>, integ: &Integrator, u: &[f64]| {
-        if let Some(tr) = traces.as_mut() {
-            if integ.step().is_multiple_of(every) {
-                tr.states.push(TraceRow {
-                    t_s: integ.t_s(),
-                    x: integ.x().to_vec(),
-                    u: u.to_vec(),
-                });
-            }
-        }
-    };
-
-    while integ.step() < end {
-        let step = integ.step();
-        let mut x_k = [0.0; MAX_N];
-        x_k[..n].copy_from_slice(integ.x());
-        let d = controller.on_sample(step as f64 * dt, &x_k[..n]);
-        log.record(step, &x_k[..n], &d.u[..m]);
-        if let Some(tr) = traces.as_mut() {
-            tr.samples.push(SampleRow {
-                t_s: step as f64 * dt,
-                x: x_k[..n].to_vec(),
-                u: d.u[..m].to_vec(),
-                planned_interval_s: d.interval_s,
-                weights: controller.weights().to_vec(),
+/// Record the state row of the trace when the step is on the trace grid.
+fn record_state(traces: &mut Option<Traces>, every: u64, integ: &Integrator, u: &[f64]) {
+    if let Some(tr) = traces.as_mut() {
+        if integ.step().is_multiple_of(every) {
+            tr.states.push(TraceRow {
+                t_s: integ.t_s(),
+                x: integ.x().to_vec(),
+                u: u.to_vec(),
             });
         }
-        record_states(&mut traces, &integ, &d.u[..m]);
-        if let Some(r) = d.refusal {
-            divergence = Some((step, Divergence::Controller(r)));
-            break;
-        }
-        let next = (step + d.interval_steps).min(end);
-        let mut ok = true;
-        while integ.step() < next && ok {
-            let chunk = if kind == TriggerKind::Event {
-                check.min(next - integ.step())
-            } else {
-                1
-            };
-            ok = integ.advance(&d.u[..m], chunk);
-            record_states(&mut traces, &integ, &d.u[..m]);
-            if kind == TriggerKind::Event && threshold_violated(sigma, eps, integ.x(), &x_k[..n]) {
-                break;
-            }
-        }
-        if !ok {
-            divergence = Some((integ.diverged_at().unwrap_or(integ.step()), Divergence::State));
+    }
+}
+
+/// Hold u from the current step until `next` (or, for `event`, until the sensor's check sees
+/// the threshold fail). False when the state diverged.
+fn hold(
+    controller: &Controller,
+    integ: &mut Integrator,
+    u: &[f64],
+    x_k: &[f64],
+    next: u64,
+    trace: (&mut Option<Traces>, u64),
+) -> bool {
+    let c = &controller.trigger().config;
+    let event = c.kind == TriggerKind::Event;
+    let check = controller.trigger().event_check_steps();
+    let (traces, every) = trace;
+    let mut ok = true;
+    while integ.step() < next && ok {
+        let chunk = if event { check.min(next - integ.step()) } else { 1 };
+        ok = integ.advance(u, chunk);
+        record_state(traces, every, integ, u);
+        if event && threshold_violated(c.sigma, c.epsilon, integ.x(), x_k) {
             break;
         }
     }
+    ok
+}
+
+/// The report of a finished run.
+fn report(
+    controller: &Controller,
+    integ: &Integrator,
+    log: &SampleLog,
+    divergence: Option<(u64, Divergence)>,
+    traces: Option<Traces>,
+) -> SimReport {
+    let dt = integ.dt_s();
     let (imin, imax, imean) = log.intervals_s(dt);
     SimReport {
         samples: log.samples,
@@ -414,4 +221,45 @@ pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
         diverged_reason: divergence.map(|(_, d)| d.describe()),
         traces,
     }
+}
+
+/// Close the loop in one process: sample, decide, hold, integrate, until t_end.
+pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
+    let plant = Arc::clone(controller.plant());
+    let (n, m) = (plant.n, plant.m);
+    let dt = opts.dt_s;
+    let end = (opts.t_end_s / dt).round() as u64;
+    let mut integ = Integrator::new(Arc::clone(&plant), dt);
+    let mut log = SampleLog::default();
+    let mut traces = opts.trace_every_steps.map(|_| Traces::default());
+    let every = opts.trace_every_steps.unwrap_or(u64::MAX).max(1);
+    let mut divergence: Option<(u64, Divergence)> = None;
+
+    while integ.step() < end {
+        let step = integ.step();
+        let mut x_k = [0.0; MAX_N];
+        x_k[..n].copy_from_slice(integ.x());
+        let d = controller.on_sample(step as f64 * dt, &x_k[..n]);
+        log.record(step, &x_k[..n], &d.u[..m]);
+        if let Some(tr) = traces.as_mut() {
+            tr.samples.push(SampleRow {
+                t_s: step as f64 * dt,
+                x: x_k[..n].to_vec(),
+                u: d.u[..m].to_vec(),
+                planned_interval_s: d.interval_s,
+                weights: controller.weights().to_vec(),
+            });
+        }
+        record_state(&mut traces, every, &integ, &d.u[..m]);
+        if let Some(r) = d.refusal {
+            divergence = Some((step, Divergence::Controller(r)));
+            break;
+        }
+        let next = (step + d.interval_steps).min(end);
+        if !hold(controller, &mut integ, &d.u[..m], &x_k[..n], next, (&mut traces, every)) {
+            divergence = Some((integ.diverged_at().unwrap_or(integ.step()), Divergence::State));
+            break;
+        }
+    }
+    report(controller, &integ, &log, divergence, traces)
 }

@@ -14,43 +14,20 @@ use crate::plant::{Plant, MAX_M, MAX_N};
 use crate::riccati::care;
 use crate::rng::SplitMix64;
 
-/// How the first (admissible) policy is chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InitPolicy {
-    /// LQR of the linearisation at the origin (where it is stabilisable), else zero if the
-    /// plant is stable there.
-    Auto,
-    /// u = −R⁻¹BᵀPx from the CARE of the linearisation.
-    Lqr,
-    /// u = 0 (only admissible for a stable plant).
-    Zero,
-    /// The critic's initial weights W0.
-    W0,
-}
-
-impl InitPolicy {
-    /// The name used on the CLI.
-    pub fn name(self) -> &'static str {
-        match self {
-            InitPolicy::Auto => "auto",
-            InitPolicy::Lqr => "lqr",
-            InitPolicy::Zero => "zero",
-            InitPolicy::W0 => "w0",
-        }
-    }
-}
-
-impl std::str::FromStr for InitPolicy {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "auto" => Ok(InitPolicy::Auto),
-            "lqr" => Ok(InitPolicy::Lqr),
-            "zero" => Ok(InitPolicy::Zero),
-            "w0" => Ok(InitPolicy::W0),
-            o => Err(format!("unknown initial policy '{o}' (auto, lqr, zero, w0)")),
-        }
+crate::names::named_enum! {
+    /// How the first (admissible) policy is chosen.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+    #[serde(rename_all = "lowercase")]
+    pub enum InitPolicy ("initial policy") {
+        /// LQR of the linearisation at the origin (where it is stabilisable), else zero if the
+        /// plant is stable there.
+        Auto = "auto",
+        /// u = −R⁻¹BᵀPx from the CARE of the linearisation.
+        Lqr = "lqr",
+        /// u = 0 (only admissible for a stable plant).
+        Zero = "zero",
+        /// The critic's initial weights W0 (`--init w0`, also spelt `W0`).
+        W0 = "w0",
     }
 }
 
@@ -87,6 +64,10 @@ pub enum TrainError {
         /// Basis terms.
         terms: usize,
     },
+    /// The evaluation's least-squares problem has non-finite entries: f, g or the policy
+    /// overflow somewhere on the region (nalgebra's SVD would not terminate on it).
+    #[error("--region: policy evaluation at iteration {0} is not finite (f, g or the policy overflow on this region); use a smaller --region")]
+    NonFinite(usize),
     /// The weights went non-finite.
     #[error("policy iteration diverged at iteration {0} (weights not finite): the initial policy is probably not admissible on this region")]
     Diverged(usize),
@@ -211,6 +192,9 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
                 a[(i, p)] = th[p] * s;
             }
             rhs[i] = -plant.running_cost(x, &u[..m]) * s;
+        }
+        if !(a.iter().all(|v| v.is_finite()) && rhs.iter().all(|v| v.is_finite())) {
+            return Err(TrainError::NonFinite(it));
         }
         let svd = a.svd(true, true);
         let smax = svd.singular_values.max();

@@ -8,44 +8,19 @@ use crate::basis::Basis;
 use crate::linalg::vnorm;
 use crate::plant::{Plant, MAX_M, MAX_N};
 
-/// Which rule picks t_{k+1}.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TriggerKind {
-    /// Every `period_s`.
-    Periodic,
-    /// Eq. 35 with the constants of [`PaperConstants`].
-    Paper,
-    /// The sensor checks ‖x − x_k‖ > σ‖x‖ + ε every `event_check_s` and transmits.
-    Event,
-    /// The controller integrates the model from x_k under u_k to the first violation.
-    Predictive,
-}
-
-impl std::str::FromStr for TriggerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "periodic" => Ok(TriggerKind::Periodic),
-            "paper" => Ok(TriggerKind::Paper),
-            "event" => Ok(TriggerKind::Event),
-            "predictive" => Ok(TriggerKind::Predictive),
-            other => Err(format!(
-                "unknown trigger '{other}' (periodic, paper, event, predictive)"
-            )),
-        }
-    }
-}
-
-impl TriggerKind {
-    /// The name used on the CLI and in reports.
-    pub fn name(self) -> &'static str {
-        match self {
-            TriggerKind::Periodic => "periodic",
-            TriggerKind::Paper => "paper",
-            TriggerKind::Event => "event",
-            TriggerKind::Predictive => "predictive",
-        }
+crate::names::named_enum! {
+    /// Which rule picks t_{k+1}.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+    #[serde(rename_all = "lowercase")]
+    pub enum TriggerKind ("trigger") {
+        /// Every `period_s`.
+        Periodic = "periodic",
+        /// Eq. 35 with the constants of [`PaperConstants`].
+        Paper = "paper",
+        /// The sensor checks ‖x − x_k‖ > σ‖x‖ + ε every `event_check_s` and transmits.
+        Event = "event",
+        /// The controller integrates the model from x_k under u_k to the first violation.
+        Predictive = "predictive",
     }
 }
 
@@ -67,12 +42,10 @@ pub struct PaperConstants {
 }
 
 impl PaperConstants {
-    /// Estimate D_f, D_g, D_u over the box Ω = [−half, half] (a grid of 41 points a side
-    /// for n ≤ 2, else 20 000 deterministic random states) and calibrate N so that
-    /// c(x) = xᵀNx/ρ(x) equals `band[i]` along the i-th axis.
-    pub fn estimate(plant: &Plant, basis: &Basis, w: &[f64], half: &[f64], band: &[f64]) -> PaperConstants {
-        let n = plant.n;
-        let states: Vec<Vec<f64>> = if n <= 2 {
+    /// The states the estimate visits in the box [−half, half]: a grid of 41 points a side
+    /// for n ≤ 2, else 20 000 deterministic random states.
+    pub fn states(n: usize, half: &[f64]) -> Vec<Vec<f64>> {
+        if n <= 2 {
             let k = 41;
             let axis = |h: f64, i: usize| -h + 2.0 * h * i as f64 / (k - 1) as f64;
             if n == 1 {
@@ -84,7 +57,15 @@ impl PaperConstants {
             }
         } else {
             crate::rng::SplitMix64::new(0x6b61_6972_6f73).box_states(half, 20_000)
-        };
+        }
+    }
+
+    /// Estimate D_f, D_g, D_u over the box Ω = [−half, half] (at [`PaperConstants::states`])
+    /// and calibrate N so that c(x) = xᵀNx/ρ(x) equals `band[i]` along the i-th axis
+    /// (docs/method.md, "Calibrating N").
+    pub fn estimate(plant: &Plant, basis: &Basis, w: &[f64], half: &[f64], band: &[f64]) -> PaperConstants {
+        let n = plant.n;
+        let states = PaperConstants::states(n, half);
         let (mut d_f, mut d_g, mut d_u) = (0.0f64, 0.0f64, 0.0f64);
         let mut fx = [0.0; MAX_N];
         let mut g = [0.0; MAX_N * MAX_M];
@@ -288,9 +269,9 @@ impl Trigger {
         let n = plant.n;
         let mut x = [0.0; MAX_N];
         x[..n].copy_from_slice(&x_k[..n]);
-        let mut s = crate::sim::Rk4Scratch::default();
+        let mut s = crate::integrate::Rk4Scratch::default();
         for k in 1..=hi {
-            crate::sim::rk4_step(plant, &mut x[..n], u_k, c.dt_s, &mut s);
+            crate::integrate::rk4_step(plant, &mut x[..n], u_k, c.dt_s, &mut s);
             if !x[..n].iter().all(|v| v.is_finite()) {
                 return k.max(lo);
             }

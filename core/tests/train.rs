@@ -50,9 +50,9 @@ fn care_weights(plant: &Plant) -> Vec<f64> {
 fn pendulum_small_region_recovers_the_riccati_weights() {
     let plant = Plant::pendulum();
     let basis = Basis::quadratic(2);
-    let spec = [2.1078, 0.0864, 0.1701]; // SPEC section 1: [P11, 2 P12, P22]
+    let reference = [2.1078, 0.0864, 0.1701]; // CARE of the linearisation: [P11, 2 P12, P22] (README.md, training table)
     let riccati = care_weights(&plant);
-    assert_close("CARE vs SPEC", &riccati, &spec, 5e-4, 0.0);
+    assert_close("CARE vs reference", &riccati, &reference, 5e-4, 0.0);
     let r = policy_iteration(
         &plant,
         &basis,
@@ -62,7 +62,7 @@ fn pendulum_small_region_recovers_the_riccati_weights() {
     assert!(r.converged, "did not converge: {r:?}");
     assert!((2..=8).contains(&r.iterations), "iterations {}", r.iterations);
     assert_eq!(r.init, "lqr");
-    assert_close("PI vs SPEC", &r.weights, &spec, 0.01, 0.0);
+    assert_close("PI vs reference", &r.weights, &reference, 0.01, 0.0);
     assert_close("PI vs CARE", &r.weights, &riccati, 0.01, 0.0);
     assert!(r.hjb_residual < 1e-3, "hjb_residual {}", r.hjb_residual);
 }
@@ -94,7 +94,7 @@ fn pendulum_from_the_paper_w0_reaches_the_same_optimum() {
 #[test]
 fn pendulum_wide_region_stays_near_the_riccati_weights() {
     // Over [−1, 1]² the sine bends V*, so PI leaves the CARE solution, but not by much
-    // (SPEC section 1 uses these weights for its table).
+    // (README.md's trigger table uses these weights).
     let plant = Plant::pendulum();
     let r = policy_iteration(&plant, &Basis::quadratic(2), &opts(1.0, 2, InitPolicy::Auto, vec![])).unwrap();
     assert!(r.converged);
@@ -127,7 +127,7 @@ fn too_few_states_is_rank_deficient() {
 
 #[test]
 fn crane_small_region_lands_near_the_riccati_weights() {
-    // SPEC section 2: with the full 10-term basis PI lands within 2% of the CARE solution.
+    // docs/method.md, "Basis": with the full 10-term basis PI lands within 2% of the CARE solution.
     // That holds near the origin (±0.1 here). Over the default region (the box of |x0|,
     // swing angle up to 0.8 rad) the quadratic fit is poor and PI ends on a far-off
     // (indefinite) V; see the report.

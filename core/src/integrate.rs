@@ -1,0 +1,190 @@
+//! The plant side of a run: fixed-step classical RK4 of ẋ = f(x) + g(x)u with the input held
+//! (zero-order hold), and the [`Integrator`] that carries the state, the accumulated cost and
+//! the settling and divergence bookkeeping. The simulator, the actuator process and the
+//! predictive trigger all integrate with this one step.
+
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::linalg::vnorm;
+use crate::plant::{Plant, MAX_N};
+
+/// ‖x‖ above `EXPLODE_FACTOR · max(1, ‖x0‖)` counts as diverged (the integrator stops, the
+/// controller refuses; docs/method.md, "Divergence").
+pub const EXPLODE_FACTOR: f64 = 1e3;
+
+/// Scratch space of one RK4 step (no allocation in the hot loop).
+#[derive(Debug, Clone, Default)]
+pub struct Rk4Scratch {
+    k: [[f64; MAX_N]; 4],
+    tmp: [f64; MAX_N],
+}
+
+#[inline(always)]
+fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) -> f64 {
+    let n = plant.n;
+    let mut cost = 0.0;
+    let weights = [1.0, 2.0, 2.0, 1.0];
+    let offsets = [0.0, 0.5, 0.5, 1.0];
+    for stage in 0..4 {
+        if stage == 0 {
+            s.tmp[..n].copy_from_slice(&x[..n]);
+        } else {
+            let prev = s.k[stage - 1];
+            for ((t, xi), ki) in s.tmp[..n].iter_mut().zip(&x[..n]).zip(&prev[..n]) {
+                *t = xi + offsets[stage] * dt * ki;
+            }
+        }
+        let (tmp, k) = (&s.tmp, &mut s.k[stage]);
+        plant.xdot(&tmp[..n], u, &mut k[..n]);
+        if COST {
+            cost += weights[stage] * plant.running_cost(&tmp[..n], u);
+        }
+    }
+    for (i, xi) in x[..n].iter_mut().enumerate() {
+        *xi += dt / 6.0 * (s.k[0][i] + 2.0 * s.k[1][i] + 2.0 * s.k[2][i] + s.k[3][i]);
+    }
+    cost * dt / 6.0
+}
+
+/// One classical RK4 step of ẋ = f(x) + g(x)u with u held.
+#[inline]
+pub fn rk4_step(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) {
+    rk4::<false>(plant, x, u, dt, s);
+}
+
+/// A resumable snapshot of an [`Integrator`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IntegratorState {
+    /// Steps taken.
+    pub step: u64,
+    /// State.
+    pub x: Vec<f64>,
+    /// Cost so far.
+    pub cost: f64,
+    /// Last step with ‖x‖ above the settling band.
+    pub last_outside: Option<u64>,
+    /// Step of divergence.
+    pub diverged_at: Option<u64>,
+}
+
+/// The plant: state, accumulated cost, settling and divergence bookkeeping.
+#[derive(Debug, Clone)]
+pub struct Integrator {
+    plant: Arc<Plant>,
+    x: [f64; MAX_N],
+    cost: f64,
+    step: u64,
+    dt_s: f64,
+    scratch: Rk4Scratch,
+    settle_norm: f64,
+    explode_norm: f64,
+    last_outside: Option<u64>,
+    diverged_at: Option<u64>,
+}
+
+impl Integrator {
+    /// A plant at x0, t = 0.
+    pub fn new(plant: Arc<Plant>, dt_s: f64) -> Integrator {
+        let n = plant.n;
+        let mut x = [0.0; MAX_N];
+        x[..n].copy_from_slice(&plant.x0);
+        let x0n = vnorm(&plant.x0);
+        let mut it = Integrator {
+            settle_norm: 0.02 * x0n,
+            explode_norm: EXPLODE_FACTOR * x0n.max(1.0),
+            plant,
+            x,
+            cost: 0.0,
+            step: 0,
+            dt_s,
+            scratch: Rk4Scratch::default(),
+            last_outside: None,
+            diverged_at: None,
+        };
+        it.observe();
+        it
+    }
+
+    /// Everything needed to resume this plant elsewhere (a restarted actuator).
+    pub fn snapshot(&self) -> IntegratorState {
+        IntegratorState {
+            step: self.step,
+            x: self.x().to_vec(),
+            cost: self.cost,
+            last_outside: self.last_outside,
+            diverged_at: self.diverged_at,
+        }
+    }
+
+    /// Resume from a snapshot.
+    pub fn restore(&mut self, s: &IntegratorState) {
+        let n = self.plant.n.min(s.x.len());
+        self.x[..n].copy_from_slice(&s.x[..n]);
+        self.step = s.step;
+        self.cost = s.cost;
+        self.last_outside = s.last_outside;
+        self.diverged_at = s.diverged_at;
+    }
+
+    fn observe(&mut self) {
+        let nx = vnorm(&self.x[..self.plant.n]);
+        // Written so that a NaN norm counts as diverged and as not settled.
+        let within = |bound: f64| nx <= bound;
+        if !within(self.explode_norm) || !self.cost.is_finite() {
+            self.diverged_at.get_or_insert(self.step);
+        }
+        if !within(self.settle_norm) {
+            self.last_outside = Some(self.step);
+        }
+    }
+
+    /// Advance `steps` integration steps under the held input u. Stops early (returning
+    /// false) once the state diverges.
+    pub fn advance(&mut self, u: &[f64], steps: u64) -> bool {
+        let n = self.plant.n;
+        for _ in 0..steps {
+            if self.diverged_at.is_some() {
+                return false;
+            }
+            self.cost += rk4::<true>(&self.plant, &mut self.x[..n], u, self.dt_s, &mut self.scratch);
+            self.step += 1;
+            self.observe();
+        }
+        self.diverged_at.is_none()
+    }
+
+    /// The state.
+    pub fn x(&self) -> &[f64] {
+        &self.x[..self.plant.n]
+    }
+    /// ∫ xᵀQx + uᵀRu so far.
+    pub fn cost(&self) -> f64 {
+        self.cost
+    }
+    /// Integration steps taken.
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+    /// Plant time, s.
+    pub fn t_s(&self) -> f64 {
+        self.step as f64 * self.dt_s
+    }
+    /// Integration step, s.
+    pub fn dt_s(&self) -> f64 {
+        self.dt_s
+    }
+    /// Step at which the state diverged.
+    pub fn diverged_at(&self) -> Option<u64> {
+        self.diverged_at
+    }
+    /// First t after which ‖x‖ stays ≤ 2% of ‖x0‖ (None while it has not settled).
+    pub fn settling_time_s(&self) -> Option<f64> {
+        match self.last_outside {
+            None => Some(0.0),
+            Some(s) if s >= self.step => None,
+            Some(s) => Some((s + 1) as f64 * self.dt_s),
+        }
+    }
+}

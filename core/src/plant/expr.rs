@@ -1,0 +1,120 @@
+//! Plants whose f and g are expressions in x1..xn (a plant file's `[dynamics]`), parsed once
+//! by exmex and evaluated on the hot path without allocating.
+
+use exmex::prelude::*;
+use exmex::{FloatOpsFactory, MatchLiteral};
+
+use crate::error::{one_line, ConfigError};
+use crate::plant::{Dynamics, MAX_N};
+
+/// exmex's number literals (`[0-9.]` runs with at most one dot) plus an optional decimal
+/// exponent, so that `-1e3*x1` and `2.5E-2*x2` read as numbers.
+#[derive(Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
+pub struct SciNumber;
+
+impl MatchLiteral for SciNumber {
+    fn is_literal(text: &str) -> Option<&str> {
+        let b = text.as_bytes();
+        let mantissa = b.iter().take_while(|c| c.is_ascii_digit() || **c == b'.').count();
+        let dots = b[..mantissa].iter().filter(|c| **c == b'.').count();
+        if !((mantissa > 1 && dots < 2) || (mantissa == 1 && dots == 0)) {
+            return None;
+        }
+        let mut end = mantissa;
+        if matches!(b.get(end), Some(b'e' | b'E')) {
+            let sign = usize::from(matches!(b.get(end + 1), Some(b'+' | b'-')));
+            let digits = b[(end + 1 + sign).min(b.len())..]
+                .iter()
+                .take_while(|c| c.is_ascii_digit())
+                .count();
+            if digits > 0 {
+                end += 1 + sign + digits;
+            }
+        }
+        Some(&text[..end])
+    }
+}
+
+type Expr = FlatEx<f64, FloatOpsFactory<f64>, SciNumber>;
+
+/// One compiled expression and where its variables come from in x.
+#[derive(Debug, Clone)]
+pub struct CompiledExpr {
+    expr: Expr,
+    /// For each variable of the expression (in exmex's sorted order), its index in x.
+    gather: Vec<usize>,
+}
+
+impl CompiledExpr {
+    /// Parse `text`, a function of x1..xn; errors name `field`.
+    pub fn compile(text: &str, n: usize, field: &str) -> Result<Self, ConfigError> {
+        let expr = Expr::parse(text)
+            .map_err(|e| ConfigError::invalid(field, format!("cannot parse '{text}': {}", one_line(&e.to_string()))))?;
+        let mut gather = Vec::new();
+        for name in expr.var_names() {
+            let idx = name
+                .strip_prefix('x')
+                .and_then(|d| d.parse::<usize>().ok())
+                .filter(|&i| i >= 1 && i <= n)
+                .ok_or_else(|| {
+                    ConfigError::invalid(field, format!("unknown variable '{name}' in '{text}' (use x1..x{n})"))
+                })?;
+            gather.push(idx - 1);
+        }
+        Ok(CompiledExpr { expr, gather })
+    }
+
+    /// The value at x (NaN where exmex cannot evaluate).
+    pub fn eval(&self, x: &[f64]) -> f64 {
+        let mut vars = [0.0; MAX_N];
+        for (k, &i) in self.gather.iter().enumerate() {
+            vars[k] = x[i];
+        }
+        self.expr.eval(&vars[..self.gather.len()]).unwrap_or(f64::NAN)
+    }
+}
+
+/// f and g as expressions.
+#[derive(Debug, Clone)]
+pub struct ExprDynamics {
+    /// f_i, one per state.
+    pub(crate) f: Vec<CompiledExpr>,
+    /// Row-major n × m.
+    pub(crate) g: Vec<CompiledExpr>,
+    /// Input dimension.
+    pub(crate) m: usize,
+}
+
+impl Dynamics for ExprDynamics {
+    fn n(&self) -> usize {
+        self.f.len()
+    }
+    fn m(&self) -> usize {
+        self.m
+    }
+    #[inline]
+    fn f(&self, x: &[f64], out: &mut [f64]) {
+        for (o, fe) in out.iter_mut().zip(&self.f) {
+            *o = fe.eval(x);
+        }
+    }
+    #[inline]
+    fn g(&self, x: &[f64], out: &mut [f64]) {
+        for (o, ge) in out.iter_mut().zip(&self.g) {
+            *o = ge.eval(x);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scientific_literals_read_as_numbers() {
+        let e = CompiledExpr::compile("-1e3*x1 + 2.5E-2*x2 + 1e+1 + 3.", 2, "f").unwrap();
+        assert_eq!(e.eval(&[1.0, 4.0]), -1000.0 + 0.1 + 10.0 + 3.0);
+        // An `e` without exponent digits is not part of the number.
+        assert!(CompiledExpr::compile("2e", 2, "f").is_err());
+    }
+}

@@ -1,0 +1,374 @@
+//! The TOML plant file: its schema and its loader. Every error names the file field at fault
+//! (`x0`, `dynamics.f[1]`, `cost.r`, …).
+//!
+//! ```toml
+//! name = "van-der-pol"
+//! x0 = [1.0, -1.0]
+//! [dynamics]                      # or [linear] with a = [[…]] (n×n), b = [[…]] (n×m)
+//! f = ["x2", "-x1 + 0.5*(1 - x1^2)*x2"]
+//! g = [["0"], ["1"]]              # n rows, m columns
+//! [cost]                          # optional: diagonal lists or full matrices (default I)
+//! q = [1.0, 1.0]
+//! r = [1.0]
+//! [critic]                        # optional
+//! w0 = [0.0, 0.0, 0.0]
+//! ```
+
+use std::path::Path;
+
+use nalgebra::{DMatrix, DVector};
+use serde::Deserialize;
+
+use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
+use crate::error::{one_line, ConfigError};
+use crate::plant::expr::CompiledExpr;
+
+/// Largest plant file read, bytes.
+pub const MAX_FILE_BYTES: u64 = 1 << 20;
+
+/// A TOML plant file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlantFile {
+    /// Name printed in reports.
+    name: String,
+    /// Initial state.
+    x0: Vec<f64>,
+    /// Run length, s (default 50).
+    t_end: Option<f64>,
+    /// Nonlinear dynamics as expressions.
+    dynamics: Option<DynamicsFile>,
+    /// Linear dynamics.
+    linear: Option<LinearFile>,
+    /// Cost weights.
+    cost: Option<CostFile>,
+    /// Critic settings.
+    critic: Option<CriticFile>,
+}
+
+/// `[dynamics]`: f (n expressions) and g (n rows of m expressions).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DynamicsFile {
+    f: Vec<String>,
+    g: Vec<Vec<String>>,
+}
+
+/// `[linear]`: A (n × n) and B (n × m).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LinearFile {
+    a: Vec<Vec<f64>>,
+    b: Vec<Vec<f64>>,
+}
+
+/// A weight: its diagonal, or the full matrix.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum Weight {
+    Diag(Vec<f64>),
+    Full(Vec<Vec<f64>>),
+}
+
+/// `[cost]`: Q and R (default identity).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CostFile {
+    q: Option<Weight>,
+    r: Option<Weight>,
+}
+
+/// `[critic]`: W0 and the online laws' gains.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CriticFile {
+    w0: Option<Vec<f64>>,
+    l_c: Option<f64>,
+    l_eps: Option<f64>,
+    gamma: Option<f64>,
+}
+
+/// Read and parse a plant file; errors carry the path.
+pub fn from_file(path: &Path) -> Result<Plant, ConfigError> {
+    let shown = path.display().to_string();
+    let io = |reason: String| ConfigError::Io {
+        path: shown.clone(),
+        reason,
+    };
+    let md = std::fs::metadata(path).map_err(|e| io(e.to_string()))?;
+    if !md.is_file() {
+        return Err(io("is not a regular file".into()));
+    }
+    if md.len() > MAX_FILE_BYTES {
+        return Err(io(format!("larger than {MAX_FILE_BYTES} bytes ({} bytes)", md.len())));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
+    from_toml(&text).map_err(|e| match e {
+        ConfigError::PlantFile { reason, .. } => ConfigError::PlantFile {
+            path: shown.clone(),
+            reason,
+        },
+        ConfigError::Invalid { field, reason } => ConfigError::PlantFile {
+            path: shown.clone(),
+            reason: format!("{field}: {reason}"),
+        },
+        other => other,
+    })
+}
+
+/// Parse a plant file's text.
+pub fn from_toml(text: &str) -> Result<Plant, ConfigError> {
+    let file: PlantFile = toml::from_str(text).map_err(|e| ConfigError::PlantFile {
+        path: String::new(),
+        reason: one_line(e.message()),
+    })?;
+    file.build()
+}
+
+fn finite(field: &str, v: &[f64]) -> Result<(), ConfigError> {
+    if let Some(bad) = v.iter().find(|x| !x.is_finite()) {
+        return Err(ConfigError::invalid(field, format!("must be finite, got {bad}")));
+    }
+    Ok(())
+}
+
+fn bounded(field: &str, v: &[f64]) -> Result<(), ConfigError> {
+    finite(field, v)?;
+    if let Some(bad) = v.iter().find(|x| x.abs() > MAX_GAIN) {
+        return Err(ConfigError::invalid(
+            field,
+            format!("entries must be at most {MAX_GAIN:e} in magnitude, got {bad:e}"),
+        ));
+    }
+    Ok(())
+}
+
+fn matrix(field: &str, rows: &[Vec<f64>], nr: usize, nc: usize) -> Result<DMatrix<f64>, ConfigError> {
+    if rows.len() != nr || rows.iter().any(|r| r.len() != nc) {
+        let got_c = rows.first().map_or(0, Vec::len);
+        return Err(ConfigError::invalid(
+            field,
+            format!("expected {nr}×{nc}, got {}×{got_c}", rows.len()),
+        ));
+    }
+    let flat: Vec<f64> = rows.iter().flatten().cloned().collect();
+    bounded(field, &flat)?;
+    Ok(DMatrix::from_row_slice(nr, nc, &flat))
+}
+
+fn weight(field: &str, w: Option<&Weight>, size: usize) -> Result<DMatrix<f64>, ConfigError> {
+    let m = match w {
+        None => DMatrix::identity(size, size),
+        Some(Weight::Diag(d)) => {
+            if d.len() != size {
+                return Err(ConfigError::invalid(
+                    field,
+                    format!("expected {size} diagonal entries, got {}", d.len()),
+                ));
+            }
+            bounded(field, d)?;
+            DMatrix::from_diagonal(&DVector::from_column_slice(d))
+        }
+        Some(Weight::Full(rows)) => matrix(field, rows, size, size)?,
+    };
+    if !crate::linalg::is_spd(&m) {
+        return Err(ConfigError::invalid(field, "must be symmetric positive definite"));
+    }
+    Ok(m)
+}
+
+fn linear(lin: &LinearFile, n: usize) -> Result<(Model, usize), ConfigError> {
+    let m = lin.b.first().map_or(0, Vec::len);
+    if m == 0 || m > MAX_M {
+        return Err(ConfigError::invalid(
+            "linear.b",
+            format!("needs 1..={MAX_M} input columns, got {m}"),
+        ));
+    }
+    let a = matrix("linear.a", &lin.a, n, n)?;
+    let b = matrix("linear.b", &lin.b, n, m)?;
+    Ok((Model::Linear(Linear { a, b }), m))
+}
+
+fn expressions(d: &DynamicsFile, n: usize) -> Result<(Model, usize), ConfigError> {
+    if d.f.len() != n {
+        return Err(ConfigError::invalid(
+            "dynamics.f",
+            format!("expected {n} expressions (one per state of x0), got {}", d.f.len()),
+        ));
+    }
+    let m = d.g.first().map_or(0, Vec::len);
+    if d.g.len() != n || m == 0 || m > MAX_M || d.g.iter().any(|r| r.len() != m) {
+        return Err(ConfigError::invalid(
+            "dynamics.g",
+            format!("expected {n} rows of 1..={MAX_M} equal columns, got {} rows", d.g.len()),
+        ));
+    }
+    let f =
+        d.f.iter()
+            .enumerate()
+            .map(|(i, s)| CompiledExpr::compile(s, n, &format!("dynamics.f[{i}]")))
+            .collect::<Result<Vec<_>, _>>()?;
+    let g =
+        d.g.iter()
+            .enumerate()
+            .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, s)| (i, j, s)))
+            .map(|(i, j, s)| CompiledExpr::compile(s, n, &format!("dynamics.g[{i}][{j}]")))
+            .collect::<Result<Vec<_>, _>>()?;
+    Ok((Model::Expr(Box::new(ExprDynamics { f, g, m })), m))
+}
+
+/// Q, R (bounded, SPD) and R⁻¹, whose smallest eigenvalue must be ≥ [`MIN_R_EIGENVALUE`].
+fn costs(cost: &CostFile, n: usize, m: usize) -> Result<[DMatrix<f64>; 3], ConfigError> {
+    let q = weight("cost.q", cost.q.as_ref(), n)?;
+    let r = weight("cost.r", cost.r.as_ref(), m)?;
+    let r_min = r.symmetric_eigenvalues().min();
+    if r_min.is_nan() || r_min < MIN_R_EIGENVALUE {
+        return Err(ConfigError::invalid(
+            "cost.r",
+            format!("smallest eigenvalue must be ≥ {MIN_R_EIGENVALUE:e} (R⁻¹ enters the control), got {r_min:e}"),
+        ));
+    }
+    let r_inv = r
+        .clone()
+        .try_inverse()
+        .ok_or_else(|| ConfigError::invalid("cost.r", "not invertible"))?;
+    Ok([q, r, r_inv])
+}
+
+fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, ConfigError> {
+    let v = v.unwrap_or(default);
+    if !(v.is_finite() && v > 0.0) {
+        return Err(ConfigError::invalid(
+            field,
+            format!("must be a positive number, got {v}"),
+        ));
+    }
+    Ok(v)
+}
+
+fn defaults(critic: CriticFile, t_end: Option<f64>, n: usize) -> Result<PlantDefaults, ConfigError> {
+    let l = n * (n + 1) / 2;
+    let mut d = PlantDefaults::user(n);
+    match critic.w0 {
+        Some(w) if w.len() != l => {
+            return Err(ConfigError::invalid(
+                "critic.w0",
+                format!("expected {l} weights (quadratic basis of {n} states), got {}", w.len()),
+            ))
+        }
+        Some(w) => {
+            finite("critic.w0", &w)?;
+            d.w0 = w;
+        }
+        None => {}
+    }
+    d.t_end_s = positive("t_end", t_end, d.t_end_s)?;
+    d.l_c = positive("critic.l_c", critic.l_c, d.l_c)?;
+    d.l_eps = positive("critic.l_eps", critic.l_eps, d.l_eps)?;
+    d.gamma = positive("critic.gamma", critic.gamma, d.gamma)?;
+    Ok(d)
+}
+
+impl PlantFile {
+    fn build(self) -> Result<Plant, ConfigError> {
+        let n = self.x0.len();
+        if n == 0 || n > MAX_N {
+            return Err(ConfigError::invalid("x0", format!("needs 1..={MAX_N} states, got {n}")));
+        }
+        check_x0(&self.x0)?;
+        let (dynamics, m) = match (&self.dynamics, &self.linear) {
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::invalid(
+                    "dynamics",
+                    "give either [dynamics] or [linear], not both",
+                ))
+            }
+            (None, None) => return Err(ConfigError::invalid("dynamics", "missing: give [dynamics] or [linear]")),
+            (None, Some(lin)) => linear(lin, n)?,
+            (Some(d), None) => expressions(d, n)?,
+        };
+        let [q, r, r_inv] = costs(&self.cost.unwrap_or_default(), n, m)?;
+        let defaults = defaults(self.critic.unwrap_or_default(), self.t_end, n)?;
+        if self.name.trim().is_empty() {
+            return Err(ConfigError::invalid("name", "must not be empty"));
+        }
+        let plant = Plant {
+            name: self.name,
+            n,
+            m,
+            x0: self.x0,
+            q,
+            r,
+            r_inv,
+            dynamics,
+            defaults,
+            preset: false,
+        };
+        // Evaluate once at x0 so an expression that is undefined there (ln(x1) at 0) fails now.
+        let mut fx = vec![0.0; n];
+        plant.f(&plant.x0, &mut fx);
+        if let Some(i) = fx.iter().position(|v| !v.is_finite()) {
+            return Err(ConfigError::invalid(format!("dynamics.f[{i}]"), "is not finite at x0"));
+        }
+        // The method linearises at the origin and samples around it (docs/method.md,
+        // "Input bounds"): f and g must be defined there.
+        plant.check_at(&[vec![0.0; n], plant.x0.clone()], "at the origin or at x0")?;
+        Ok(plant)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(text: &str) -> String {
+        match from_toml(text).unwrap_err() {
+            ConfigError::Invalid { field, .. } => field,
+            other => panic!("not a field error: {other}"),
+        }
+    }
+
+    const HEAD: &str = "name = \"t\"\nx0 = [1.0, -1.0]\n";
+
+    #[test]
+    fn singular_at_the_origin_is_refused_naming_the_expression() {
+        let f = |e: &str| format!("{HEAD}[dynamics]\nf = [\"x2\", \"{e}\"]\ng = [[\"0\"], [\"1\"]]\n");
+        assert_eq!(field_of(&f("1/x1")), "dynamics.f[1]");
+        assert_eq!(field_of(&f("-x1/x1")), "dynamics.f[1]");
+        let g = format!("{HEAD}[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1/x2\"]]\n");
+        assert_eq!(field_of(&g), "dynamics.g[1][0]");
+    }
+
+    #[test]
+    fn huge_or_tiny_weights_and_gains_name_their_field() {
+        let dynamics = "[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1\"]]\n";
+        let with = |extra: &str| format!("{HEAD}{dynamics}{extra}");
+        assert_eq!(field_of(&with("[cost]\nq = [1e300, 1.0]\n")), "cost.q");
+        assert_eq!(field_of(&with("[cost]\nr = [1e300]\n")), "cost.r");
+        assert_eq!(field_of(&with("[cost]\nr = [1e-300]\n")), "cost.r");
+        assert_eq!(field_of(&with("[cost]\nq = [nan, 1.0]\n")), "cost.q");
+        assert_eq!(field_of(&with("[cost]\nr = [inf]\n")), "cost.r");
+        let big_g = format!("{HEAD}[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1e300\"]]\n");
+        assert_eq!(field_of(&big_g), "dynamics.g[1][0]");
+        let big_b = format!("{HEAD}[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[0.0], [1e300]]\n");
+        assert_eq!(field_of(&big_b), "linear.b");
+    }
+
+    #[test]
+    fn x0_beyond_the_state_bound_is_refused() {
+        let text = "name = \"t\"\nx0 = [1e200, -1.0]\n[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1\"]]\n";
+        let e = from_toml(text).unwrap_err();
+        assert!(matches!(&e, ConfigError::Invalid { field, .. } if field == "x0"), "{e}");
+        assert!(e.to_string().contains("1e6"), "says the bound: {e}");
+    }
+
+    #[test]
+    fn scientific_notation_in_expressions() {
+        let text = format!("{HEAD}[dynamics]\nf = [\"x2\", \"-1e3*x1 + 2.5E-2*x2\"]\ng = [[\"0\"], [\"1\"]]\n");
+        let p = from_toml(&text).unwrap();
+        let mut out = [0.0; 2];
+        p.f(&[1.0, 2.0], &mut out);
+        assert_eq!(out, [2.0, -1000.0 + 0.05]);
+    }
+}
