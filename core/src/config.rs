@@ -109,6 +109,10 @@ pub struct Setup {
     pub u_max: Option<f64>,
 }
 
+/// Most integration steps in a run, and in any one interval (`--t-end`, `--period`,
+/// `--max-interval`, … divided by `--dt`).
+pub const MAX_STEPS: f64 = 1e9;
+
 /// Most training states accepted (`--states`): policy iteration holds a states × basis-terms
 /// matrix and its SVD (about 0.9 GB at the bound for n = 8).
 pub const MAX_STATES: usize = 1_000_000;
@@ -117,7 +121,16 @@ fn check(field: &str, v: f64, ok: bool, want: &str) -> Result<f64, ConfigError> 
     if v.is_finite() && ok {
         Ok(v)
     } else {
-        Err(ConfigError::invalid(field, format!("must be {want}, got {v}")))
+        Err(ConfigError::invalid(field, format!("must be {want}, got {}", shown(v))))
+    }
+}
+
+/// A value as a message shows it: `1e200` rather than its 201 digits.
+fn shown(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -164,6 +177,27 @@ impl Numbers {
         }
         if let Some(r) = cfg.region {
             check("--region", r, r > 0.0 && r <= MAX_STATE, "in (0, 1e6]")?;
+        }
+        // Every interval is counted in whole steps of --dt (u64): bound them so that no count
+        // saturates and t_k + Δ_k never overflows (docs/method.md, "Input bounds").
+        let durations = [
+            ("--t-end", t_end),
+            ("--period", period),
+            ("--max-interval", cfg.max_interval_s),
+            ("--min-interval", min_interval),
+            ("--event-check", cfg.event_check_s),
+        ];
+        for (field, v) in durations {
+            if v / dt > MAX_STEPS {
+                return Err(ConfigError::invalid(
+                    field,
+                    format!(
+                        "must be at most {MAX_STEPS:e} integration steps of --dt = {} s, got {} s",
+                        shown(dt),
+                        shown(v)
+                    ),
+                ));
+            }
         }
         Ok(Numbers {
             dt,

@@ -313,7 +313,7 @@ impl Plant {
             self.g(x, &mut gx[..n * m]);
             if let Some(k) = gx[..n * m].iter().position(|v| !v.is_finite() || v.abs() > MAX_GAIN) {
                 let reason = format!(
-                    "must be finite and at most {MAX_GAIN:e} in magnitude, got {} at x = {x:?}, {where_}",
+                    "must be finite and at most {MAX_GAIN:e} in magnitude, got {:e} at x = {x:?}, {where_}",
                     gx[k]
                 );
                 return Err(ConfigError::invalid(self.field_of(k / m, Some(k % m)), reason));
