@@ -53,3 +53,17 @@ pub fn one_line(s: &str) -> String {
         .collect::<Vec<_>>()
         .join("; ")
 }
+
+/// `s` with control characters (a newline in an expression or a path) escaped, so that a
+/// message quoting it stays one line.
+pub fn printable(s: &str) -> String {
+    s.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}

@@ -75,10 +75,10 @@ fn number() -> impl Strategy<Value = String> {
 
 fn leaf() -> impl Strategy<Value = String> {
     prop_oneof![
-        3 => (0usize..11).prop_map(|i| format!("x{i}")),
-        3 => number(),
+        6 => (1usize..9).prop_map(|i| format!("x{i}")),
+        1 => prop_oneof![Just("x0"), Just("x9"), Just("x10"), Just("y")].prop_map(str::to_string),
+        6 => number(),
         1 => Just("PI".to_string()),
-        1 => Just("E".to_string()),
         1 => "[a-z]{1,4}",
     ]
 }
@@ -86,44 +86,40 @@ fn leaf() -> impl Strategy<Value = String> {
 fn expression() -> impl Strategy<Value = String> {
     leaf().prop_recursive(4, 32, 3, |inner| {
         let op = prop_oneof![
-            Just("+"),
-            Just("-"),
-            Just("*"),
-            Just("/"),
-            Just("^"),
-            Just(""),
-            Just("**")
+            6 => prop_oneof![Just("+"), Just("-"), Just("*"), Just("/"), Just("^")],
+            1 => prop_oneof![Just(""), Just("**"), Just(" "), Just("%")],
         ];
         let func = prop_oneof![
-            Just("sin"),
-            Just("cos"),
-            Just("tan"),
-            Just("exp"),
-            Just("ln"),
-            Just("sqrt"),
-            Just("abs"),
-            Just("tanh"),
-            Just("signum"),
-            Just("foo"),
-            Just("-"),
-            Just(""),
+            8 => prop_oneof![
+                Just("sin"),
+                Just("cos"),
+                Just("tan"),
+                Just("exp"),
+                Just("ln"),
+                Just("sqrt"),
+                Just("abs"),
+                Just("tanh"),
+                Just("-"),
+                Just(""),
+            ],
+            1 => prop_oneof![Just("signum"), Just("foo"), Just("sin sin")],
         ];
         prop_oneof![
-            (inner.clone(), op, inner.clone()).prop_map(|(a, o, b)| format!("{a}{o}{b}")),
-            (func, inner.clone()).prop_map(|(f, a)| format!("{f}({a})")),
-            inner.clone().prop_map(|a| format!("({a}")),
-            inner.prop_map(|a| format!("-({a})")),
+            4 => (inner.clone(), op, inner.clone()).prop_map(|(a, o, b)| format!("{a}{o}{b}")),
+            3 => (func, inner.clone()).prop_map(|(f, a)| format!("{f}({a})")),
+            1 => inner.clone().prop_map(|a| format!("({a}")),
+            1 => inner.prop_map(|a| format!("-({a})")),
         ]
     })
 }
 
-/// An expression, sometimes with a random character inserted or a slice removed.
+/// An expression, sometimes (one in three) with a random character inserted or removed.
 fn mutated_expression() -> impl Strategy<Value = String> {
-    (expression(), any::<prop::sample::Index>(), any::<char>(), 0u8..4).prop_map(|(e, at, c, how)| {
+    (expression(), any::<prop::sample::Index>(), any::<char>(), 0u8..6).prop_map(|(e, at, c, how)| {
         let mut chars: Vec<char> = e.chars().collect();
-        let i = if chars.is_empty() { 0 } else { at.index(chars.len() + 1) };
+        let i = at.index(chars.len() + 1);
         match how {
-            0 => chars.insert(i.min(chars.len()), c),
+            0 => chars.insert(i, c),
             1 if !chars.is_empty() => {
                 chars.remove(i.min(chars.len() - 1));
             }
@@ -155,35 +151,54 @@ fn matrix(rows: std::ops::Range<usize>, cols: std::ops::Range<usize>) -> impl St
     prop::collection::vec(floats(cols), rows).prop_map(|v| format!("[{}]", v.join(", ")))
 }
 
-/// A plant file: mostly well-formed, with random dimensions, values and sections.
-fn plant_file() -> impl Strategy<Value = String> {
-    let exprs = |len: std::ops::Range<usize>| {
-        prop::collection::vec(mutated_expression(), len)
-            .prop_map(|v| format!("[{}]", v.iter().map(|s| toml_str(s)).collect::<Vec<_>>().join(", ")))
-    };
-    let g = prop::collection::vec(
-        prop::collection::vec(mutated_expression(), 0..3)
-            .prop_map(|v| format!("[{}]", v.iter().map(|s| toml_str(s)).collect::<Vec<_>>().join(", "))),
-        0..5,
-    )
-    .prop_map(|v| format!("[{}]", v.join(", ")));
-    let dynamics = prop_oneof![
-        3 => (exprs(0..5), g).prop_map(|(f, g)| format!("[dynamics]\nf = {f}\ng = {g}\n")),
+fn quoted(v: &[String]) -> String {
+    format!("[{}]", v.iter().map(|s| toml_str(s)).collect::<Vec<_>>().join(", "))
+}
+
+/// `[dynamics]` of n states and m inputs (sometimes of other dimensions), `[linear]`, or none.
+fn dynamics(n: usize, m: usize) -> impl Strategy<Value = String> {
+    let dims = prop_oneof![4 => Just((n, m)), 1 => (0usize..5, 0usize..4)];
+    let exprs = dims.prop_flat_map(|(fn_, gm)| {
+        (
+            prop::collection::vec(mutated_expression(), fn_),
+            prop::collection::vec(prop::collection::vec(mutated_expression(), gm), fn_),
+        )
+    });
+    prop_oneof![
+        6 => exprs.prop_map(|(f, g)| {
+            let g: Vec<String> = g.iter().map(|row| quoted(row)).collect();
+            format!("[dynamics]\nf = {}\ng = [{}]\n", quoted(&f), g.join(", "))
+        }),
+        2 => (matrix(n..n + 1, n..n + 1), matrix(n..n + 1, m..m + 1))
+            .prop_map(|(a, b)| format!("[linear]\na = {a}\nb = {b}\n")),
         1 => (matrix(0..4, 0..4), matrix(0..4, 0..3)).prop_map(|(a, b)| format!("[linear]\na = {a}\nb = {b}\n")),
         1 => Just(String::new()),
-    ];
-    let weight = prop_oneof![floats(0..4), matrix(0..4, 0..4)];
-    let cost = prop_oneof![
-        2 => Just(String::new()),
-        1 => (weight.clone(), weight).prop_map(|(q, r)| format!("[cost]\nq = {q}\nr = {r}\n")),
-    ];
-    let critic = prop_oneof![
-        2 => Just(String::new()),
-        1 => (floats(0..11), float(), float()).prop_map(|(w, l, g)| format!("[critic]\nw0 = {w}\nl_c = {l}\ngamma = {g}\n")),
-    ];
-    let t_end = prop_oneof![Just(String::new()), float().prop_map(|t| format!("t_end = {t}\n"))];
-    (floats(0..5), t_end, dynamics, cost, critic, "[a-z ]{0,8}")
-        .prop_map(|(x0, t, d, c, k, name)| format!("name = {}\nx0 = {x0}\n{t}{d}{c}{k}", toml_str(&name)))
+    ]
+}
+
+/// A plant file: mostly well-formed, with random dimensions, values and sections.
+fn plant_file() -> impl Strategy<Value = String> {
+    (1usize..5, 1usize..3).prop_flat_map(|(n, m)| {
+        let x0 = prop_oneof![
+            4 => prop::collection::vec(-2.0f64..2.0, n)
+                .prop_map(|v| format!("[{}]", v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", "))),
+            1 => floats(0..5),
+        ];
+        let weight = |k: usize| prop_oneof![floats(k..k + 1), floats(0..4), matrix(0..4, 0..4)];
+        let cost = prop_oneof![
+            3 => Just(String::new()),
+            1 => (weight(n), weight(m)).prop_map(|(q, r)| format!("[cost]\nq = {q}\nr = {r}\n")),
+        ];
+        let l = n * (n + 1) / 2;
+        let critic = prop_oneof![
+            3 => Just(String::new()),
+            1 => (floats(l..l + 1), float(), float())
+                .prop_map(|(w, l, g)| format!("[critic]\nw0 = {w}\nl_c = {l}\ngamma = {g}\n")),
+        ];
+        let t_end = prop_oneof![3 => Just(String::new()), 1 => float().prop_map(|t| format!("t_end = {t}\n"))];
+        (x0, t_end, dynamics(n, m), cost, critic, "[a-z ]{0,8}")
+            .prop_map(|(x0, t, d, c, k, name)| format!("name = {}\nx0 = {x0}\n{t}{d}{c}{k}", toml_str(&name)))
+    })
 }
 
 /// A plant file with a random byte-level edit (the TOML itself may break).
@@ -223,10 +238,16 @@ proptest! {
 
     #[test]
     fn expressions_never_panic_or_hang(e in mutated_expression()) {
+        // Eight states, so that x1..x8 are all known variables; e is f_2 and g_21.
+        let mut f: Vec<String> = (2..=9).map(|i| format!("-x{}", i.min(8))).collect();
+        f[1] = e.clone();
+        let mut g = vec![vec!["1".to_string()]; 8];
+        g[1][0] = e.clone();
+        let g: Vec<String> = g.iter().map(|row| quoted(row)).collect();
         let text = format!(
-            "name = \"p\"\nx0 = [0.5, -0.5]\n[dynamics]\nf = [\"x2\", {}]\ng = [[\"0\"], [{}]]\n",
-            toml_str(&e),
-            toml_str(&e)
+            "name = \"p\"\nx0 = [0.5, -0.5, 0.1, 0.2, 0.3, 0.4, 0.6, 0.7]\n[dynamics]\nf = {}\ng = [{}]\n",
+            quoted(&f),
+            g.join(", ")
         );
         let _ = within_2s(e.clone(), move || exercise(text));
     }

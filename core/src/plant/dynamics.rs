@@ -17,6 +17,16 @@ pub trait Dynamics: std::fmt::Debug + Send + Sync {
     fn f(&self, x: &[f64], out: &mut [f64]);
     /// The input matrix g(x) into `out`, row-major n × m.
     fn g(&self, x: &[f64], out: &mut [f64]);
+    /// ẋ = f(x) + g(x) u into `out` (length n).
+    fn xdot(&self, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let (n, m) = (self.n(), self.m());
+        let mut g = [0.0; crate::plant::MAX_N * crate::plant::MAX_M];
+        self.f(x, out);
+        self.g(x, &mut g[..n * m]);
+        for (i, o) in out.iter_mut().enumerate().take(n) {
+            *o += (0..m).map(|j| g[i * m + j] * u[j]).sum::<f64>();
+        }
+    }
     /// The exact linearisation (A, B) at the origin, if the dynamics know it (a linear
     /// plant does). `None`: kairos differentiates f numerically and takes B = g(0).
     fn linearization(&self) -> Option<(DMatrix<f64>, DMatrix<f64>)> {

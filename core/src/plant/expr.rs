@@ -4,7 +4,7 @@
 use exmex::prelude::*;
 use exmex::{FloatOpsFactory, MatchLiteral};
 
-use crate::error::{one_line, ConfigError};
+use crate::error::{one_line, printable, ConfigError};
 use crate::plant::{Dynamics, MAX_N};
 
 /// exmex's number literals (`[0-9.]` runs with at most one dot) plus an optional decimal
@@ -48,8 +48,10 @@ pub struct CompiledExpr {
 impl CompiledExpr {
     /// Parse `text`, a function of x1..xn; errors name `field`.
     pub fn compile(text: &str, n: usize, field: &str) -> Result<Self, ConfigError> {
-        let expr = Expr::parse(text)
-            .map_err(|e| ConfigError::invalid(field, format!("cannot parse '{text}': {}", one_line(&e.to_string()))))?;
+        let shown = printable(text);
+        let expr = Expr::parse(text).map_err(|e| {
+            ConfigError::invalid(field, format!("cannot parse '{shown}': {}", one_line(&e.to_string())))
+        })?;
         let mut gather = Vec::new();
         for name in expr.var_names() {
             let idx = name
@@ -57,7 +59,10 @@ impl CompiledExpr {
                 .and_then(|d| d.parse::<usize>().ok())
                 .filter(|&i| i >= 1 && i <= n)
                 .ok_or_else(|| {
-                    ConfigError::invalid(field, format!("unknown variable '{name}' in '{text}' (use x1..x{n})"))
+                    ConfigError::invalid(
+                        field,
+                        format!("unknown variable '{}' in '{shown}' (use x1..x{n})", printable(name)),
+                    )
                 })?;
             gather.push(idx - 1);
         }

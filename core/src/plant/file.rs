@@ -20,7 +20,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::Deserialize;
 
 use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
-use crate::error::{one_line, ConfigError};
+use crate::error::{one_line, printable, ConfigError};
 use crate::plant::expr::CompiledExpr;
 
 /// Largest plant file read, bytes.
@@ -90,7 +90,7 @@ struct CriticFile {
 
 /// Read and parse a plant file; errors carry the path.
 pub fn from_file(path: &Path) -> Result<Plant, ConfigError> {
-    let shown = path.display().to_string();
+    let shown = printable(&path.display().to_string());
     let io = |reason: String| ConfigError::Io {
         path: shown.clone(),
         reason,
@@ -361,6 +361,14 @@ mod tests {
         let e = from_toml(text).unwrap_err();
         assert!(matches!(&e, ConfigError::Invalid { field, .. } if field == "x0"), "{e}");
         assert!(e.to_string().contains("1e6"), "says the bound: {e}");
+    }
+
+    #[test]
+    fn a_newline_in_an_expression_keeps_the_error_on_one_line() {
+        // Found by core/tests/plant_file_props.rs: the message quoted the expression as is.
+        let text = "name = \"t\"\nx0 = [0.0]\n[dynamics]\nf = [\"\\u000Ax1\"]\ng = [[\"0x1\"]]\n";
+        let e = from_toml(text).unwrap_err().to_string();
+        assert!(!e.contains('\n') && e.contains("dynamics.f[0]"), "{e}");
     }
 
     #[test]

@@ -16,7 +16,7 @@ pub use dynamics::{Dynamics, Linear};
 pub use expr::{CompiledExpr, ExprDynamics};
 pub use presets::{Crane, Pendulum};
 
-use crate::error::ConfigError;
+use crate::error::{printable, ConfigError};
 
 /// Largest state dimension kairos carries on the wire (fixed-size payloads).
 pub const MAX_N: usize = 8;
@@ -136,7 +136,7 @@ impl Plant {
     /// opened, so a directory or a FIFO is named as such and never blocks the caller.
     pub fn load(name_or_path: &str) -> Result<Plant, ConfigError> {
         let io = |reason: &str| ConfigError::Io {
-            path: name_or_path.into(),
+            path: printable(name_or_path),
             reason: reason.into(),
         };
         match name_or_path {
@@ -152,7 +152,7 @@ impl Plant {
                 std::io::ErrorKind::NotFound => "no such file".to_string(),
                 _ => e.to_string(),
             })),
-            Err(_) => Err(ConfigError::UnknownPlant(name_or_path.into())),
+            Err(_) => Err(ConfigError::UnknownPlant(printable(name_or_path))),
         }
     }
 
