@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use kairos_core::{simulate, Dynamics, Plant, RunConfig, Setup};
+use kairos_core::{simulate, ConfigError, Dynamics, Plant, RunConfig, Setup};
 
 /// A damped oscillator with a state-dependent input gain, written in Rust.
 #[derive(Debug)]
@@ -69,6 +69,11 @@ impl Dynamics for Singular {
 
 #[test]
 fn a_rust_plant_singular_at_the_origin_is_refused() {
-    let e = Plant::custom("singular", Arc::new(Singular), vec![1.0]).unwrap_err();
-    assert!(e.to_string().contains("not finite"), "{e}");
+    match Plant::custom("singular", Arc::new(Singular), vec![1.0]) {
+        Err(ConfigError::Invalid { field, reason }) => {
+            assert_eq!(field, "f[0]");
+            assert!(reason.contains("not finite"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
 }

@@ -288,11 +288,14 @@ impl Plant {
         self.x0.iter().map(|v| v.abs().max(1e-3)).collect()
     }
 
-    /// The plant-file field that defines f_i (or g_ij with `Some(j)`), for error messages.
+    /// The plant-file field that defines f_i (or g_ij with `Some(j)`), for error messages
+    /// (`f[i]`, `g[i][j]` for Rust dynamics).
     pub fn field_of(&self, i: usize, j: Option<usize>) -> String {
         match (&self.dynamics, j) {
             (Model::Linear(_), None) => "linear.a".into(),
             (Model::Linear(_), Some(_)) => "linear.b".into(),
+            (Model::Custom(_), None) => format!("f[{i}]"),
+            (Model::Custom(_), Some(j)) => format!("g[{i}][{j}]"),
             (_, None) => format!("dynamics.f[{i}]"),
             (_, Some(j)) => format!("dynamics.g[{i}][{j}]"),
         }
