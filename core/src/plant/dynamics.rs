@@ -50,7 +50,7 @@ impl Dynamics for Linear {
     fn m(&self) -> usize {
         self.b.ncols()
     }
-    #[inline]
+    #[inline(always)]
     fn f(&self, x: &[f64], out: &mut [f64]) {
         let n = self.a.nrows();
         for (i, o) in out.iter_mut().enumerate().take(n) {
@@ -61,7 +61,7 @@ impl Dynamics for Linear {
             *o = acc;
         }
     }
-    #[inline]
+    #[inline(always)]
     fn g(&self, _x: &[f64], out: &mut [f64]) {
         let (n, m) = (self.b.nrows(), self.b.ncols());
         for i in 0..n {

@@ -97,13 +97,13 @@ impl Dynamics for ExprDynamics {
     fn m(&self) -> usize {
         self.m
     }
-    #[inline]
+    #[inline(always)]
     fn f(&self, x: &[f64], out: &mut [f64]) {
         for (o, fe) in out.iter_mut().zip(&self.f) {
             *o = fe.eval(x);
         }
     }
-    #[inline]
+    #[inline(always)]
     fn g(&self, x: &[f64], out: &mut [f64]) {
         for (o, ge) in out.iter_mut().zip(&self.g) {
             *o = ge.eval(x);

@@ -201,7 +201,7 @@ impl Plant {
     }
 
     /// f(x) into `out` (length n).
-    #[inline]
+    #[inline(always)]
     pub fn f(&self, x: &[f64], out: &mut [f64]) {
         match &self.dynamics {
             Model::Pendulum(d) => d.f(x, out),
@@ -213,7 +213,7 @@ impl Plant {
     }
 
     /// g(x) into `out`, row-major n × m.
-    #[inline]
+    #[inline(always)]
     pub fn g(&self, x: &[f64], out: &mut [f64]) {
         match &self.dynamics {
             Model::Pendulum(d) => d.g(x, out),
@@ -227,9 +227,23 @@ impl Plant {
     /// ẋ = f(x) + g(x) u into `out`.
     #[inline]
     pub fn xdot(&self, x: &[f64], u: &[f64], out: &mut [f64]) {
+        // One match, then g and f of the same concrete type side by side, so that the compiler
+        // can share their common work (the crane's sin_cos of x3). g goes first, into a local
+        // array: writing `out` first would make it reload x (measured: a second sincos).
+        match &self.dynamics {
+            Model::Pendulum(d) => self.xdot_of(d, x, u, out),
+            Model::Crane(d) => self.xdot_of(d, x, u, out),
+            Model::Linear(d) => self.xdot_of(d, x, u, out),
+            Model::Expr(d) => self.xdot_of(d.as_ref(), x, u, out),
+            Model::Custom(d) => self.xdot_of(d.as_ref(), x, u, out),
+        }
+    }
+
+    #[inline(always)]
+    fn xdot_of<D: Dynamics + ?Sized>(&self, d: &D, x: &[f64], u: &[f64], out: &mut [f64]) {
         let mut g = [0.0; MAX_N * MAX_M];
-        self.f(x, out);
-        self.g(x, &mut g);
+        d.g(x, &mut g);
+        d.f(x, out);
         for i in 0..self.n {
             let mut acc = 0.0;
             for j in 0..self.m {

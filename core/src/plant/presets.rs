@@ -25,12 +25,12 @@ impl Dynamics for Pendulum {
     fn m(&self) -> usize {
         1
     }
-    #[inline]
+    #[inline(always)]
     fn f(&self, x: &[f64], out: &mut [f64]) {
         out[0] = x[1];
         out[1] = -self.a * x[0].sin() - self.b * x[1];
     }
-    #[inline]
+    #[inline(always)]
     fn g(&self, _x: &[f64], out: &mut [f64]) {
         out[0] = 0.0;
         out[1] = self.c;
@@ -58,7 +58,7 @@ impl Dynamics for Crane {
     fn m(&self) -> usize {
         1
     }
-    #[inline]
+    #[inline(always)]
     fn f(&self, x: &[f64], out: &mut [f64]) {
         let Crane { mc, m, l, g } = *self;
         let (s, c) = x[2].sin_cos();
@@ -69,7 +69,7 @@ impl Dynamics for Crane {
         out[2] = x4;
         out[3] = -((mc + m) * g * s + m * l * x4 * x4 * s * c) / (d * l);
     }
-    #[inline]
+    #[inline(always)]
     fn g(&self, x: &[f64], out: &mut [f64]) {
         let Crane { mc, m, l, .. } = *self;
         let (s, co) = x[2].sin_cos();
