@@ -202,7 +202,7 @@ fn predictive_with_the_trained_critic_beats_periodic_on_samples_at_equal_cost() 
 
 #[test]
 fn paper_trigger_destabilises_the_trained_critic_and_says_so() {
-    // docs/method.md, "Calibrating N": eq. 35's band does not adapt to the (faster) optimal closed loop.
+    // docs/method.md, "The paper trigger": eq. 35's band does not adapt to the (faster) optimal closed loop.
     let (_, r) = run(&cfg("pendulum", |c| {
         c.critic = Some(CriticLaw::Pi);
         c.delta = Some(0.7);
