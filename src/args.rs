@@ -97,8 +97,9 @@ pub struct RunArgs {
     /// Run length in s (pendulum 50, crane 40).
     #[arg(long, allow_negative_numbers = true)]
     pub t_end: Option<f64>,
-    /// Round eq. 35's intervals to the period, as the paper did (the default).
-    #[arg(long, overrides_with = "no_grid")]
+    /// Round eq. 35's intervals to the period, as the paper did (the default; refused
+    /// together with --no-grid).
+    #[arg(long, conflicts_with = "no_grid")]
     pub grid: bool,
     /// Use eq. 35's intervals as computed (rounded to the integration step only).
     #[arg(long)]

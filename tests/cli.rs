@@ -258,7 +258,10 @@ fn sim_json_has_the_spec_keys() {
 
 #[test]
 fn sim_json_reports_divergence() {
-    let v = json_of(&["sim", "--critic", "pi", "--delta", "0.7", "--json"]);
+    // A diverged run still prints its report, and exits 3 (not a result, not bad input).
+    let out = kairos(&["sim", "--critic", "pi", "--delta", "0.7", "--json"]);
+    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     assert_eq!(v["status"], "diverged");
     assert!(
         v["diverged_at_s"].as_f64().is_some_and(|t| t > 0.0 && t < 50.0),

@@ -77,8 +77,9 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
     /// Plant (= wall) seconds each loop mode runs: periodic, paper, predictive, prewake,
-    /// prewake-paper, prewake-pin, each a real `kairos demo` at speed 1 (default 50, --quick 3; 0 skips).
-    #[arg(long)]
+    /// prewake-paper, prewake-pin, each a real `kairos demo` at speed 1: 0 (skip the modes) or
+    /// in [0.1, 3600] (default 50, --quick 3).
+    #[arg(long, allow_negative_numbers = true, value_parser = parse_mode_seconds)]
     pub mode_seconds: Option<f64>,
     /// Which transports to measure (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "event,spin,uds")]
@@ -137,6 +138,23 @@ fn parse_ms(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("must be in (0, 60000] ms, got {s}"))
+    }
+}
+
+/// The longest loop mode `--mode-seconds` may ask for, s (an hour per mode).
+pub const MAX_MODE_SECONDS: f64 = 3600.0;
+
+/// The shortest, s: a mode needs a few of the 50 ms loop's samples to measure.
+pub const MIN_MODE_SECONDS: f64 = 0.1;
+
+fn parse_mode_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("'{s}' is not a number"))?;
+    if v == 0.0 || (MIN_MODE_SECONDS..=MAX_MODE_SECONDS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "must be 0 (skip the loop modes) or in [{MIN_MODE_SECONDS}, {MAX_MODE_SECONDS}] s, got {s}"
+        ))
     }
 }
 
@@ -635,6 +653,22 @@ fn print_table(m: &Value, floors: &Floors, modes: &Map<String, Value>) {
                 v["target"],
                 if v["met"] == true { "met" } else { "MISSED" }
             );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_mode_seconds;
+
+    #[test]
+    fn mode_seconds_is_zero_or_in_its_range() {
+        for ok in ["0", "0.1", "3", "50", "3600"] {
+            assert!(parse_mode_seconds(ok).is_ok(), "{ok}");
+        }
+        for bad in ["-1", "nan", "inf", "-inf", "0.05", "3600.5", "1e9", "x", ""] {
+            let e = parse_mode_seconds(bad).expect_err(bad);
+            assert!(bad.is_empty() || bad == "x" || e.contains("[0.1, 3600]"), "{bad}: {e}");
         }
     }
 }

@@ -1,5 +1,6 @@
 //! `kairos sim`: one run in a single process, printed as a summary or one JSON object, and
-//! with `--out` its traces beside those of the periodic baseline.
+//! with `--out` its traces beside those of the periodic baseline. A run that diverged exits
+//! with [`DIVERGED`]; [`OutDir`] makes an output directory ready before anything runs.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -10,12 +11,17 @@ use kairos_core::{simulate, Setup, SimReport};
 
 use super::{fmt_opt, fmt_vec};
 use crate::args::RunArgs;
-use crate::error::user;
+use crate::error::{user, user_msg};
 use crate::report;
+
+/// The exit code of a run that diverged (`status` "diverged"): it finished and reported, but
+/// its numbers are not a result. Bad input is 2, any other failure 1.
+pub const DIVERGED: u8 = 3;
 
 /// `kairos sim [--json] [--out DIR]`.
 pub fn run(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
     let mut setup = Setup::build(&run.to_config()).map_err(user)?;
+    let out = out.map(|dir| OutDir::prepare("--out", &dir)).transpose()?;
     let mut opts = setup.sim;
     if out.is_some() {
         opts.trace_every_steps = Some(10);
@@ -24,18 +30,102 @@ pub fn run(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> 
     let r = simulate(&mut ctl, opts);
     setup.controller = ctl;
     let report = report::sim_json(&setup, &r);
-    if let Some(dir) = &out {
-        report::write_traces(dir, "", &setup, &r, &report)?;
-        if !matches!(setup.trigger.kind, TriggerKind::Periodic) {
-            write_periodic(run, dir)?;
-        }
+    if let Some(dir) = out {
+        let written = write_outputs(run, &setup, &r, &report, dir.path());
+        dir.keep_if(written)?;
     }
     if json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         print_summary(&setup, &r);
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(exit_code(r.status != "ok"))
+}
+
+/// [`DIVERGED`] when a run diverged, else success.
+pub(super) fn exit_code(diverged: bool) -> ExitCode {
+    if diverged {
+        ExitCode::from(DIVERGED)
+    } else {
+        ExitCode::SUCCESS
+    }
+}
+
+/// The run's traces and report, and those of the periodic baseline when it is not one.
+fn write_outputs(run: &RunArgs, setup: &Setup, r: &SimReport, report: &serde_json::Value, dir: &Path) -> Result<()> {
+    report::write_traces(dir, "", setup, r, report)?;
+    if !matches!(setup.trigger.kind, TriggerKind::Periodic) {
+        write_periodic(run, dir)?;
+    }
+    Ok(())
+}
+
+/// An output directory (`--out`, `plot --to`) made ready before a run, so that one that cannot
+/// be written is refused as bad input before anything is computed: created if missing, and
+/// probed by creating and removing a file in it. It remembers the directories it created.
+pub(super) struct OutDir {
+    /// The directory.
+    dir: PathBuf,
+    /// The outermost directory that [`OutDir::prepare`] created, if it created any.
+    created: Option<PathBuf>,
+}
+
+impl OutDir {
+    /// Create `dir` (and its parents) and check that a file can be written in it; `flag`
+    /// names it in the error. A refused directory leaves nothing behind.
+    pub(super) fn prepare(flag: &str, dir: &Path) -> Result<OutDir> {
+        let shown = dir.display();
+        if dir.as_os_str().is_empty() {
+            return Err(user_msg(format!("{flag}: must be a directory path, got an empty one")));
+        }
+        if dir.exists() && !dir.is_dir() {
+            return Err(user_msg(format!("{flag}: must be a directory, {shown} is a file")));
+        }
+        let created = dir
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && matches!(a.try_exists(), Ok(false)))
+            .last();
+        let out = OutDir {
+            dir: dir.to_path_buf(),
+            created: created.map(Path::to_path_buf),
+        };
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            out.discard();
+            return Err(user_msg(format!(
+                "{flag}: must be a writable directory, cannot create {shown}: {e}"
+            )));
+        }
+        let probe = dir.join(format!(".kairos-probe-{}", std::process::id()));
+        let written = std::fs::File::create(&probe).and_then(|_| std::fs::remove_file(&probe));
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&probe);
+            out.discard();
+            return Err(user_msg(format!(
+                "{flag}: must be a writable directory, cannot write in {shown}: {e}"
+            )));
+        }
+        Ok(out)
+    }
+
+    /// The directory.
+    pub(super) fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Pass `result` on; when it failed, first remove the directories `prepare` created.
+    pub(super) fn keep_if<T>(self, result: Result<T>) -> Result<T> {
+        if result.is_err() {
+            self.discard();
+        }
+        result
+    }
+
+    /// Remove the directories `prepare` created, with anything written in them.
+    fn discard(self) {
+        if let Some(top) = &self.created {
+            let _ = std::fs::remove_dir_all(top);
+        }
+    }
 }
 
 /// The periodic baseline with the same critic, for `kairos plot` (periodic_*.csv).
@@ -49,8 +139,16 @@ fn write_periodic(run: &RunArgs, dir: &Path) -> Result<()> {
     report::write_traces(dir, "periodic", &base, &br, &report::sim_json(&base, &br))
 }
 
-/// The run's summary: setup, the trigger's constants, samples and intervals, weights.
+/// The run's summary: first whether it diverged, then setup, the trigger's constants, samples
+/// and intervals, weights.
 fn print_summary(setup: &Setup, r: &SimReport) {
+    if r.status != "ok" {
+        println!(
+            "DIVERGED at t = {} s: {}",
+            fmt_opt(r.diverged_at_s, 3),
+            r.diverged_reason.clone().unwrap_or_default()
+        );
+    }
     let c = &setup.controller.trigger().constants;
     println!(
         "kairos sim: plant {}, trigger {}, critic {}, {} s at dt {} s",
@@ -82,11 +180,4 @@ fn print_summary(setup: &Setup, r: &SimReport) {
         fmt_vec(&r.final_state)
     );
     println!("  trajectory_hash {}", r.trajectory_hash);
-    if r.status != "ok" {
-        println!(
-            "  DIVERGED at t = {} s: {}",
-            fmt_opt(r.diverged_at_s, 3),
-            r.diverged_reason.clone().unwrap_or_default()
-        );
-    }
 }

@@ -1,16 +1,18 @@
 //! `kairos sweep`: `sim` over several δ, printed beside the paper's Table I (or as JSON), with
 //! the periodic baseline for reference.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Result;
+use indicatif::ProgressBar;
 use kairos_core::trigger::TriggerKind;
 use kairos_core::{simulate, Setup, SimReport};
-use serde_json::json;
+use serde_json::{json, Value};
 
 use super::fmt_opt;
 use super::progress::progress;
+use super::sim::{exit_code, OutDir};
 use crate::args::RunArgs;
 use crate::error::user;
 use crate::paper::TABLE_I;
@@ -19,46 +21,80 @@ use crate::report;
 /// One row of the table: δ, its run and the interval band eq. 35 can produce.
 type Row = (f64, SimReport, (f64, f64));
 
-/// `kairos sweep [--deltas …] [--json] [--out DIR]`.
+/// `kairos sweep [--deltas …] [--json] [--out DIR]`. Every run is set up (and `--out` made
+/// ready) before the first one starts, so a bad δ or directory is refused with nothing run or
+/// written. Exits [`super::sim::DIVERGED`] when a row or the baseline diverged.
 pub fn run(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
-    let mut rows = Vec::new();
-    let mut table = Vec::new();
     let bar = progress(Some(deltas.len() as u64 + 1), "sweep: δ", json);
+    let mut setups = Vec::with_capacity(deltas.len());
     for &d in deltas {
-        bar.set_message(format!("sweep: δ = {d}"));
+        bar.set_message(format!("sweep: set up δ = {d}"));
         let mut cfg = run.to_config();
         cfg.delta = Some(d);
-        let setup = Setup::build(&cfg).map_err(user)?;
+        setups.push((d, Setup::build(&cfg).map_err(user)?));
+    }
+    // The periodic baseline with the same critic, for reference.
+    let mut cfg = run.to_config();
+    cfg.trigger = Some(TriggerKind::Periodic);
+    let base_setup = Setup::build(&cfg).map_err(user)?;
+    let out = out.map(|dir| OutDir::prepare("--out", &dir)).transpose()?;
+    let ran = run_rows(&setups, out.as_ref().map(OutDir::path), &bar);
+    let (rows, table) = match out {
+        Some(dir) => dir.keep_if(ran)?,
+        None => ran?,
+    };
+    bar.set_message("sweep: periodic baseline");
+    let base = simulate(&mut base_setup.controller.clone(), base_setup.sim);
+    bar.finish_and_clear();
+    let mut diverged: Vec<String> = table
+        .iter()
+        .filter(|(_, r, _)| r.status != "ok")
+        .map(|(d, _, _)| format!("δ = {d}"))
+        .collect();
+    if base.status != "ok" {
+        diverged.push("the periodic baseline".into());
+    }
+    if json {
+        let mut b = report::sim_json(&base_setup, &base);
+        b["delta"] = Value::Null;
+        println!("{}", serde_json::to_string(&json!({"rows": rows, "baseline": b}))?);
+    } else {
+        if !diverged.is_empty() {
+            println!(
+                "DIVERGED: {} of {} runs ({}; see status)",
+                diverged.len(),
+                table.len() + 1,
+                diverged.join(", ")
+            );
+        }
+        print_table(run, &base_setup, &table, &base);
+    }
+    Ok(exit_code(!diverged.is_empty()))
+}
+
+/// Simulate each δ's setup, writing its traces to `out` (delta_<δ>_*): the JSON rows and the
+/// table's rows.
+fn run_rows(setups: &[(f64, Setup)], out: Option<&Path>, bar: &ProgressBar) -> Result<(Vec<Value>, Vec<Row>)> {
+    let mut rows = Vec::new();
+    let mut table = Vec::new();
+    for (d, setup) in setups {
+        bar.set_message(format!("sweep: δ = {d}"));
         let mut opts = setup.sim;
         if out.is_some() {
             opts.trace_every_steps = Some(10);
         }
         let r = simulate(&mut setup.controller.clone(), opts);
-        let mut v = report::sim_json(&setup, &r);
+        let mut v = report::sim_json(setup, &r);
         v["delta"] = json!(d);
-        if let Some(dir) = &out {
-            report::write_traces(dir, &format!("delta_{d}"), &setup, &r, &v)?;
+        if let Some(dir) = out {
+            report::write_traces(dir, &format!("delta_{d}"), setup, &r, &v)?;
         }
         let band = setup.controller.trigger().paper_band_s();
-        table.push((d, r, band));
+        table.push((*d, r, band));
         rows.push(v);
         bar.inc(1);
     }
-    bar.set_message("sweep: periodic baseline");
-    // The periodic baseline with the same critic, for reference.
-    let mut cfg = run.to_config();
-    cfg.trigger = Some(TriggerKind::Periodic);
-    let setup = Setup::build(&cfg).map_err(user)?;
-    let base = simulate(&mut setup.controller.clone(), setup.sim);
-    bar.finish_and_clear();
-    if json {
-        let mut b = report::sim_json(&setup, &base);
-        b["delta"] = serde_json::Value::Null;
-        println!("{}", serde_json::to_string(&json!({"rows": rows, "baseline": b}))?);
-    } else {
-        print_table(run, &setup, &table, &base);
-    }
-    Ok(ExitCode::SUCCESS)
+    Ok((rows, table))
 }
 
 /// Table I: kairos's rows beside the paper's (pendulum), then the periodic baseline `base`

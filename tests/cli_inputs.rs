@@ -1,0 +1,262 @@
+//! Inputs a user controls that must be refused (exit 2, one stderr line naming the flag,
+//! nothing started, nothing written) and the exit code of a run that diverged (3). Every
+//! command runs the real binary under a hard timeout that kills its process group.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::time::Duration;
+
+use common::{kairos, leftovers, root, run_id};
+
+/// A per-test directory under the system temp dir, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> TempDir {
+        let dir = std::env::temp_dir().join(format!("kairos-inputs-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+    fn path(&self) -> &Path {
+        &self.0
+    }
+    fn join(&self, name: &str) -> String {
+        self.0.join(name).display().to_string()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Every file and directory under `dir`, sorted.
+fn tree(dir: &Path) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                v.extend(tree(&p));
+            }
+            v.push(p);
+        }
+    }
+    v.sort();
+    v
+}
+
+/// `out` is a refusal: exit 2, nothing on stdout, exactly one stderr line containing each of
+/// `want`.
+fn assert_refused(args: &[&str], out: &Output, want: &[&str]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{args:?}: not one stderr line: {stderr}");
+    for w in want {
+        assert!(stderr.contains(w), "{args:?}: want '{w}' in: {stderr}");
+    }
+    assert!(
+        out.stdout.is_empty(),
+        "{args:?}: printed {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+/// A refused command returns long before a run could; this bounds it.
+const REFUSED_WITHIN: Duration = Duration::from_secs(30);
+
+#[test]
+fn grid_and_no_grid_together_are_refused_by_every_command_with_run_flags() {
+    let tmp = TempDir::new("grid");
+    let id = run_id("grid");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let loop_flags = ["--run-id", id.as_str(), "--root", root_s.as_str()];
+    let commands = ["sim", "sweep", "train", "demo", "sensor", "controller", "actuator"];
+    for cmd in commands {
+        for pair in [["--grid", "--no-grid"], ["--no-grid", "--grid"]] {
+            let out_dir = tmp.join(&format!("{cmd}{}", pair[0]));
+            let mut args = vec![cmd, pair[0], pair[1]];
+            match cmd {
+                "sim" | "sweep" | "demo" => args.extend(["--out", out_dir.as_str()]),
+                _ => {}
+            }
+            if !matches!(cmd, "sim" | "sweep" | "train") {
+                args.extend(loop_flags);
+            }
+            let out = kairos(&args, REFUSED_WITHIN);
+            assert_refused(&args, &out, &["--grid", "--no-grid"]);
+            assert!(!Path::new(&out_dir).exists(), "{args:?} created {out_dir}");
+        }
+    }
+    assert!(tree(tmp.path()).is_empty(), "left: {:?}", tree(tmp.path()));
+    assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+    // Either one alone still runs.
+    for args in [["sim", "--grid", "--t-end", "1"], ["sim", "--no-grid", "--t-end", "1"]] {
+        let out = kairos(&args, Duration::from_secs(60));
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
+#[test]
+fn bench_mode_seconds_outside_its_range_is_refused_before_anything_runs() {
+    for v in [
+        "-1", "nan", "NaN", "inf", "-inf", "3601", "1e9", "0.01", "-0.5", "abc", "",
+    ] {
+        let mut forms = vec![vec!["bench".to_string(), format!("--mode-seconds={v}")]];
+        // clap reads `-inf` after a space as a flag (as `--lambda -1`, tests/cli.rs).
+        if v != "-inf" {
+            forms.push(vec![
+                "bench".into(),
+                "--quick".into(),
+                "--mode-seconds".into(),
+                v.into(),
+            ]);
+        }
+        for args in forms {
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            // A bench that started would take far longer than this (its floors alone).
+            let out = kairos(&args, Duration::from_secs(10));
+            assert_refused(&args, &out, &["--mode-seconds"]);
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            if !v.is_empty() && v != "abc" {
+                assert!(stderr.contains("3600"), "{args:?}: names the range: {stderr}");
+            }
+        }
+    }
+}
+
+#[test]
+fn an_out_dir_that_cannot_be_written_is_refused_before_the_run() {
+    let tmp = TempDir::new("out");
+    let file = tmp.join("a-file");
+    std::fs::write(&file, "keep me\n").unwrap();
+    let under_file = format!("{file}/sub");
+    let deep_under_file = format!("{file}/sub/deeper");
+    let bad = [
+        "/proc/self/kairos-out",
+        "/proc/kairos-out/deeper",
+        file.as_str(),
+        under_file.as_str(),
+        deep_under_file.as_str(),
+        "",
+    ];
+    for dir in bad {
+        // A run would take minutes at --t-end 1e6 (sim) or with six δ (sweep): the refusal
+        // within the timeout shows that nothing was simulated first.
+        for cmd in [
+            vec!["sim", "--t-end", "1000000", "--out", dir],
+            vec!["sim", "--json", "--t-end", "1000000", "--out", dir],
+            vec!["sweep", "--t-end", "1000000", "--out", dir],
+            vec!["sweep", "--json", "--t-end", "1000000", "--out", dir],
+        ] {
+            let out = kairos(&cmd, REFUSED_WITHIN);
+            assert_refused(&cmd, &out, &["--out", dir]);
+        }
+    }
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me\n");
+    assert_eq!(tree(tmp.path()), [PathBuf::from(&file)], "only the file is left");
+    // A bad flag found after --out is named still leaves no directory behind: sweep sets up
+    // every δ before it creates --out.
+    let fresh = tmp.join("fresh/run");
+    let args = ["sweep", "--deltas", "0.5,2", "--out", fresh.as_str()];
+    assert_refused(&args, &kairos(&args, REFUSED_WITHIN), &["--delta"]);
+    assert_eq!(tree(tmp.path()), [PathBuf::from(&file)], "only the file is left");
+}
+
+#[test]
+fn plot_to_an_unwritable_place_is_refused_with_one_line() {
+    let tmp = TempDir::new("plot");
+    let run = tmp.join("run");
+    let out = kairos(&["sim", "--t-end", "2", "--out", &run], Duration::from_secs(60));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file = tmp.join("a-file");
+    std::fs::write(&file, "keep me\n").unwrap();
+    let under_file = format!("{file}/sub");
+    let before = tree(tmp.path());
+    for to in ["/proc/self/kairos-plot", file.as_str(), under_file.as_str()] {
+        for json in [false, true] {
+            let mut args = vec!["plot", run.as_str(), "--to", to];
+            if json {
+                args.push("--json");
+            }
+            let out = kairos(&args, REFUSED_WITHIN);
+            assert_refused(&args, &out, &["--to", to]);
+        }
+    }
+    // A plot refused for another reason removes the --to directory it created.
+    let fresh = tmp.join("figs/new");
+    let args = ["plot", run.as_str(), "--to", fresh.as_str(), "--t-max=-1"];
+    assert_refused(&args, &kairos(&args, REFUSED_WITHIN), &["--t-max"]);
+    assert_eq!(tree(tmp.path()), before, "a refused plot left files");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me\n");
+}
+
+/// stdout's lines.
+fn lines(out: &Output) -> Vec<String> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn a_diverged_sim_exits_3_and_says_diverged_first() {
+    // The paper's learning law as printed diverges at 1.45 s (README).
+    let out = kairos(&["sim", "--critic", "faithful"], Duration::from_secs(60));
+    let stdout = lines(&out);
+    assert_eq!(out.status.code(), Some(3), "{stdout:?}");
+    assert!(
+        stdout.first().is_some_and(|l| l.starts_with("DIVERGED at t = 1.45")),
+        "{stdout:?}"
+    );
+    assert_eq!(stdout.iter().filter(|l| l.contains("DIVERGED")).count(), 1);
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = kairos(&["sim", "--critic", "faithful", "--json"], Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(3));
+    let v = common::json(&out);
+    assert_eq!(v["status"], "diverged");
+    // --out still gets the traces of a diverged run (that is what one plots to see why).
+    let tmp = TempDir::new("div");
+    let dir = tmp.join("run");
+    let out = kairos(&["sim", "--critic", "faithful", "--out", &dir], Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(3));
+    assert!(Path::new(&dir).join("report.json").is_file());
+    // A run that converged is still 0 and does not say DIVERGED.
+    let out = kairos(&["sim", "--t-end", "5"], Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(0));
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("DIVERGED"));
+}
+
+#[test]
+fn a_sweep_with_a_diverged_row_exits_3_and_says_which_first() {
+    let out = kairos(
+        &["sweep", "--critic", "faithful", "--deltas", "0.7"],
+        Duration::from_secs(120),
+    );
+    let stdout = lines(&out);
+    assert_eq!(out.status.code(), Some(3), "{stdout:?}");
+    let first = stdout.first().cloned().unwrap_or_default();
+    assert!(
+        first.starts_with("DIVERGED: ") && first.contains("δ = 0.7"),
+        "{stdout:?}"
+    );
+    let out = kairos(
+        &["sweep", "--critic", "faithful", "--deltas", "0.7", "--json"],
+        Duration::from_secs(120),
+    );
+    assert_eq!(out.status.code(), Some(3));
+    assert_eq!(common::json(&out)["rows"][0]["status"], "diverged");
+    let out = kairos(&["sweep", "--deltas", "0.7", "--t-end", "5"], Duration::from_secs(120));
+    assert_eq!(out.status.code(), Some(0), "{:?}", lines(&out));
+}
