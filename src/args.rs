@@ -50,6 +50,14 @@ pub struct LoopArgs {
     /// spins to it (realtime, scheduled triggers).
     #[arg(long)]
     pub prewake: bool,
+    /// The run's configuration as one JSON `RunConfig` (set by a supervisor for its
+    /// children; replaces the run flags).
+    #[arg(long, hide = true)]
+    pub run_config: Option<String>,
+    /// The loop options as one JSON object (set by a supervisor for its children; replaces
+    /// the loop flags).
+    #[arg(long, hide = true)]
+    pub loop_options: Option<String>,
     /// Pin the processes: one role per CPU with three or more (the sensor at SCHED_FIFO 10
     /// when allowed); with two, sensor and controller on the first, the actuator on the
     /// second. The report says which layout ran.

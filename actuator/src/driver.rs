@@ -113,11 +113,15 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// Wait (start-up) for the controller and the sensor.
     pub fn await_peers(&self) -> Result<(), LinkError> {
         let p = self.ports;
-        wait_for("the controller and sensor to connect", self.opts.startup_timeout, || {
-            p.commands.publishers() >= 1
-                && p.plant.subscribers() >= 1
-                && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
-        })
+        wait_for(
+            "the controller and sensor to connect",
+            self.opts.startup_timeout,
+            || {
+                p.commands.publishers() >= 1
+                    && p.plant.subscribers() >= 1
+                    && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
+            },
+        )
     }
 
     /// Start: publish the first plant state. A resumed actuator's plant went on without it:

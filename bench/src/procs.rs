@@ -142,6 +142,10 @@ impl Drop for Run {
             let _ = c.wait();
         }
         self.scope.cleanup();
+        // The bench made this root for the run alone (run_root): it goes too.
+        if let Some(root) = self.scope.root().parent() {
+            let _ = std::fs::remove_dir(root);
+        }
     }
 }
 

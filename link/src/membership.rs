@@ -59,8 +59,11 @@ fn read_holder(path: &Path) -> Option<Value> {
     let t0 = Instant::now();
     loop {
         let mut s = String::new();
-        if let Ok(mut f) = File::open(path) {
-            let _ = f.read_to_string(&mut s);
+        match File::open(path) {
+            Ok(mut f) => {
+                let _ = f.read_to_string(&mut s);
+            }
+            Err(_) => return None, // no such claim
         }
         if let Ok(v) = serde_json::from_str::<Value>(&s) {
             return Some(v);

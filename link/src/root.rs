@@ -1,5 +1,6 @@
 //! The run's directory under the user's root. kairos only ever creates and removes its own
-//! subdirectory `<root>/<run id>/` (owner-only, 0700) and the files in it; the root itself is
+//! subdirectory `<root>/kairos-<hash of the run id>/` (owner-only, 0700; a hash, not the id,
+//! because iceoryx2's socket paths under it must fit 107 bytes) and the files in it; the root itself is
 //! created when missing (0700) but never changed or deleted. A root that others could tamper
 //! with, or that kairos cannot use, is refused before anything starts.
 
@@ -16,6 +17,19 @@ fn bad(msg: String) -> LinkError {
 fn euid() -> u32 {
     // SAFETY: geteuid has no failure mode.
     unsafe { libc::geteuid() }
+}
+
+/// Length of the run directory's name.
+pub const DIR_NAME_LEN: usize = 13;
+
+/// The run directory's name: `kairos-` and 6 hex digits of the run id's FNV-1a hash.
+pub fn dir_name(run_id: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in run_id.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("kairos-{:06x}", h & 0xff_ffff)
 }
 
 /// Check (or create) `root` and create the run's directory in it; returns that directory.
@@ -45,11 +59,12 @@ pub fn prepare(root: &Path, run_id: &str) -> Result<PathBuf, LinkError> {
         }
         Err(e) => return Err(bad(format!("cannot use '{shown}': {e}"))),
     }
-    let dir = root.join(run_id);
+    let dir = root.join(dir_name(run_id));
     match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
         Ok(()) => {}
         Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-            let md = std::fs::symlink_metadata(&dir).map_err(|e| bad(format!("cannot use '{}': {e}", dir.display())))?;
+            let md =
+                std::fs::symlink_metadata(&dir).map_err(|e| bad(format!("cannot use '{}': {e}", dir.display())))?;
             if md.file_type().is_symlink() || !md.is_dir() || md.uid() != euid() {
                 return Err(bad(format!(
                     "'{}' exists and is not a directory of this user's: kairos will not use it",

@@ -46,11 +46,11 @@ impl RunScope {
         }
         // iceoryx2's event sockets live at <dir><prefix><30 digits>.event, and a Unix socket
         // path has at most 107 bytes.
-        let dir_len = root_s.len() + 1 + run_id.len() + 1;
+        let dir_len = root_s.len() + 1 + crate::root::DIR_NAME_LEN + 1;
         if dir_len + prefix.len() + 37 > 107 {
             return Err(LinkError::BadRoot(format!(
                 "'{root_s}' is too long for run id '{run_id}': the two together must stay within {} bytes (Unix socket paths)",
-                107 - 37 - prefix.len() - 2
+                107 - 37 - 8 - crate::root::DIR_NAME_LEN - 2
             )));
         }
         let dir = crate::root::prepare(root, run_id)?;
