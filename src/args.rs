@@ -134,38 +134,6 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
-    /// The flags again, as a child process's argv (only what differs from the defaults).
-    pub fn to_argv(&self) -> Vec<String> {
-        let mut v: Vec<String> = vec!["--plant".into(), self.plant.clone()];
-        let mut opt = |name: &str, val: Option<String>| {
-            if let Some(val) = val {
-                v.push(format!("--{name}"));
-                v.push(val);
-            }
-        };
-        opt("trigger", self.trigger.map(|t| t.name().to_string()));
-        opt("delta", self.delta.map(|x| x.to_string()));
-        opt("lambda", self.lambda.map(|x| x.to_string()));
-        opt("period", self.period.map(|x| x.to_string()));
-        opt("sigma", Some(self.sigma.to_string()));
-        opt("epsilon", Some(self.epsilon.to_string()));
-        opt("max-interval", Some(self.max_interval.to_string()));
-        opt("min-interval", self.min_interval.map(|x| x.to_string()));
-        opt("event-check", Some(self.event_check.to_string()));
-        opt("critic", self.critic.map(|c| c.name().to_string()));
-        opt("t-end", self.t_end.map(|x| x.to_string()));
-        opt("dt", Some(self.dt.to_string()));
-        opt("u-max", self.u_max.map(|x| x.to_string()));
-        opt("basis", Some(self.basis.clone()));
-        opt("region", self.region.map(|x| x.to_string()));
-        opt("states", Some(self.states.to_string()));
-        opt("init", Some(self.init.name().to_string()));
-        if self.no_grid {
-            v.push("--no-grid".into());
-        }
-        v
-    }
-
     /// The run configuration these flags describe.
     pub fn to_config(&self) -> RunConfig {
         let mut c = RunConfig::new(self.plant.clone());

@@ -17,12 +17,14 @@ use anyhow::Result;
 use clap::Parser;
 
 use cli::{Cli, Cmd};
-use demo::Role;
+use cmd::role::Role;
 use error::UserError;
-// `crate::user` and `crate::user_msg`, as src/demo.rs calls them.
-use error::{user, user_msg};
 
 fn main() -> ExitCode {
+    // `kairos … | head`: a closed pipe ends the process quietly, as for any Unix tool,
+    // instead of a panic in println!.
+    // SAFETY: restoring a signal's default disposition.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -74,9 +76,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
             demo::cmd_demo_with(&run, &lp, &fault, restart, json, out, !no_baseline)
         }),
         Cmd::Plot { dir, to, t_max, json } => cmd::plot::run(&dir, to.as_deref(), t_max, json),
-        Cmd::Sensor { run, lp } => demo::cmd_role(Role::Sensor, &run, &lp),
-        Cmd::Controller { run, lp } => demo::cmd_role(Role::Controller, &run, &lp),
-        Cmd::Actuator { run, lp } => demo::cmd_role(Role::Actuator, &run, &lp),
+        Cmd::Sensor { run, lp } => cmd::role::cmd_role(Role::Sensor, &run, &lp),
+        Cmd::Controller { run, lp } => cmd::role::cmd_role(Role::Controller, &run, &lp),
+        Cmd::Actuator { run, lp } => cmd::role::cmd_role(Role::Actuator, &run, &lp),
         Cmd::Bench(args) => cmd::bench::run(args),
     }
 }

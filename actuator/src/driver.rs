@@ -79,6 +79,8 @@ pub struct Driver<'a, S: Transport> {
     pub cpu0: Option<f64>,
     /// The first checkpoint that could not be written.
     pub checkpoint_error: Option<String>,
+    /// Commands superseded by a newer one before they were applied.
+    pub skipped: u64,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -107,6 +109,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             last_save: Instant::now(),
             cpu0: None,
             checkpoint_error: None,
+            skipped: 0,
         }
     }
 
@@ -172,7 +175,16 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     fn receive(&mut self) -> Result<Option<Event>, LinkError> {
-        if let Some(c) = self.ports.commands.next()? {
+        if let Some(mut c) = self.ports.commands.next()? {
+            // In realtime a backlog (the actuator was stalled) is stale: the newest command
+            // wins, the older ones are counted as skipped. In lockstep every command is in
+            // force for its own ticks.
+            if !self.clock.lockstep() {
+                while let Some(newer) = self.ports.commands.next()? {
+                    self.skipped += 1;
+                    c = newer;
+                }
+            }
             return Ok(self.got(Some(Event::Command(c))));
         }
         if let Some(t) = &self.ports.ticks {
@@ -261,7 +273,13 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// Apply a command: the plant feels it at its wall instant (realtime) or at once
     /// (lockstep); then the next command's deadline is armed.
     pub fn on_command(&mut self, a: &mut Actuator, c: &Command) -> Result<(), LinkError> {
-        self.clock.set_epoch(c.t_sample_pub_ns);
+        if self.clock.epoch_ns().is_none() {
+            self.clock.set_epoch(c.t_sample_pub_ns);
+            if let Some(e) = self.clock.epoch_ns() {
+                // For a supervisor timing faults on the plant clock (once per run).
+                let _ = self.scope.write_epoch(e);
+            }
+        }
         let now_step = (!self.clock.lockstep()).then(|| self.now_step(a));
         a.on_command(c, now_ns(), now_step);
         self.cpu0.get_or_insert_with(cpu_time_s);

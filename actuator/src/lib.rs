@@ -41,6 +41,10 @@ pub struct ActuatorReport {
     pub role: String,
     /// Commands received.
     pub command_received: u64,
+    /// Commands received but superseded by a newer one before they were applied (a backlog
+    /// after a stall, realtime: the latest command wins).
+    #[serde(default)]
+    pub command_skipped: u64,
     /// Commands applied.
     pub applied: u64,
     /// Ticks received (virtual clock).
@@ -153,6 +157,7 @@ fn report<S: Transport>(
     ActuatorReport {
         role: "actuator".into(),
         command_received: w.command_received,
+        command_skipped: driver.skipped,
         applied,
         tick_received: ports.ticks_received(),
         plant_sent: w.plant_sent,

@@ -73,6 +73,8 @@ pub struct Driver<'a, S: Transport> {
     last_rx: Instant,
     /// CPU time at the first sample handled (the loop's CPU is counted from there).
     pub cpu0: Option<f64>,
+    /// Samples superseded by a newer one before they were answered.
+    pub skipped: u64,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -94,6 +96,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             missed: None,
             last_rx: Instant::now(),
             cpu0: None,
+            skipped: 0,
         }
     }
 
@@ -105,11 +108,17 @@ impl<'a, S: Transport> Driver<'a, S> {
         })
     }
 
-    fn got(&mut self, s: Option<Sample>) -> Option<Event> {
-        s.map(|s| {
-            self.last_rx = Instant::now();
-            Event::Sample(s)
-        })
+    /// A sample came: with a backlog behind it (the controller was stalled, or late), the
+    /// newest wins and the older ones are counted as skipped — answering them would only
+    /// delay the answer the sensor waits for.
+    fn got(&mut self, s: Option<Sample>) -> Result<Option<Event>, LinkError> {
+        let Some(mut s) = s else { return Ok(None) };
+        while let Some(newer) = self.ports.samples.next()? {
+            self.skipped += 1;
+            s = newer;
+        }
+        self.last_rx = Instant::now();
+        Ok(Some(Event::Sample(s)))
     }
 
     /// The next event: a sample, the due sample later than the margin ([`Event::Deadline`]),
@@ -119,11 +128,13 @@ impl<'a, S: Transport> Driver<'a, S> {
         loop {
             // What is there is handled first (no syscall before the message), then the
             // coalesced notifications are consumed, then anything that came in between.
-            if let Some(e) = self.got(self.ports.samples.next()?) {
+            let s = self.ports.samples.next()?;
+            if let Some(e) = self.got(s)? {
                 return Ok(e);
             }
             self.ports.samples.clear_events();
-            if let Some(e) = self.got(self.ports.samples.next()?) {
+            let s = self.ports.samples.next()?;
+            if let Some(e) = self.got(s)? {
                 return Ok(e);
             }
             if self.sensor_gone(ctl) {

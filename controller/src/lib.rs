@@ -28,6 +28,10 @@ pub struct ControllerReport {
     pub role: String,
     /// Samples received.
     pub sample_received: u64,
+    /// Samples received but superseded by a newer one before they were answered (a backlog
+    /// after a stall: the latest sample wins).
+    #[serde(default)]
+    pub sample_skipped: u64,
     /// Commands sent.
     pub command_sent: u64,
     /// Schedules sent.
@@ -152,6 +156,7 @@ fn report<S: Transport>(
     ControllerReport {
         role: "controller".into(),
         sample_received: w.sample_received,
+        sample_skipped: driver.skipped,
         command_sent: w.command_sent,
         schedule_sent: w.schedule_sent,
         samples: log.samples,

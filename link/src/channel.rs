@@ -71,9 +71,10 @@ pub struct Qos {
 }
 
 impl Qos {
-    /// A lossless queue: a full buffer is a counted loss, never a silent overwrite.
+    /// A lossless queue: a full buffer is a counted loss, never a silent overwrite. Deep
+    /// enough for the heartbeats of a peer stalled for seconds (one per margin + period).
     pub const QUEUE: Qos = Qos {
-        buffer: 64,
+        buffer: 256,
         latest_value: false,
     };
     /// Latest value only (the plant state).

@@ -36,3 +36,16 @@ impl RunScope {
         serde_json::from_slice(&bytes).ok()
     }
 }
+
+impl RunScope {
+    /// Publish the run's plant epoch (CLOCK_MONOTONIC ns of plant time 0), so a supervisor
+    /// can time faults and stalls on the plant clock (a checkpoint file like the roles').
+    pub fn write_epoch(&self, epoch_ns: u64) -> std::io::Result<()> {
+        self.write_checkpoint("epoch", &epoch_ns)
+    }
+
+    /// The run's plant epoch, once the actuator has published it.
+    pub fn read_epoch(&self) -> Option<u64> {
+        self.read_checkpoint::<u64>("epoch").filter(|&e| e != 0)
+    }
+}

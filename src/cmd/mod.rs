@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod demo;
 pub mod plot;
+pub mod role;
 pub mod sim;
 pub mod sweep;
 pub mod train;

@@ -63,7 +63,7 @@ fn write_outputs(run: &RunArgs, setup: &Setup, r: &SimReport, report: &serde_jso
 /// An output directory (`--out`, `plot --to`) made ready before a run, so that one that cannot
 /// be written is refused as bad input before anything is computed: created if missing, and
 /// probed by creating and removing a file in it. It remembers the directories it created.
-pub(super) struct OutDir {
+pub(crate) struct OutDir {
     /// The directory.
     dir: PathBuf,
     /// The outermost directory that [`OutDir::prepare`] created, if it created any.
@@ -73,7 +73,7 @@ pub(super) struct OutDir {
 impl OutDir {
     /// Create `dir` (and its parents) and check that a file can be written in it; `flag`
     /// names it in the error. A refused directory leaves nothing behind.
-    pub(super) fn prepare(flag: &str, dir: &Path) -> Result<OutDir> {
+    pub(crate) fn prepare(flag: &str, dir: &Path) -> Result<OutDir> {
         let shown = dir.display();
         if dir.as_os_str().is_empty() {
             return Err(user_msg(format!("{flag}: must be a directory path, got an empty one")));
@@ -108,12 +108,12 @@ impl OutDir {
     }
 
     /// The directory.
-    pub(super) fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.dir
     }
 
     /// Pass `result` on; when it failed, first remove the directories `prepare` created.
-    pub(super) fn keep_if<T>(self, result: Result<T>) -> Result<T> {
+    pub(crate) fn keep_if<T>(self, result: Result<T>) -> Result<T> {
         if result.is_err() {
             self.discard();
         }

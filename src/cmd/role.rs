@@ -1,0 +1,198 @@
+//! `kairos sensor|controller|actuator`: one role of the loop, in this process. It claims its
+//! role in the run (one per run), runs, and prints its report as one JSON line on stdout.
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+use kairos_core::{RunConfig, Setup};
+use kairos_link::{LinkError, LoopOptions, RunScope};
+use serde::{Deserialize, Serialize};
+
+use crate::args::{LoopArgs, RunArgs};
+use crate::demo::options::{default_root, link_err, loop_options};
+use crate::error::{user, user_msg};
+
+/// The three roles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Wakes at t_k, reads the plant, publishes the sample.
+    Sensor,
+    /// Runs the controller step, publishes command and schedule.
+    Controller,
+    /// Holds u, integrates the plant.
+    Actuator,
+}
+
+impl Role {
+    /// All three, in report order.
+    pub const ALL: [Role; 3] = [Role::Sensor, Role::Controller, Role::Actuator];
+
+    /// The role's name (its subcommand).
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Sensor => "sensor",
+            Role::Controller => "controller",
+            Role::Actuator => "actuator",
+        }
+    }
+}
+
+/// What a role process prints: its report and where it ran.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Printed<R> {
+    /// The role's own report.
+    #[serde(flatten)]
+    pub report: R,
+    /// The CPU layout granted by `--pin`.
+    pub layout: String,
+}
+
+/// The configuration the roles of a run must agree on: the run's configuration, the plant's
+/// content (a plant file's bytes, not its path) and the clock.
+pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_json::Value {
+    let mut v = serde_json::to_value(cfg).unwrap_or_default();
+    let mut h = kairos_core::hash::TrajectoryHash::default();
+    match std::fs::read(&cfg.plant) {
+        Ok(bytes) => bytes.iter().for_each(|b| h.word(u64::from(*b))),
+        Err(_) => cfg.plant.bytes().for_each(|b| h.word(u64::from(b))),
+    }
+    if let Some(o) = v.as_object_mut() {
+        o.insert("plant".into(), setup.plant.name.clone().into());
+        o.insert("plant_digest".into(), h.hex().into());
+        o.insert("clock".into(), opts.clock.name().into());
+        o.insert("speed".into(), opts.speed.into());
+    }
+    v
+}
+
+/// The run configuration and loop options: as serialized by a supervisor, or from the flags.
+fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, LoopOptions)> {
+    let cfg = match &lp.run_config {
+        Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--run-config: {e}")))?,
+        None => run.to_config(),
+    };
+    let opts = match &lp.loop_options {
+        Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--loop-options: {e}")))?,
+        None => loop_options(lp, 1.0)?,
+    };
+    Ok((cfg, opts))
+}
+
+/// `kairos sensor|controller|actuator`.
+pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
+    let (cfg, opts) = resolve(run, lp)?;
+    let setup = Setup::build(&cfg).map_err(user)?;
+    let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
+    let root = lp.root.clone().unwrap_or_else(default_root);
+    let parent = orphan_guard(opts.supervised);
+    let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
+    let claim = scope.claim(role.name(), &fingerprint(&cfg, &setup, &opts));
+    let claim = match claim {
+        Ok(c) => c,
+        Err(e) => {
+            leave(&scope, opts.supervised, parent);
+            return Err(link_err(e));
+        }
+    };
+    let layout = if lp.pin { pin(role) } else { "unpinned".to_string() };
+    let out = match role {
+        Role::Sensor => kairos_sensor::run(&scope, &setup, opts).map(|r| print(r.error.clone(), &r, &layout)),
+        Role::Controller => kairos_controller::run(&scope, &setup, opts).map(|r| print(r.error.clone(), &r, &layout)),
+        Role::Actuator => kairos_actuator::run(&scope, &setup, opts).map(|r| print(r.error.clone(), &r, &layout)),
+    };
+    drop(claim);
+    leave(&scope, opts.supervised, parent);
+    match out {
+        Ok(None) => Ok(ExitCode::SUCCESS),
+        Ok(Some(e)) => {
+            eprintln!("kairos {}: {e}", role.name());
+            Ok(ExitCode::from(1))
+        }
+        Err(e) => Err(link_err(e)),
+    }
+}
+
+/// Print the report line; returns the run's error, if any.
+fn print<R: Serialize + Clone>(error: Option<String>, r: &R, layout: &str) -> Option<String> {
+    let p = Printed {
+        report: r.clone(),
+        layout: layout.to_string(),
+    };
+    if let Ok(s) = serde_json::to_string(&p) {
+        println!("{s}");
+    }
+    error
+}
+
+/// A supervised role dies with its supervisor: the kernel sends it SIGTERM when the parent
+/// goes (a termination request, which the role answers by leaving at its next wait). Returns
+/// the parent's pid, to tell later whether the role was orphaned.
+fn orphan_guard(supervised: bool) -> i32 {
+    // SAFETY: getppid and prctl(PR_SET_PDEATHSIG) have no memory effects.
+    unsafe {
+        let parent = libc::getppid();
+        if supervised {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            if libc::getppid() != parent {
+                libc::raise(libc::SIGTERM); // the parent died before the guard was set
+            }
+        }
+        parent
+    }
+}
+
+/// Leaving the run: started by hand (no supervisor), or orphaned by one, the last process of
+/// the run removes what it left in /dev/shm and its directory (iceoryx2 keeps its global
+/// management segment).
+fn leave(scope: &RunScope, supervised: bool, parent: i32) {
+    // SAFETY: getppid has no failure mode.
+    let orphaned = unsafe { libc::getppid() } != parent;
+    if (!supervised || orphaned) && scope.alive_nodes().is_empty() {
+        scope.cleanup();
+    }
+}
+
+/// `--pin`: with three CPUs or more (of this process's affinity mask), one role per CPU and
+/// the sensor at SCHED_FIFO 10 when allowed. With two: the sensor and the controller on the
+/// first, the actuator alone on the second, all SCHED_OTHER — the sensor hands its core to the
+/// controller right after its send (a yield, which a SCHED_FIFO sensor could not), and the
+/// actuator spins for the command on a core of its own. Returns what was granted.
+fn pin(role: Role) -> String {
+    let cpus = kairos_link::clock::allowed_cpus();
+    let idx = match (cpus.len(), role) {
+        (0 | 1, _) => return "unpinned (one CPU)".to_string(),
+        (_, Role::Sensor) => 0,
+        (2, Role::Controller) => 0,
+        (2, Role::Actuator) => 1,
+        (_, Role::Controller) => 1,
+        (_, Role::Actuator) => 2,
+    };
+    let cpu = cpus[idx];
+    let mut s = if kairos_link::clock::pin_to_cpu(cpu) {
+        format!("cpu{cpu}")
+    } else {
+        return "unpinned (refused)".to_string();
+    };
+    if role == Role::Sensor && cpus.len() >= 3 {
+        s.push_str(if kairos_link::clock::realtime_priority(10) {
+            ", SCHED_FIFO 10"
+        } else {
+            ", SCHED_OTHER"
+        });
+    }
+    s
+}
+
+/// A role's error that is the user's (bad run id, root, a foreign peer, a taken role, a
+/// peer on another configuration).
+pub fn is_user_error(e: &LinkError) -> bool {
+    matches!(
+        e,
+        LinkError::BadRunId(_)
+            | LinkError::BadRoot(_)
+            | LinkError::Incompatible { .. }
+            | LinkError::Taken { .. }
+            | LinkError::Mismatch { .. }
+    )
+}

@@ -1,0 +1,180 @@
+//! What can happen to a run's processes, injected (`--fault`) or not (a crash, a stall), and
+//! how each is reported: when it happened, when the loop itself noticed (a peer's deadline),
+//! when the plant input went safe, when the supervisor restarted the process.
+
+use serde::Serialize;
+
+use super::report::Roles;
+use crate::cmd::role::Role;
+
+/// An injected fault: SIGKILL a role at plant time `at_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    /// Which process.
+    pub role: Role,
+    /// Plant time, s.
+    pub at_s: f64,
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (what, at) = s
+            .split_once('@')
+            .ok_or_else(|| format!("'{s}' must look like kill-controller@T (T in plant seconds)"))?;
+        let role = match what {
+            "kill-sensor" => Role::Sensor,
+            "kill-controller" => Role::Controller,
+            "kill-actuator" => Role::Actuator,
+            o => {
+                return Err(format!(
+                    "unknown fault '{o}' (kill-sensor, kill-controller, kill-actuator)"
+                ))
+            }
+        };
+        let at_s: f64 = at.parse().map_err(|_| format!("'{at}' is not a time in seconds"))?;
+        if !(at_s.is_finite() && at_s > 0.0) {
+            return Err(format!("time must be > 0, got {at}"));
+        }
+        Ok(Fault { role, at_s })
+    }
+}
+
+/// Restart policy of the demo's supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Restart {
+    /// A dead process stays dead; the others keep the plant safe.
+    Never,
+    /// Restart a process that died (up to three times each); it resumes from its checkpoint.
+    OnFailure,
+}
+
+/// What happened to a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// Killed by `--fault`.
+    Kill,
+    /// Died on its own or was killed from outside.
+    Crash,
+    /// Stopped (SIGSTOP, a debugger, a VM pause) and continued.
+    Stall,
+}
+
+/// One fault as the supervisor saw it.
+#[derive(Debug, Clone)]
+pub struct FaultRecord {
+    /// The process.
+    pub role: Role,
+    /// What happened.
+    pub kind: Kind,
+    /// Plant time it happened (the kill, the exit seen, the stop seen), s.
+    pub at_s: Option<f64>,
+    /// Plant time the supervisor saw it.
+    pub supervisor_detected_at_s: Option<f64>,
+    /// Plant time the process was restarted.
+    pub restarted_at_s: Option<f64>,
+    /// Stale iceoryx2 nodes removed before the restart.
+    pub stale_nodes_removed: usize,
+    /// The signal that ended a crashed process.
+    pub signal: Option<i32>,
+    /// How long a stall lasted (wall), s.
+    pub duration_s: Option<f64>,
+}
+
+impl FaultRecord {
+    /// A record of `kind` for `role`.
+    pub fn new(role: Role, kind: Kind) -> FaultRecord {
+        FaultRecord {
+            role,
+            kind,
+            at_s: None,
+            supervisor_detected_at_s: None,
+            restarted_at_s: None,
+            stale_nodes_removed: 0,
+            signal: None,
+            duration_s: None,
+        }
+    }
+}
+
+/// A fault in the demo's JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultReport {
+    /// kill-ROLE, crash-ROLE or stall-ROLE.
+    pub what: String,
+    /// Plant time it happened, s.
+    pub at_s: Option<f64>,
+    /// Plant time it was noticed, by the loop itself or the supervisor, whichever first.
+    pub detected_at_s: Option<f64>,
+    /// Plant time the plant input went safe.
+    pub safe_state_at_s: Option<f64>,
+    /// Plant time the supervisor noticed.
+    pub supervisor_detected_at_s: Option<f64>,
+    /// Plant time the process was restarted.
+    pub restarted_at_s: Option<f64>,
+    /// Stale iceoryx2 nodes removed before the restart.
+    pub stale_nodes_removed: usize,
+    /// The signal that ended a crashed process.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub signal: Option<i32>,
+    /// How long a stall lasted (wall), s.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f64>,
+}
+
+/// The earliest of `times` at or after `after`.
+fn earliest_from(times: impl Iterator<Item = f64>, after: f64) -> Option<f64> {
+    times.filter(|&t| t >= after).reduce(f64::min)
+}
+
+fn first(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    [a, b].into_iter().flatten().reduce(f64::min)
+}
+
+/// The faults of a run, with when the loop itself noticed each.
+pub fn fault_reports(roles: &Roles, records: &[FaultRecord]) -> Vec<FaultReport> {
+    let safe_after = |after: f64| -> Option<f64> {
+        let a = roles.actuator.as_ref()?;
+        earliest_from(
+            a.report
+                .safe_events
+                .iter()
+                .filter(|e| e.why == "deadline")
+                .map(|e| e.at_s),
+            after,
+        )
+    };
+    let silent = |v: Option<&Vec<f64>>, after: f64| v.and_then(|v| earliest_from(v.iter().copied(), after));
+    let sensor_saw = |at| silent(roles.sensor.as_ref().map(|s| &s.report.controller_silent_at_s), at);
+    let controller_saw = |at| silent(roles.controller.as_ref().map(|c| &c.report.sensor_silent_at_s), at);
+    let actuator_gone = |at| silent(roles.sensor.as_ref().map(|s| &s.report.actuator_silent_at_s), at);
+    records
+        .iter()
+        .map(|r| {
+            let at = r.at_s.unwrap_or(f64::NAN);
+            let (detected, safe) = match r.role {
+                Role::Controller => (first(safe_after(at), sensor_saw(at)), safe_after(at)),
+                Role::Sensor => (first(safe_after(at), controller_saw(at)), safe_after(at)),
+                // Without its actuator the plant gets no input from then on; the sensor notices
+                // the plant state going stale.
+                Role::Actuator => (actuator_gone(at), r.at_s),
+            };
+            let kind = match r.kind {
+                Kind::Kill => "kill",
+                Kind::Crash => "crash",
+                Kind::Stall => "stall",
+            };
+            FaultReport {
+                what: format!("{kind}-{}", r.role.name()),
+                at_s: r.at_s,
+                detected_at_s: first(detected, r.supervisor_detected_at_s),
+                safe_state_at_s: safe,
+                supervisor_detected_at_s: r.supervisor_detected_at_s,
+                restarted_at_s: r.restarted_at_s,
+                stale_nodes_removed: r.stale_nodes_removed,
+                signal: r.signal,
+                duration_s: r.duration_s,
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,217 @@
+//! `kairos demo`: the three processes, the chosen trigger and then the periodic baseline,
+//! side by side, under a supervisor that owns the run id, forwards signals and reports every
+//! fault.
+//!
+//! - [`spawn`]: starting the roles with the serialized run configuration;
+//! - [`supervisor`]: faults, restarts, crashes, stalls, signals, the roles' reports;
+//! - [`report`]: the typed report of a run; [`table`]: its text form;
+//! - [`faults`]: `--fault` and `--restart`, and the fault records; [`died`]: reports of dead
+//!   roles from their checkpoints; [`options`]: the loop flags.
+
+pub mod died;
+pub mod faults;
+pub mod options;
+pub mod report;
+pub mod spawn;
+pub mod supervisor;
+pub mod table;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Result;
+use kairos_core::trigger::TriggerKind;
+use kairos_core::{RunConfig, Setup};
+use kairos_link::{ClockMode, LoopOptions, RunScope};
+
+pub use faults::{Fault, Restart};
+use options::{default_root, link_err, loop_options};
+use report::RunReport;
+
+use crate::args::{LoopArgs, RunArgs};
+use crate::cmd::sim::OutDir;
+use crate::error::{user, user_msg};
+
+/// A demo checked before anything starts.
+struct Plan {
+    cfg: RunConfig,
+    base_cfg: RunConfig,
+    setup: Setup,
+    opts: LoopOptions,
+    run_id: String,
+    root: PathBuf,
+    pin: bool,
+}
+
+fn check_faults(faults: &[Fault], setup: &Setup, opts: &LoopOptions) -> Result<()> {
+    if !faults.is_empty() && opts.clock == ClockMode::Virtual {
+        return Err(user_msg(
+            "--fault: needs --clock realtime (the virtual clock has no time to miss a deadline in)",
+        ));
+    }
+    if let Some(f) = faults.iter().find(|f| f.at_s >= setup.sim.t_end_s) {
+        return Err(user_msg(format!(
+            "--fault: kill-{}@{} is not before --t-end {}",
+            f.role.name(),
+            f.at_s,
+            setup.sim.t_end_s
+        )));
+    }
+    for (i, f) in faults.iter().enumerate() {
+        if faults[..i].contains(f) {
+            return Err(user_msg(format!(
+                "--fault: kill-{}@{} is given twice",
+                f.role.name(),
+                f.at_s
+            )));
+        }
+    }
+    Ok(())
+}
+
+impl Plan {
+    /// Validate everything before anything is started.
+    fn check(run: &RunArgs, lp: &LoopArgs, faults: &[Fault], restart: Restart) -> Result<Plan> {
+        let cfg = run.to_config();
+        let setup = Setup::build(&cfg).map_err(user)?;
+        let mut base = run.clone();
+        base.trigger = Some(TriggerKind::Periodic);
+        let base_cfg = base.to_config();
+        Setup::build(&base_cfg).map_err(user)?;
+        // Default speed: both runs in about 15 s of wall time.
+        let speed_default = (2.0 * setup.sim.t_end_s / 14.0).max(1.0);
+        let mut opts = loop_options(lp, speed_default)?;
+        check_faults(faults, &setup, &opts)?;
+        // Checkpoints and supervision when processes may die and come back.
+        let supervised = !faults.is_empty() || restart == Restart::OnFailure;
+        opts.checkpoint |= supervised;
+        opts.supervised |= supervised;
+        let run_id = lp
+            .run_id
+            .clone()
+            .unwrap_or_else(|| format!("demo{}", std::process::id()));
+        kairos_link::check_run_id(&run_id).map_err(link_err)?;
+        if run_id.len() + 3 > kairos_link::MAX_RUN_ID {
+            return Err(user_msg(format!(
+                "--run-id: '{run_id}' must be at most {} characters for a demo",
+                kairos_link::MAX_RUN_ID - 3
+            )));
+        }
+        let root = lp.root.clone().unwrap_or_else(default_root);
+        // The root is checked (and the run's directory made and removed) before any start.
+        RunScope::new(&format!("{run_id}-st"), &root)
+            .map_err(link_err)?
+            .cleanup();
+        Ok(Plan {
+            cfg,
+            base_cfg,
+            setup,
+            opts,
+            run_id,
+            root,
+            pin: lp.pin,
+        })
+    }
+}
+
+/// `kairos demo`: the chosen trigger, then (unless `--no-baseline`) the periodic baseline.
+pub fn cmd_demo_with(
+    run: &RunArgs,
+    lp: &LoopArgs,
+    faults: &[Fault],
+    restart: Restart,
+    json_out: bool,
+    out: Option<PathBuf>,
+    with_baseline: bool,
+) -> Result<ExitCode> {
+    let plan = Plan::check(run, lp, faults, restart)?;
+    let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
+    let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.run_id).map_err(link_err)?;
+    supervisor::catch_signals();
+    if !json_out {
+        eprintln!(
+            "kairos demo: {} with {} then the periodic baseline, {} clock{} …",
+            plan.setup.plant.name,
+            plan.setup.trigger.kind.name(),
+            plan.opts.clock.name(),
+            match plan.opts.clock {
+                ClockMode::Realtime => format!(" at {:.2}× speed", plan.opts.speed),
+                ClockMode::Virtual => String::new(),
+            }
+        );
+    }
+    // Faults are injected into the self-triggered run; the baseline is the clean reference.
+    let mut main = run_once(&plan, &plan.cfg, "st", faults, restart)?;
+    let baseline = match with_baseline && supervisor::interrupted().is_none() {
+        true => Some(run_once(&plan, &plan.base_cfg, "pe", &[], restart)?),
+        false => None,
+    };
+    if let Some(dir) = &out {
+        write_out(dir.path(), &main, baseline.as_ref())?;
+    }
+    let code = exit_code(&main, baseline.as_ref());
+    main.latency_buckets = None;
+    main.baseline = baseline.map(|mut b| {
+        b.latency_buckets = None;
+        Box::new(b)
+    });
+    if json_out {
+        println!("{}", serde_json::to_string(&main)?);
+    } else {
+        table::print_table(&main);
+    }
+    Ok(code)
+}
+
+/// 128 + signal when interrupted, 1 when a run failed, 3 when the self-triggered run
+/// diverged, else 0.
+fn exit_code(main: &RunReport, baseline: Option<&RunReport>) -> ExitCode {
+    let status = |s: &str| main.status == s || baseline.is_some_and(|b| b.status == s);
+    if let Some(sig) = supervisor::interrupted() {
+        ExitCode::from((128 + sig) as u8)
+    } else if status("failed") {
+        ExitCode::from(1)
+    } else if main.status == "diverged" {
+        ExitCode::from(3)
+    } else {
+        ExitCode::SUCCESS
+    }
+}
+
+/// `--out`: demo.json (both runs, with their latency histograms) and one CSV per histogram.
+fn write_out(dir: &Path, main: &RunReport, baseline: Option<&RunReport>) -> Result<()> {
+    let both = serde_json::json!({"run": main, "baseline": baseline});
+    std::fs::write(dir.join("demo.json"), serde_json::to_string_pretty(&both)?)?;
+    for (tag, r) in [("latency_st", Some(main)), ("latency_pe", baseline)] {
+        let mut s = String::from("latency_ns,count\n");
+        for (v, k) in r.and_then(|r| r.latency_buckets.as_ref()).into_iter().flatten() {
+            s.push_str(&format!("{v},{k}\n"));
+        }
+        std::fs::write(dir.join(format!("{tag}.csv")), s)?;
+    }
+    Ok(())
+}
+
+/// One run of the loop (one trigger), supervised to its end; its files are removed however
+/// it ended.
+fn run_once(plan: &Plan, cfg: &RunConfig, suffix: &str, faults: &[Fault], restart: Restart) -> Result<RunReport> {
+    let setup = Setup::build(cfg).map_err(user)?;
+    let run_id = format!("{}-{suffix}", plan.run_id);
+    let scope = RunScope::new(&run_id, &plan.root).map_err(link_err)?;
+    let sp = spawn::Spawner::new(&run_id, plan.root.clone(), cfg, plan.opts, plan.pin)?;
+    let expected = match plan.opts.clock {
+        ClockMode::Realtime => setup.sim.t_end_s / plan.opts.speed,
+        ClockMode::Virtual => 0.0,
+    };
+    let o = &plan.opts;
+    let slack = 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0;
+    let timeout = Duration::from_secs_f64(expected + slack);
+    let res = spawn::Loop::start(&sp).and_then(|l| supervisor::supervise(l, &sp, &scope, faults, restart, timeout));
+    let res = res.map(|mut r| {
+        r.roles.fill_from_checkpoints(&scope);
+        r
+    });
+    let removed = scope.cleanup();
+    Ok(report::build(&setup, &sp, res?, removed))
+}

@@ -1,0 +1,64 @@
+//! The loop flags checked and turned into [`LoopOptions`], and the errors of the wire that are
+//! the user's.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use kairos_link::{LinkError, LoopOptions};
+
+use crate::args::LoopArgs;
+use crate::error::user_msg;
+
+/// A wire error as the CLI reports it: the user's (exit 2) or the run's.
+pub fn link_err(e: LinkError) -> anyhow::Error {
+    if crate::cmd::role::is_user_error(&e) {
+        user_msg(e.to_string())
+    } else {
+        anyhow!(e)
+    }
+}
+
+/// The default root path of iceoryx2's files; runs share it, each in a directory of its own.
+pub fn default_root() -> PathBuf {
+    std::env::temp_dir().join("kairos")
+}
+
+/// Check the loop flags; `default_speed` applies when `--speed` is not given.
+pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
+    let speed = lp.speed.unwrap_or(default_speed);
+    if !(speed.is_finite() && speed > 0.0 && speed <= 1e4) {
+        return Err(user_msg(format!("--speed: must be in (0, 1e4], got {speed}")));
+    }
+    for (name, v) in [
+        ("--startup-timeout", lp.startup_timeout),
+        ("--peer-timeout", lp.peer_timeout),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
+            return Err(user_msg(format!("{name}: must be in (0, 3600] s, got {v}")));
+        }
+    }
+    if !(lp.margin_ms.is_finite() && (1.0..=60_000.0).contains(&lp.margin_ms)) {
+        return Err(user_msg(format!(
+            "--margin-ms: must be in [1, 60000] ms, got {}",
+            lp.margin_ms
+        )));
+    }
+    if lp.prewake && lp.clock == kairos_link::ClockMode::Virtual {
+        return Err(user_msg(
+            "--prewake: needs --clock realtime (the virtual clock has no wall deadlines to wake ahead of)",
+        ));
+    }
+    Ok(LoopOptions {
+        clock: lp.clock,
+        speed,
+        startup_timeout: Duration::from_secs_f64(lp.startup_timeout),
+        peer_timeout: Duration::from_secs_f64(lp.peer_timeout),
+        margin: Duration::from_secs_f64(lp.margin_ms * 1e-3),
+        safe: lp.safe,
+        checkpoint: lp.checkpoint,
+        resume: lp.resume,
+        supervised: lp.supervised,
+        prewake: lp.prewake,
+    })
+}

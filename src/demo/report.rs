@@ -1,0 +1,323 @@
+//! The demo's report of one run: typed, from the three roles' typed reports (no JSON lookups),
+//! with the message counts per service, latency, CPU and what the simulator gives on the same
+//! arguments.
+
+use kairos_actuator::ActuatorReport;
+use kairos_controller::ControllerReport;
+use kairos_core::{simulate, Setup};
+use kairos_link::prewake::PrewakeStats;
+use kairos_link::stats::Percentiles;
+use kairos_link::RunScope;
+use kairos_sensor::SensorReport;
+use serde::{Deserialize, Serialize};
+
+use super::faults::{fault_reports, FaultReport};
+use super::supervisor::LoopResult;
+use crate::cmd::role::{Printed, Role};
+
+/// The roles' reports, as printed (a dead role's from its checkpoint).
+#[derive(Debug, Default, Serialize, Deserialize)]
+pub struct Roles {
+    /// The sensor's.
+    pub sensor: Option<Printed<SensorReport>>,
+    /// The controller's.
+    pub controller: Option<Printed<ControllerReport>>,
+    /// The actuator's.
+    pub actuator: Option<Printed<ActuatorReport>>,
+}
+
+fn last_line<R: for<'de> Deserialize<'de>>(out: &str) -> Option<R> {
+    out.lines().rev().find_map(|l| serde_json::from_str(l).ok())
+}
+
+impl Roles {
+    /// Take `role`'s report from its stdout. None: it printed none; Some(e): its error.
+    pub fn parse(&mut self, role: Role, out: &str) -> Option<Option<String>> {
+        match role {
+            Role::Sensor => {
+                let r: Printed<SensorReport> = last_line(out)?;
+                let e = r.report.error.clone();
+                self.sensor = Some(r);
+                Some(e)
+            }
+            Role::Controller => {
+                let r: Printed<ControllerReport> = last_line(out)?;
+                let e = r.report.error.clone();
+                self.controller = Some(r);
+                Some(e)
+            }
+            Role::Actuator => {
+                let r: Printed<ActuatorReport> = last_line(out)?;
+                let e = r.report.error.clone();
+                self.actuator = Some(r);
+                Some(e)
+            }
+        }
+    }
+
+    /// A role that died and was not restarted printed no report: its checkpoint has its
+    /// counters up to its death.
+    pub fn fill_from_checkpoints(&mut self, scope: &RunScope) {
+        let died = |layout: &str| format!("{layout} (died)");
+        if self.sensor.is_none() {
+            if let Some(c) = scope.read_checkpoint::<kairos_sensor::Checkpoint>("sensor") {
+                self.sensor = Some(Printed {
+                    report: super::died::sensor(c),
+                    layout: died("unknown"),
+                });
+            }
+        }
+        if self.controller.is_none() {
+            if let Some(c) = scope.read_checkpoint::<kairos_controller::Checkpoint>("controller") {
+                self.controller = Some(Printed {
+                    report: super::died::controller(c),
+                    layout: died("unknown"),
+                });
+            }
+        }
+        if self.actuator.is_none() {
+            if let Some(c) = scope.read_checkpoint::<kairos_actuator::Checkpoint>("actuator") {
+                self.actuator = Some(Printed {
+                    report: super::died::actuator(c),
+                    layout: died("unknown"),
+                });
+            }
+        }
+    }
+}
+
+/// Sent and received on one service.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct Count {
+    /// Messages sent.
+    pub sent: u64,
+    /// Messages received.
+    pub received: u64,
+    /// Received but superseded by a newer one before it was handled (after a stall).
+    pub skipped: u64,
+}
+
+/// Counts per service.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct Messages {
+    /// sensor → controller.
+    pub sample: Count,
+    /// controller → actuator.
+    pub command: Count,
+    /// controller → sensor.
+    pub schedule: Count,
+    /// actuator → sensor (latest value: received ≤ sent by design).
+    pub plant: Count,
+    /// sensor → actuator (virtual clock).
+    pub tick: Count,
+}
+
+impl Messages {
+    /// Whether a lossless service lost a message.
+    pub fn lost(&self) -> bool {
+        [self.sample, self.command, self.schedule, self.tick]
+            .iter()
+            .any(|c| c.sent != c.received)
+    }
+}
+
+/// A value per role.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct PerRole<T> {
+    /// The sensor's.
+    pub sensor: T,
+    /// The controller's.
+    pub controller: T,
+    /// The actuator's.
+    pub actuator: T,
+}
+
+/// What `kairos sim` gives on the same arguments.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SimSummary {
+    /// Samples.
+    pub samples: u64,
+    /// FNV-1a of the trajectory.
+    pub trajectory_hash: String,
+    /// Cost.
+    pub cost: f64,
+}
+
+/// One run of the loop (one trigger).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunReport {
+    pub plant: String,
+    pub trigger: String,
+    pub critic: String,
+    pub clock: String,
+    pub speed: Option<f64>,
+    pub run_id: String,
+    pub samples: Option<u64>,
+    pub interval_min_s: Option<f64>,
+    pub interval_max_s: Option<f64>,
+    pub settling_time_s: Option<f64>,
+    pub cost: Option<f64>,
+    pub weights: Vec<f64>,
+    pub hjb_residual: f64,
+    pub final_state: Option<Vec<f64>>,
+    pub trajectory_hash: Option<String>,
+    /// ok, diverged, failed or interrupted.
+    pub status: String,
+    pub diverged_at_s: Option<f64>,
+    pub messages: Messages,
+    pub lost: bool,
+    pub sensor_wakeups: Option<u64>,
+    pub sensor_overruns: Option<u64>,
+    pub stale_reads: Option<u64>,
+    pub commands_applied: Option<u64>,
+    pub latency_us: Option<Percentiles>,
+    pub hop1_us: Option<Percentiles>,
+    pub layout: PerRole<Option<String>>,
+    pub hop2_us: Option<Percentiles>,
+    pub wake_jitter_us: Option<Percentiles>,
+    pub controller_step_us: Option<Percentiles>,
+    pub critic_prepared: Option<u64>,
+    pub prewake: PerRole<Option<PrewakeStats>>,
+    pub cpu_s: PerRole<Option<f64>>,
+    pub duration_s: f64,
+    pub sim: SimSummary,
+    pub matches_sim: bool,
+    pub shm_files_removed: usize,
+    pub errors: Vec<String>,
+    pub faults: Vec<serde_json::Value>,
+    pub restarts: u64,
+    pub safe_events: Option<Vec<kairos_actuator::SafeEvent>>,
+    pub saturated_commands: Option<u64>,
+    /// Latency histogram (written to `--out`, not printed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub latency_buckets: Option<Vec<(u64, u64)>>,
+    /// The periodic baseline (on the main run only).
+    #[serde(skip_deserializing)]
+    pub baseline: Option<Box<RunReport>>,
+}
+
+/// The counts per service from the three reports.
+fn messages(r: &Roles) -> Messages {
+    let s = r.sensor.as_ref().map(|p| &p.report);
+    let c = r.controller.as_ref().map(|p| &p.report);
+    let a = r.actuator.as_ref().map(|p| &p.report);
+    let n = |v: Option<u64>| v.unwrap_or(0);
+    Messages {
+        sample: Count {
+            sent: n(s.map(|s| s.sample_sent)),
+            received: n(c.map(|c| c.sample_received)),
+            skipped: n(c.map(|c| c.sample_skipped)),
+        },
+        command: Count {
+            sent: n(c.map(|c| c.command_sent)),
+            received: n(a.map(|a| a.command_received)),
+            skipped: n(a.map(|a| a.command_skipped)),
+        },
+        schedule: Count {
+            sent: n(c.map(|c| c.schedule_sent)),
+            received: n(s.map(|s| s.schedule_received)),
+            skipped: 0,
+        },
+        plant: Count {
+            sent: n(a.map(|a| a.plant_sent)),
+            received: n(s.map(|s| s.plant_received)),
+            skipped: 0,
+        },
+        tick: Count {
+            sent: n(s.map(|s| s.tick_sent)),
+            received: n(a.map(|a| a.tick_received)),
+            skipped: 0,
+        },
+    }
+}
+
+fn status(res: &LoopResult, diverged: bool, has_actuator: bool) -> &'static str {
+    if res.interrupted.is_some() {
+        "interrupted"
+    } else if diverged {
+        "diverged"
+    } else if !res.errors.is_empty() || !has_actuator {
+        "failed"
+    } else {
+        "ok"
+    }
+}
+
+/// The run's report.
+pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed: usize) -> RunReport {
+    let r = &res.roles;
+    let s = r.sensor.as_ref().map(|p| &p.report);
+    let c = r.controller.as_ref().map(|p| &p.report);
+    let a = r.actuator.as_ref().map(|p| &p.report);
+    let messages = messages(r);
+    let weights = c.map(|c| c.weights.clone()).unwrap_or_default();
+    let diverged_at = a.and_then(|a| a.diverged_at_s).or(c.and_then(|c| c.refused_at_s));
+    let sim = simulate(&mut setup.controller.clone(), setup.sim);
+    let hash = c.map(|c| c.trajectory_hash.clone());
+    let virt = sp.opts.clock == kairos_link::ClockMode::Virtual;
+    let faults = fault_reports(r, &res.faults);
+    RunReport {
+        plant: setup.plant.name.clone(),
+        trigger: setup.trigger.kind.name().into(),
+        critic: setup.critic.name().into(),
+        clock: sp.opts.clock.name().into(),
+        speed: (!virt).then_some(sp.opts.speed),
+        run_id: sp.run_id.clone(),
+        samples: c.map(|c| c.samples),
+        interval_min_s: c.and_then(|c| c.interval_min_s),
+        interval_max_s: c.and_then(|c| c.interval_max_s),
+        settling_time_s: a.and_then(|a| a.settling_time_s),
+        cost: a.map(|a| a.cost),
+        hjb_residual: crate::report::residual_of(setup, &weights),
+        weights,
+        final_state: a.map(|a| a.final_state.clone()),
+        status: status(&res, diverged_at.is_some(), a.is_some()).into(),
+        diverged_at_s: diverged_at,
+        lost: messages.lost(),
+        messages,
+        sensor_wakeups: s.map(|s| s.wakeups),
+        sensor_overruns: s.map(|s| s.overruns),
+        stale_reads: s.map(|s| s.stale_reads),
+        commands_applied: a.map(|a| a.applied),
+        latency_us: a.map(|a| a.latency_us),
+        hop1_us: a.map(|a| a.hop1_us),
+        layout: PerRole {
+            sensor: r.sensor.as_ref().map(|p| p.layout.clone()),
+            controller: r.controller.as_ref().map(|p| p.layout.clone()),
+            actuator: r.actuator.as_ref().map(|p| p.layout.clone()),
+        },
+        hop2_us: a.map(|a| a.hop2_us),
+        wake_jitter_us: s.map(|s| s.wake_jitter_us),
+        controller_step_us: c.map(|c| c.step_us),
+        critic_prepared: c.map(|c| c.prepared_used),
+        prewake: PerRole {
+            sensor: s.and_then(|s| s.prewake),
+            controller: c.and_then(|c| c.prewake),
+            actuator: a.and_then(|a| a.prewake),
+        },
+        cpu_s: PerRole {
+            sensor: s.map(|s| s.cpu_s),
+            controller: c.map(|c| c.cpu_s),
+            actuator: a.map(|a| a.cpu_s),
+        },
+        duration_s: res.wall_s,
+        matches_sim: hash.as_deref() == Some(sim.trajectory_hash.as_str()),
+        trajectory_hash: hash,
+        sim: SimSummary {
+            samples: sim.samples,
+            trajectory_hash: sim.trajectory_hash,
+            cost: sim.cost,
+        },
+        shm_files_removed: removed,
+        errors: res.errors.clone(),
+        faults: faults
+            .iter()
+            .map(|f: &FaultReport| serde_json::to_value(f).unwrap_or_default())
+            .collect(),
+        restarts: res.restarts,
+        safe_events: a.map(|a| a.safe_events.clone()),
+        saturated_commands: a.map(|a| a.saturated_commands),
+        latency_buckets: a.map(|a| a.latency_buckets.clone()),
+        baseline: None,
+    }
+}

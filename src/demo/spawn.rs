@@ -1,0 +1,98 @@
+//! Starting a run's role processes: each gets the run's configuration as one serialized
+//! `RunConfig` and its loop options as one JSON object (no argv rebuilt flag by flag), and
+//! dies with its supervisor (the kernel sends it SIGTERM when the supervisor goes).
+
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+
+use anyhow::{Context, Result};
+use kairos_core::RunConfig;
+use kairos_link::LoopOptions;
+
+use crate::cmd::role::Role;
+
+/// How one run's processes are started.
+pub struct Spawner {
+    exe: PathBuf,
+    /// The run id.
+    pub run_id: String,
+    root: PathBuf,
+    run_config: String,
+    /// The loop options every role of the run gets.
+    pub opts: LoopOptions,
+    pin: bool,
+}
+
+impl Spawner {
+    /// Roles of run `run_id` under `root` with configuration `cfg`.
+    pub fn new(run_id: &str, root: PathBuf, cfg: &RunConfig, opts: LoopOptions, pin: bool) -> Result<Spawner> {
+        Ok(Spawner {
+            exe: std::env::current_exe().context("cannot find the kairos executable")?,
+            run_id: run_id.into(),
+            root,
+            run_config: serde_json::to_string(cfg)?,
+            opts,
+            pin,
+        })
+    }
+
+    /// Start `role` (resuming a dead one's checkpoint when `resume`).
+    pub fn spawn(&self, role: Role, resume: bool) -> Result<Child> {
+        let opts = LoopOptions { resume, ..self.opts };
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg(role.name())
+            .args(["--run-id", &self.run_id])
+            .arg("--root")
+            .arg(&self.root)
+            .args(["--run-config", &self.run_config])
+            .args(["--loop-options", &serde_json::to_string(&opts)?])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if self.pin {
+            cmd.arg("--pin");
+        }
+        let supervisor = std::process::id() as i32;
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if libc::getppid() != supervisor {
+                    libc::raise(libc::SIGTERM); // the supervisor died before the guard was set
+                }
+                Ok(())
+            });
+        }
+        cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
+    }
+}
+
+/// One run's processes (killed and reaped when dropped).
+pub struct Loop {
+    /// The children, by role.
+    pub children: Vec<(Role, Child)>,
+}
+
+impl Loop {
+    /// Start the three roles: the actuator (the plant) first, the sensor last. Start-up order
+    /// does not matter for correctness (each waits for its peers) but this one connects
+    /// fastest.
+    pub fn start(sp: &Spawner) -> Result<Loop> {
+        let mut l = Loop { children: Vec::new() };
+        for role in [Role::Actuator, Role::Controller, Role::Sensor] {
+            let child = sp.spawn(role, false)?;
+            l.children.push((role, child));
+        }
+        Ok(l)
+    }
+}
+
+impl Drop for Loop {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}

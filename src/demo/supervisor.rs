@@ -1,0 +1,304 @@
+//! The demo's supervisor: waits for a run's processes, injects the faults, restarts the dead
+//! (policy permitting), notices crashes and stalls, forwards SIGINT/SIGTERM/SIGHUP to the
+//! roles and collects each role's report (of its last incarnation, whose counters carry the
+//! earlier ones' through the checkpoints).
+
+use std::io::Read;
+use std::os::unix::process::ExitStatusExt;
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use kairos_link::RunScope;
+
+use super::faults::{Fault, FaultRecord, Kind, Restart};
+use super::report::Roles;
+use super::spawn::{Loop, Spawner};
+use crate::cmd::role::Role;
+
+/// The termination signal the supervisor received (0: none).
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    SIGNAL.store(sig, Ordering::SeqCst);
+}
+
+/// Catch SIGINT, SIGTERM and SIGHUP: the supervisor then stops its roles and reports the run
+/// as interrupted instead of dying and orphaning them.
+pub fn catch_signals() {
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        // SAFETY: the handler only stores to an atomic.
+        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+    }
+}
+
+/// The signal received, if any.
+pub fn interrupted() -> Option<i32> {
+    match SIGNAL.load(Ordering::SeqCst) {
+        0 => None,
+        s => Some(s),
+    }
+}
+
+/// What a supervised run gave.
+pub struct LoopResult {
+    /// Each role's report (or what its checkpoint says, if it died).
+    pub roles: Roles,
+    /// What went wrong.
+    pub errors: Vec<String>,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// Every fault seen.
+    pub faults: Vec<FaultRecord>,
+    /// Restarts done.
+    pub restarts: u64,
+    /// The signal that interrupted the run.
+    pub interrupted: Option<i32>,
+}
+
+/// Whether process `pid` is stopped (SIGSTOP, SIGTSTP: state T in /proc).
+fn stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| s.rsplit_once(')').map(|(_, r)| r.trim_start().starts_with('T')))
+        .unwrap_or(false)
+}
+
+struct Watch<'a> {
+    sp: &'a Spawner,
+    scope: &'a RunScope,
+    restart: Restart,
+    done: Vec<bool>,
+    failed: Vec<bool>,
+    errors: Vec<String>,
+    records: Vec<FaultRecord>,
+    /// Open stall per child: (record index, wall start).
+    stalls: Vec<Option<(usize, Instant)>>,
+    restarts_of: [u32; 3],
+    restarts: u64,
+    epoch: Option<u64>,
+}
+
+impl Watch<'_> {
+    /// Plant time now (realtime), from the epoch the actuator published.
+    fn plant_now_s(&mut self) -> Option<f64> {
+        if self.epoch.is_none() {
+            self.epoch = self.scope.read_epoch();
+        }
+        let speed = self.sp.opts.speed;
+        self.epoch
+            .map(|e| kairos_link::clock::now_ns().saturating_sub(e) as f64 * 1e-9 * speed)
+    }
+
+    fn inject(&mut self, l: &mut Loop, faults: &[Fault]) {
+        let now_s = if faults.is_empty() { None } else { self.plant_now_s() };
+        for (i, f) in faults.iter().enumerate() {
+            if self.records[i].at_s.is_none() && now_s.is_some_and(|t| t >= f.at_s) {
+                if let Some(k) = l.children.iter().position(|(role, _)| *role == f.role) {
+                    if !self.done[k] {
+                        let _ = l.children[k].1.kill();
+                        self.records[i].at_s = now_s;
+                    }
+                }
+            }
+        }
+    }
+
+    fn watch_stalls(&mut self, l: &Loop) {
+        for (k, (role, c)) in l.children.iter().enumerate() {
+            if self.done[k] {
+                continue;
+            }
+            match (stopped(c.id()), self.stalls[k]) {
+                (true, None) => {
+                    let mut r = FaultRecord::new(*role, Kind::Stall);
+                    r.at_s = self.plant_now_s();
+                    r.supervisor_detected_at_s = r.at_s;
+                    self.records.push(r);
+                    self.stalls[k] = Some((self.records.len() - 1, Instant::now()));
+                }
+                (false, Some((i, t0))) => {
+                    self.records[i].duration_s = Some(t0.elapsed().as_secs_f64());
+                    self.stalls[k] = None;
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// A child exited: record it, restart it if the policy says so.
+    fn exited(&mut self, l: &mut Loop, k: usize, status: std::process::ExitStatus) {
+        let role = l.children[k].0;
+        let now_s = self.plant_now_s();
+        let injected = self.records.iter().position(|r| {
+            r.role == role && r.kind == Kind::Kill && r.at_s.is_some() && r.supervisor_detected_at_s.is_none()
+        });
+        let rec = match injected {
+            Some(i) => Some(i),
+            None if !status.success() => {
+                let mut r = FaultRecord::new(role, Kind::Crash);
+                r.at_s = now_s;
+                r.signal = status.signal();
+                self.records.push(r);
+                Some(self.records.len() - 1)
+            }
+            None => None,
+        };
+        if let Some(i) = rec {
+            self.records[i].supervisor_detected_at_s = now_s;
+        }
+        let ri = Role::ALL.iter().position(|r| *r == role).unwrap_or(0);
+        if !status.success() && self.restart == Restart::OnFailure && self.restarts_of[ri] < 3 {
+            // Dead-node detection: clean what the dead process left, then restart it; it
+            // resumes from its checkpoint.
+            let cleaned = self.scope.remove_dead_nodes();
+            match self.sp.spawn(role, true) {
+                Ok(child) => {
+                    l.children[k].1 = child;
+                    self.restarts_of[ri] += 1;
+                    self.restarts += 1;
+                    if let Some(i) = rec {
+                        self.records[i].restarted_at_s = self.plant_now_s();
+                        self.records[i].stale_nodes_removed = cleaned;
+                    }
+                    return;
+                }
+                Err(e) => self.errors.push(format!("restart of the {} failed: {e}", role.name())),
+            }
+        }
+        self.done[k] = true;
+        // A process killed by an injected fault is expected to be dead.
+        if !status.success() && injected.is_none() {
+            self.failed[k] = true;
+            self.errors.push(format!("{} exited with {status}", role.name()));
+        }
+    }
+
+    /// Stop every live role: SIGTERM (each leaves at its next wait and reports), then SIGKILL
+    /// after `grace`.
+    fn stop_all(&mut self, l: &mut Loop, grace: Duration) {
+        for (k, (_, c)) in l.children.iter().enumerate() {
+            if !self.done[k] {
+                // SAFETY: signalling our own child.
+                unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+                unsafe { libc::kill(c.id() as i32, libc::SIGCONT) };
+            }
+        }
+        let t0 = Instant::now();
+        for (k, (_, c)) in l.children.iter_mut().enumerate() {
+            if self.done[k] {
+                continue;
+            }
+            while matches!(c.try_wait(), Ok(None)) && t0.elapsed() < grace {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if matches!(c.try_wait(), Ok(None)) {
+                self.failed[k] = true;
+                let _ = c.kill();
+            }
+            let _ = c.wait();
+            self.done[k] = true;
+        }
+    }
+}
+
+/// Supervise run `l` until every role is done (or `timeout`, or a signal).
+pub fn supervise(
+    mut l: Loop,
+    sp: &Spawner,
+    scope: &RunScope,
+    faults: &[Fault],
+    restart: Restart,
+    timeout: Duration,
+) -> Result<LoopResult> {
+    let t0 = Instant::now();
+    let n = l.children.len();
+    let mut w = Watch {
+        sp,
+        scope,
+        restart,
+        done: vec![false; n],
+        failed: vec![false; n],
+        errors: Vec::new(),
+        records: faults.iter().map(|f| FaultRecord::new(f.role, Kind::Kill)).collect(),
+        stalls: vec![None; n],
+        restarts_of: [0; 3],
+        restarts: 0,
+        epoch: None,
+    };
+    // Faults are timed on the plant clock and a death is restarted within a poll: then poll
+    // every 2 ms. Otherwise the supervisor must not wake every 2 ms beside a loop measured at
+    // µs on two cores.
+    let poll = if faults.is_empty() && restart != Restart::OnFailure {
+        Duration::from_millis(50)
+    } else {
+        Duration::from_millis(2)
+    };
+    let mut stopped_by = None;
+    while w.done.iter().any(|d| !d) {
+        if let Some(sig) = interrupted() {
+            stopped_by = Some(sig);
+            w.errors.push(format!("interrupted by signal {sig}; stopped the loop"));
+            w.stop_all(&mut l, Duration::from_secs(3));
+            break;
+        }
+        w.inject(&mut l, faults);
+        w.watch_stalls(&l);
+        for k in 0..n {
+            if w.done[k] {
+                continue;
+            }
+            if let Some(status) = l.children[k].1.try_wait()? {
+                w.exited(&mut l, k, status);
+            }
+        }
+        if t0.elapsed() > timeout {
+            w.errors.push(format!(
+                "timed out after {:.0} s; killed the loop",
+                timeout.as_secs_f64()
+            ));
+            w.stop_all(&mut l, Duration::from_millis(500));
+            break;
+        }
+        std::thread::sleep(poll);
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let roles = collect(&mut l, &w.failed, &mut w.errors);
+    w.errors.dedup();
+    Ok(LoopResult {
+        roles,
+        errors: w.errors,
+        wall_s,
+        faults: w.records,
+        restarts: w.restarts,
+        interrupted: stopped_by,
+    })
+}
+
+/// Read each role's report off its stdout (a failed one's stderr lines become errors).
+fn collect(l: &mut Loop, failed: &[bool], errors: &mut Vec<String>) -> Roles {
+    let mut roles = Roles::default();
+    for (k, (role, c)) in l.children.iter_mut().enumerate() {
+        let mut out = String::new();
+        if let Some(mut s) = c.stdout.take() {
+            let _ = s.read_to_string(&mut out);
+        }
+        let mut err = String::new();
+        if let Some(mut s) = c.stderr.take() {
+            let _ = s.read_to_string(&mut err);
+        }
+        // What a failed process said is an error; a healthy one's log lines are not.
+        if failed[k] {
+            for line in err.lines().filter(|l| !l.trim().is_empty()) {
+                errors.push(format!("{}: {line}", role.name()));
+            }
+        }
+        match roles.parse(*role, &out) {
+            Some(Some(e)) => errors.push(format!("{}: {e}", role.name())),
+            Some(None) => {}
+            None if failed[k] => errors.push(format!("{} printed no report", role.name())),
+            None => {}
+        }
+    }
+    roles
+}

@@ -1,0 +1,121 @@
+//! The demo's table: the self-triggered run beside the periodic baseline.
+
+use super::report::RunReport;
+
+fn f(v: Option<f64>, prec: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.prec$}"))
+}
+
+fn u(v: Option<u64>) -> String {
+    v.map_or("null".into(), |x| x.to_string())
+}
+
+fn row(name: &str, a: String, c: String) {
+    println!("  {name:<28} {a:>18} {c:>18}");
+}
+
+/// Print `r` beside its baseline (if it ran).
+pub fn print_table(r: &RunReport) {
+    let b = r.baseline.as_deref();
+    let bs = |g: &dyn Fn(&RunReport) -> String| b.map_or("-".into(), g);
+    if r.status == "diverged" {
+        println!("DIVERGED at t = {} s", f(r.diverged_at_s, 3));
+    }
+    println!(
+        "kairos demo — plant {}, critic {}, {} clock{}",
+        r.plant,
+        r.critic,
+        r.clock,
+        r.speed.map_or(String::new(), |s| format!(" at {s:.2}×"))
+    );
+    row("", r.trigger.clone(), "periodic".into());
+    row("status", r.status.clone(), bs(&|b| b.status.clone()));
+    row("samples", u(r.samples), bs(&|b| u(b.samples)));
+    let m = |v: &RunReport, svc: &str| {
+        let c = match svc {
+            "sample" => v.messages.sample,
+            "command" => v.messages.command,
+            _ => v.messages.schedule,
+        };
+        format!("{}/{}", c.sent, c.received)
+    };
+    for svc in ["sample", "command", "schedule"] {
+        row(&format!("{svc} sent/received"), m(r, svc), bs(&|b| m(b, svc)));
+    }
+    row("lost messages", r.lost.to_string(), bs(&|b| b.lost.to_string()));
+    row("sensor wake-ups", u(r.sensor_wakeups), bs(&|b| u(b.sensor_wakeups)));
+    let lat = |v: &RunReport, k: usize| f(v.latency_us.map(|p| [p.p50, p.p99, p.max][k]), 1);
+    row("latency p50 / µs", lat(r, 0), bs(&|b| lat(b, 0)));
+    row("latency p99 / µs", lat(r, 1), bs(&|b| lat(b, 1)));
+    row("latency max / µs", lat(r, 2), bs(&|b| lat(b, 2)));
+    let cnt = |v: &RunReport| u(v.latency_us.map(|p| p.count));
+    row("latency count", cnt(r), bs(&|b| cnt(b)));
+    let jit = |v: &RunReport, k: usize| f(v.wake_jitter_us.map(|p| [p.p50, p.p99][k]), 1);
+    row("wake jitter p50 / µs", jit(r, 0), bs(&|b| jit(b, 0)));
+    row("wake jitter p99 / µs", jit(r, 1), bs(&|b| jit(b, 1)));
+    let cpu = |v: &RunReport, k: usize| {
+        let c = &v.cpu_s;
+        f([c.sensor, c.controller, c.actuator][k].map(|x| x * 1e3), 1)
+    };
+    for (k, p) in ["sensor", "controller", "actuator"].iter().enumerate() {
+        row(&format!("CPU {p} / ms"), cpu(r, k), bs(&|b| cpu(b, k)));
+    }
+    row("cost", f(r.cost, 4), bs(&|b| f(b.cost, 4)));
+    row(
+        "settling time / s",
+        f(r.settling_time_s, 3),
+        bs(&|b| f(b.settling_time_s, 3)),
+    );
+    row(
+        "wall time / s",
+        f(Some(r.duration_s), 2),
+        bs(&|b| f(Some(b.duration_s), 2)),
+    );
+    // Only the virtual clock is bit-identical to the simulator; realtime feels the latency.
+    if r.clock == "virtual" {
+        row(
+            "matches kairos sim",
+            r.matches_sim.to_string(),
+            bs(&|b| b.matches_sim.to_string()),
+        );
+    }
+    print_events(r);
+    if r.lost || b.is_some_and(|b| b.lost) {
+        println!("  ! messages were lost: sent ≠ received above");
+    }
+    for e in r.errors.iter().chain(b.into_iter().flat_map(|b| b.errors.iter())) {
+        println!("  ! {e}");
+    }
+}
+
+fn print_events(r: &RunReport) {
+    let g = |v: &serde_json::Value, k: &str| f(v[k].as_f64(), 3);
+    for fault in &r.faults {
+        let what = fault["what"].as_str().unwrap_or("?");
+        if what.starts_with("stall") {
+            println!(
+                "  {what} at {} s for {} s (wall): detected {} s, input safe {} s",
+                g(fault, "at_s"),
+                g(fault, "duration_s"),
+                g(fault, "detected_at_s"),
+                g(fault, "safe_state_at_s")
+            );
+        } else {
+            println!(
+                "  fault {what} at {} s: detected {} s, input safe {} s, restarted {} s",
+                g(fault, "at_s"),
+                g(fault, "detected_at_s"),
+                g(fault, "safe_state_at_s"),
+                g(fault, "restarted_at_s")
+            );
+        }
+    }
+    for e in r.safe_events.iter().flatten() {
+        println!(
+            "  safe state ({}) from {} s to {} s",
+            e.why,
+            f(Some(e.at_s), 3),
+            f(e.until_s, 3)
+        );
+    }
+}
