@@ -9,7 +9,7 @@ use kairos_core::Setup;
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
 use kairos_link::payload::{Command, PlantState, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
-use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
+use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Actuator, Wire};
 
@@ -114,15 +114,17 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Wait (start-up) for the controller and the sensor.
-    pub fn await_peers(&self) -> Result<(), LinkError> {
+    /// `check` runs at every poll (the peers' configuration) and ends the wait with its error.
+    pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
         let p = self.ports;
-        wait_for(
+        wait_until(
             "the controller and sensor to connect",
             self.opts.startup_timeout,
             || {
-                p.commands.publishers() >= 1
+                check()?;
+                Ok(p.commands.publishers() >= 1
                     && p.plant.subscribers() >= 1
-                    && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1)
+                    && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1))
             },
         )
     }

@@ -117,7 +117,7 @@ pub fn run_on<S: Transport>(
     // the caller's error, not a report).
     let joined = match resumed {
         true => Ok(()),
-        false => driver.await_peers(),
+        false => driver.await_peers(|| scope.verify_peers("actuator")),
     }
     .and_then(|_| scope.verify_peers("actuator"));
     if let Err(e @ LinkError::Mismatch { .. }) = joined {

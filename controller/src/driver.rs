@@ -9,7 +9,7 @@ use kairos_link::clock::{cpu_time_s, now_ns, Clock};
 use kairos_link::payload::{Command, Sample, Schedule};
 use kairos_link::prewake::{Prewake, PrewakeStats};
 use kairos_link::stats::DurationHistogram;
-use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
+use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Answer, Controller, Wire};
 
@@ -101,10 +101,12 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Wait (start-up) for the sensor and the actuator.
-    pub fn await_peers(&self) -> Result<(), LinkError> {
+    /// `check` runs at every poll (the peers' configuration) and ends the wait with its error.
+    pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
         let p = self.ports;
-        wait_for("the sensor and actuator to connect", self.opts.startup_timeout, || {
-            p.samples.publishers() >= 1 && p.commands.subscribers() >= 1 && p.schedules.subscribers() >= 1
+        wait_until("the sensor and actuator to connect", self.opts.startup_timeout, || {
+            check()?;
+            Ok(p.samples.publishers() >= 1 && p.commands.subscribers() >= 1 && p.schedules.subscribers() >= 1)
         })
     }
 

@@ -386,11 +386,31 @@ impl<S: Transport> Waiter<S> {
             .ws
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
         {
-            Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => Err(LinkError::Terminated),
+            Ok(WaitSetRunResult::TerminationRequest) => Err(LinkError::Terminated),
+            // EINTR: a signal without a termination request, or the process was stopped and
+            // continued (epoll_wait fails with EINTR after SIGSTOP/SIGCONT even without a
+            // handler). A spurious wake-up: the caller looks again. Treating it as the end
+            // was why a controller paused for a second never recovered.
             Ok(_) => Ok(()),
             Err(e) => Err(LinkError::ipc("wait", e)),
         }
     }
+}
+
+/// Poll (at startup only) until `ready()` says yes, or fail with its error, or after `timeout`.
+pub fn wait_until(
+    what: &str,
+    timeout: Duration,
+    mut ready: impl FnMut() -> Result<bool, LinkError>,
+) -> Result<(), LinkError> {
+    let t0 = Instant::now();
+    while !ready()? {
+        if t0.elapsed() > timeout {
+            return Err(LinkError::Timeout(timeout.as_secs_f64(), what.into()));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(())
 }
 
 /// Poll (at startup only) until `ready()` holds, or fail after `timeout`.
@@ -426,7 +446,7 @@ pub fn attach<'w, 'a>(
 /// Sleep in a raw WaitSet (see [`waitset`]). Returns false on a termination request.
 pub fn wait_once(ws: &WaitSet<crate::Ipc>, timeout: Duration) -> Result<bool, LinkError> {
     match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout) {
-        Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => Ok(false),
+        Ok(WaitSetRunResult::TerminationRequest) => Ok(false),
         Ok(_) => Ok(true),
         Err(e) => Err(LinkError::ipc("wait", e)),
     }

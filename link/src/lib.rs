@@ -26,7 +26,7 @@ pub mod root;
 pub mod scope;
 pub mod stats;
 
-pub use channel::{attach, wait_for, wait_once, waitset, Payload, Qos, Rx, Transport, Tx, Waiter, Wake};
+pub use channel::{attach, wait_for, wait_once, wait_until, waitset, Payload, Qos, Rx, Transport, Tx, Waiter, Wake};
 pub use clock::Clock;
 pub use error::LinkError;
 pub use event::Event;

@@ -142,6 +142,25 @@ impl RunScope {
         claim_file(self.lock_path(role), what, fingerprint.clone(), false)
     }
 
+    /// Leave the run (after dropping this process's claim): the last process to leave —
+    /// no claim of the run is held any more — removes the run's files. Leavers take turns
+    /// on a lock, so two leaving at once cannot both see the other still there. Returns
+    /// whether this process cleaned up.
+    pub fn leave_last(&self) -> bool {
+        let Ok(f) = open_lock(&self.root.join(format!("{}leave.lock", self.prefix))) else {
+            return false;
+        };
+        // SAFETY: a valid open descriptor; blocks until the other leaver is done.
+        unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) };
+        let held = ROLES
+            .iter()
+            .any(|r| File::open(self.lock_path(r)).is_ok_and(|l| !try_flock(&l, libc::LOCK_SH)));
+        if !held {
+            self.cleanup();
+        }
+        !held
+    }
+
     /// Compare this role's configuration with every live peer's; an error names the fields
     /// that differ. Peers not (or no longer) running are skipped.
     pub fn verify_peers(&self, role: &str) -> Result<(), LinkError> {

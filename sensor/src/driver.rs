@@ -9,7 +9,7 @@ use kairos_link::channel::Attached;
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock, Monotonic, Virtual};
 use kairos_link::payload::{PlantState, Sample, Schedule, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
-use kairos_link::{names, wait_for, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
+use kairos_link::{names, wait_for, wait_until, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Reading, Wire};
 
@@ -92,12 +92,13 @@ impl<'a, S: Transport> Link<'a, S> {
         }
     }
 
-    /// Wait (start-up) for the controller and the actuator.
-    pub fn await_peers(&self) -> Result<(), LinkError> {
-        wait_for(
+    /// Wait (start-up) for the controller and the actuator; `check` runs at every poll (the
+    /// peers' configuration) and ends the wait with its error.
+    pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
+        wait_until(
             "the controller and actuator to connect",
             self.opts.startup_timeout,
-            || self.ports.connected(),
+            || check().map(|_| self.ports.connected()),
         )
     }
 

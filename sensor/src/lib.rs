@@ -95,7 +95,7 @@ pub fn run_on<S: Transport>(
     // the caller's error, not a report).
     let joined = match resumed {
         true => Ok(()),
-        false => link.await_peers(),
+        false => link.await_peers(|| scope.verify_peers("sensor")),
     }
     .and_then(|_| scope.verify_peers("sensor"));
     if let Err(e @ LinkError::Mismatch { .. }) = joined {

@@ -81,6 +81,10 @@ fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, LoopOptions)> {
 
 /// `kairos sensor|controller|actuator`.
 pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
+    // A role's report goes to whoever reads its stdout; if that is gone (a killed supervisor),
+    // the write fails quietly instead of killing the role before it cleaned up.
+    // SAFETY: setting a signal's disposition.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_IGN) };
     let (cfg, opts) = resolve(run, lp)?;
     let setup = Setup::build(&cfg).map_err(user)?;
     let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
@@ -97,32 +101,43 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     };
     let layout = if lp.pin { pin(role) } else { "unpinned".to_string() };
     let out = match role {
-        Role::Sensor => kairos_sensor::run(&scope, &setup, opts).map(|r| print(r.error.clone(), &r, &layout)),
-        Role::Controller => kairos_controller::run(&scope, &setup, opts).map(|r| print(r.error.clone(), &r, &layout)),
-        Role::Actuator => kairos_actuator::run(&scope, &setup, opts).map(|r| print(r.error.clone(), &r, &layout)),
+        Role::Sensor => kairos_sensor::run(&scope, &setup, opts).map(|r| line(r.error.clone(), &r, &layout)),
+        Role::Controller => kairos_controller::run(&scope, &setup, opts).map(|r| line(r.error.clone(), &r, &layout)),
+        Role::Actuator => kairos_actuator::run(&scope, &setup, opts).map(|r| line(r.error.clone(), &r, &layout)),
     };
+    if let Err(LinkError::Mismatch { .. }) = &out {
+        // Hold the claim a moment: peers still waiting for this role see the same mismatch
+        // at their next poll (2 ms) and refuse too, rather than time out waiting.
+        std::thread::sleep(std::time::Duration::from_millis(150));
+    }
     drop(claim);
+    // Leave (and clean up if last) before printing: an orphan's stdout may be a pipe nobody
+    // reads any more.
     leave(&scope, opts.supervised, parent);
-    match out {
-        Ok(None) => Ok(ExitCode::SUCCESS),
-        Ok(Some(e)) => {
+    let (error, report) = match out {
+        Ok(v) => v,
+        Err(e) => return Err(link_err(e)),
+    };
+    {
+        use std::io::Write;
+        let _ = writeln!(std::io::stdout(), "{report}");
+    }
+    match error {
+        None => Ok(ExitCode::SUCCESS),
+        Some(e) => {
             eprintln!("kairos {}: {e}", role.name());
             Ok(ExitCode::from(1))
         }
-        Err(e) => Err(link_err(e)),
     }
 }
 
-/// Print the report line; returns the run's error, if any.
-fn print<R: Serialize + Clone>(error: Option<String>, r: &R, layout: &str) -> Option<String> {
+/// The report line, and the run's error if any.
+fn line<R: Serialize + Clone>(error: Option<String>, r: &R, layout: &str) -> (Option<String>, String) {
     let p = Printed {
         report: r.clone(),
         layout: layout.to_string(),
     };
-    if let Ok(s) = serde_json::to_string(&p) {
-        println!("{s}");
-    }
-    error
+    (error, serde_json::to_string(&p).unwrap_or_default())
 }
 
 /// A supervised role dies with its supervisor: the kernel sends it SIGTERM when the parent
@@ -148,8 +163,8 @@ fn orphan_guard(supervised: bool) -> i32 {
 fn leave(scope: &RunScope, supervised: bool, parent: i32) {
     // SAFETY: getppid has no failure mode.
     let orphaned = unsafe { libc::getppid() } != parent;
-    if (!supervised || orphaned) && scope.alive_nodes().is_empty() {
-        scope.cleanup();
+    if !supervised || orphaned {
+        scope.leave_last();
     }
 }
 
