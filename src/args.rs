@@ -65,7 +65,7 @@ pub struct LoopArgs {
     pub pin: bool,
 }
 
-/// Flags that configure a run (SPEC section 4). Unset values take the plant's defaults,
+/// Flags that configure a run (the `RunConfig` of kairos-core). Unset values take the plant's defaults,
 /// which for the presets are the paper's own.
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {

@@ -7,6 +7,7 @@ mod cli;
 mod cmd;
 mod demo;
 mod error;
+mod options;
 mod paper;
 mod plot;
 mod report;

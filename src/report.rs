@@ -24,7 +24,7 @@ pub fn residual_of(setup: &Setup, w: &[f64]) -> f64 {
     hjb_residual(&setup.plant, &setup.basis, w, &states)
 }
 
-/// The `sim` JSON object (SPEC section 4 keys).
+/// The `sim` JSON object (its keys: docs/traces.md).
 pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     let t = &setup.trigger;
     let c = &setup.controller.trigger().constants;

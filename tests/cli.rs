@@ -1,5 +1,5 @@
 //! The `kairos` binary: bad input exits 2 with one line naming the field, and the JSON /
-//! CSV outputs carry the keys of SPEC section 4.
+//! CSV outputs carry the keys the README and docs/traces.md list.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -247,7 +247,7 @@ fn sim_json_has_the_spec_keys() {
         "{hash}"
     );
     assert!(v["hjb_residual"].as_f64().unwrap().is_finite());
-    // The trigger constants are printed (SPEC: estimate D_f, D_g, D_u and print them).
+    // The trigger constants are printed (docs/method.md: D_f, D_g, D_u are estimated and printed).
     for k in ["d_f", "d_g", "d_u", "lambda_max_m", "n_diag"] {
         assert!(v["constants"].get(k).is_some(), "constants.{k}");
     }

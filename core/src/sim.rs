@@ -10,7 +10,6 @@ use crate::controller::{Controller, Refusal};
 use crate::hash::TrajectoryHash;
 pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
 use crate::plant::MAX_N;
-use crate::trigger::{threshold_violated, TriggerKind};
 
 /// Why a run was declared diverged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -176,16 +175,15 @@ fn hold(
     next: u64,
     trace: (&mut Option<Traces>, u64),
 ) -> bool {
-    let c = &controller.trigger().config;
-    let event = c.kind == TriggerKind::Event;
-    let check = controller.trigger().event_check_steps();
+    // The sensor's own check, if the rule has one (`event`): look every check period.
+    let check = controller.trigger().config.sensor_check();
     let (traces, every) = trace;
     let mut ok = true;
     while integ.step() < next && ok {
-        let chunk = if event { check.min(next - integ.step()) } else { 1 };
+        let chunk = check.map_or(1, |c| c.every_steps.min(next - integ.step()));
         ok = integ.advance(u, chunk);
         record_state(traces, every, integ, u);
-        if event && threshold_violated(c.sigma, c.epsilon, integ.x(), x_k) {
+        if check.is_some_and(|c| c.violated(integ.x(), x_k)) {
             break;
         }
     }

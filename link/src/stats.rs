@@ -18,7 +18,7 @@ impl Default for DurationHistogram {
     }
 }
 
-/// Percentiles in µs with the count they come from (SPEC section 4 keys).
+/// Percentiles in µs with the count they come from (the `*_us` keys of every report).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Percentiles {
     /// Values recorded.

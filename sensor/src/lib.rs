@@ -82,16 +82,14 @@ pub fn run_on<S: Transport>(
     opts: LoopOptions,
     t0: Instant,
 ) -> Result<SensorReport, LinkError> {
-    let lockstep = opts.make_clock().lockstep();
-    let ports = Ports::open(node, lockstep)?;
+    let ports = Ports::open(node, opts.make_clock().lockstep())?;
     let waiter = Waiter::new()?;
     let _attached = ports.attach(&waiter)?;
     let ckpt: Option<Checkpoint> = opts.resume.then(|| scope.read_checkpoint("sensor")).flatten();
-    let resumed = ckpt.is_some();
-    let mut sensor = Sensor::new(setup, opts.margin_plant_s(), ckpt);
+    let (resumed, mut sensor) = (ckpt.is_some(), Sensor::new(setup, opts.margin_plant_s(), ckpt));
     let mut link = Link::new(&ports, &waiter, opts);
     let mut saver = Saver::new(scope, opts.checkpoint);
-    // Before the first sample: the peers are there and run this configuration (a mismatch is
+    // Before the first sample: the peers are there and on this configuration (a mismatch is
     // the caller's error, not a report).
     let joined = match resumed {
         true => Ok(()),
@@ -101,15 +99,9 @@ pub fn run_on<S: Transport>(
     if let Err(e @ LinkError::Mismatch { .. }) = joined {
         return Err(e);
     }
-    let (result, prewake) = if let Err(e) = joined {
-        (Err(e), None)
-    } else if lockstep {
-        let mut pace = Lockstep::new(setup);
-        (drive(&mut sensor, &mut pace, &mut link, &mut saver, resumed), None)
-    } else {
-        let mut pace = WallPace::new(setup, &opts);
-        let r = drive(&mut sensor, &mut pace, &mut link, &mut saver, resumed);
-        (r, Pace::<S>::prewake(&pace))
+    let (result, prewake) = match joined {
+        Err(e) => (Err(e), None),
+        Ok(()) => pace_and_drive(&mut sensor, &mut link, &mut saver, setup, &opts, resumed),
     };
     Ok(report(
         &sensor,
@@ -121,6 +113,25 @@ pub fn run_on<S: Transport>(
         t0,
         result.err(),
     ))
+}
+
+/// Pick the pace (lockstep or the wall clock) once, and run the loop on it.
+fn pace_and_drive<S: Transport>(
+    sensor: &mut Sensor,
+    link: &mut Link<S>,
+    saver: &mut Saver,
+    setup: &Setup,
+    opts: &LoopOptions,
+    resumed: bool,
+) -> (Result<(), LinkError>, Option<PrewakeStats>) {
+    if opts.make_clock().lockstep() {
+        let mut pace = Lockstep::new(setup);
+        (drive(sensor, &mut pace, link, saver, resumed), None)
+    } else {
+        let mut pace = WallPace::new(setup, opts);
+        let r = drive(sensor, &mut pace, link, saver, resumed);
+        (r, Pace::<S>::prewake(&pace))
+    }
 }
 
 /// Writes checkpoints (when asked) and keeps the first failure.

@@ -9,8 +9,8 @@ use kairos_link::{LinkError, LoopOptions, RunScope};
 use serde::{Deserialize, Serialize};
 
 use crate::args::{LoopArgs, RunArgs};
-use crate::demo::options::{default_root, link_err, loop_options};
 use crate::error::{user, user_msg};
+use crate::options::{default_root, link_err, loop_options};
 
 /// The three roles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -197,17 +197,4 @@ fn pin(role: Role) -> String {
         });
     }
     s
-}
-
-/// A role's error that is the user's (bad run id, root, a foreign peer, a taken role, a
-/// peer on another configuration).
-pub fn is_user_error(e: &LinkError) -> bool {
-    matches!(
-        e,
-        LinkError::BadRunId(_)
-            | LinkError::BadRoot(_)
-            | LinkError::Incompatible { .. }
-            | LinkError::Taken { .. }
-            | LinkError::Mismatch { .. }
-    )
 }

@@ -6,11 +6,10 @@
 //! - [`supervisor`]: faults, restarts, crashes, stalls, signals, the roles' reports;
 //! - [`report`]: the typed report of a run; [`table`]: its text form;
 //! - [`faults`]: `--fault` and `--restart`, and the fault records; [`died`]: reports of dead
-//!   roles from their checkpoints; [`options`]: the loop flags.
+//!   roles from their checkpoints.
 
 pub mod died;
 pub mod faults;
-pub mod options;
 pub mod report;
 pub mod spawn;
 pub mod supervisor;
@@ -25,8 +24,8 @@ use kairos_core::trigger::TriggerKind;
 use kairos_core::{RunConfig, Setup};
 use kairos_link::{ClockMode, LoopOptions, RunScope};
 
+use crate::options::{default_root, link_err, loop_options};
 pub use faults::{Fault, Restart};
-use options::{default_root, link_err, loop_options};
 use report::RunReport;
 
 use crate::args::{LoopArgs, RunArgs};

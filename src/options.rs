@@ -12,7 +12,7 @@ use crate::error::user_msg;
 
 /// A wire error as the CLI reports it: the user's (exit 2) or the run's.
 pub fn link_err(e: LinkError) -> anyhow::Error {
-    if crate::cmd::role::is_user_error(&e) {
+    if is_user_error(&e) {
         user_msg(e.to_string())
     } else {
         anyhow!(e)
@@ -61,4 +61,17 @@ pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
         supervised: lp.supervised,
         prewake: lp.prewake,
     })
+}
+
+/// A role's error that is the user's (bad run id, root, a foreign peer, a taken role, a
+/// peer on another configuration).
+pub fn is_user_error(e: &LinkError) -> bool {
+    matches!(
+        e,
+        LinkError::BadRunId(_)
+            | LinkError::BadRoot(_)
+            | LinkError::Incompatible { .. }
+            | LinkError::Taken { .. }
+            | LinkError::Mismatch { .. }
+    )
 }
