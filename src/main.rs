@@ -10,6 +10,8 @@ mod error;
 mod options;
 mod paper;
 mod plot;
+#[cfg(test)]
+mod props;
 mod report;
 
 use std::process::ExitCode;

@@ -439,3 +439,60 @@ fn concurrent_demos_with_distinct_ids_all_succeed() {
         let _ = std::fs::remove_dir_all(r);
     }
 }
+
+#[test]
+fn demo_flags_that_conflict_or_cannot_be_honoured_are_refused_before_the_run() {
+    let id = run_id("dflags");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let cases: &[(&[&str], &str)] = &[
+        (&["--prewake", "--clock", "virtual"], "--prewake"),
+        (
+            &["--fault", "kill-controller@1", "--fault", "kill-controller@1"],
+            "--fault",
+        ),
+        (&["--out", "/proc/self/x"], "--out"),
+        (&["--out", "/etc/hostname/sub"], "--out"),
+        (&["--grid", "--no-grid"], "--grid"),
+    ];
+    for (extra, want) in cases {
+        let mut a = vec!["demo", "--run-id", &id, "--root", &root_s];
+        a.extend_from_slice(extra);
+        let t0 = Instant::now();
+        let out = kairos(&a, Duration::from_secs(20));
+        let e = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {e}");
+        assert_eq!(e.lines().count(), 1, "{extra:?}: {e}");
+        assert!(e.contains(want), "{extra:?}: {e}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{extra:?}: something was started"
+        );
+        assert!(out.stdout.is_empty());
+        assert!(leftovers(&id, &root).is_empty());
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_diverged_demo_exits_3_and_says_so_first() {
+    let id = run_id("div");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let args = [
+        "demo", "--run-id", &id, "--root", &root_s, "--clock", "virtual", "--critic", "faithful", "--t-end", "5",
+    ];
+    let out = kairos(&args, Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.lines().next().unwrap_or("").starts_with("DIVERGED"), "{text}");
+    let mut j = args.to_vec();
+    j.push("--json");
+    let out = kairos(&j, Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(3));
+    let v = json(&out);
+    assert_eq!(v["status"], "diverged");
+    assert!(v["diverged_at_s"].as_f64().is_some_and(|t| t > 0.0 && t < 5.0), "{v}");
+    assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+}
