@@ -246,10 +246,8 @@ fn a_killed_supervisor_takes_its_roles_and_their_files_with_it() {
     while !leftovers(&id, &root).is_empty() && t0.elapsed() < Duration::from_secs(2) {
         std::thread::sleep(Duration::from_millis(20));
     }
-    let left: Vec<_> = leftovers(&id, &root)
-        .into_iter()
-        .filter(|p| !p.to_string_lossy().ends_with(".lock"))
-        .collect();
+    // Everything: the run's files and the dead demo's lock on its run id.
+    let left = leftovers(&id, &root);
     assert!(left.is_empty(), "{left:?}");
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -157,8 +157,26 @@ impl RunScope {
             .any(|r| File::open(self.lock_path(r)).is_ok_and(|l| !try_flock(&l, libc::LOCK_SH)));
         if !held {
             self.cleanup();
+            self.remove_stale_demo_lock();
         }
         !held
+    }
+
+    /// A `kairos demo`'s runs are `<id>-st` and `<id>-pe`, its lock `<root>/kairos_<id>.lock`.
+    /// If the demo was killed (SIGKILL), its lock file outlives it: the last role of its run
+    /// removes it once nobody holds it.
+    fn remove_stale_demo_lock(&self) {
+        let id = self.run_id();
+        let Some(base) = id.strip_suffix("-st").or_else(|| id.strip_suffix("-pe")) else {
+            return;
+        };
+        let Some(root) = self.root.parent() else { return };
+        let path = root.join(format!("kairos_{base}.lock"));
+        if let Ok(f) = File::open(&path) {
+            if try_flock(&f, libc::LOCK_EX) {
+                let _ = std::fs::remove_file(&path);
+            }
+        }
     }
 
     /// Compare this role's configuration with every live peer's; an error names the fields

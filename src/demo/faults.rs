@@ -2,7 +2,7 @@
 //! how each is reported: when it happened, when the loop itself noticed (a peer's deadline),
 //! when the plant input went safe, when the supervisor restarted the process.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::report::Roles;
 use crate::cmd::role::Role;
@@ -98,7 +98,7 @@ impl FaultRecord {
 }
 
 /// A fault in the demo's JSON.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FaultReport {
     /// kill-ROLE, crash-ROLE or stall-ROLE.
     pub what: String,

@@ -184,7 +184,7 @@ pub struct RunReport {
     pub matches_sim: bool,
     pub shm_files_removed: usize,
     pub errors: Vec<String>,
-    pub faults: Vec<serde_json::Value>,
+    pub faults: Vec<FaultReport>,
     pub restarts: u64,
     pub safe_events: Option<Vec<kairos_actuator::SafeEvent>>,
     pub saturated_commands: Option<u64>,
@@ -310,10 +310,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         },
         shm_files_removed: removed,
         errors: res.errors.clone(),
-        faults: faults
-            .iter()
-            .map(|f: &FaultReport| serde_json::to_value(f).unwrap_or_default())
-            .collect(),
+        faults,
         restarts: res.restarts,
         safe_events: a.map(|a| a.safe_events.clone()),
         saturated_commands: a.map(|a| a.saturated_commands),

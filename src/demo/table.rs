@@ -89,24 +89,23 @@ pub fn print_table(r: &RunReport) {
 }
 
 fn print_events(r: &RunReport) {
-    let g = |v: &serde_json::Value, k: &str| f(v[k].as_f64(), 3);
     for fault in &r.faults {
-        let what = fault["what"].as_str().unwrap_or("?");
+        let what = &fault.what;
         if what.starts_with("stall") {
             println!(
                 "  {what} at {} s for {} s (wall): detected {} s, input safe {} s",
-                g(fault, "at_s"),
-                g(fault, "duration_s"),
-                g(fault, "detected_at_s"),
-                g(fault, "safe_state_at_s")
+                f(fault.at_s, 3),
+                f(fault.duration_s, 3),
+                f(fault.detected_at_s, 3),
+                f(fault.safe_state_at_s, 3)
             );
         } else {
             println!(
                 "  fault {what} at {} s: detected {} s, input safe {} s, restarted {} s",
-                g(fault, "at_s"),
-                g(fault, "detected_at_s"),
-                g(fault, "safe_state_at_s"),
-                g(fault, "restarted_at_s")
+                f(fault.at_s, 3),
+                f(fault.detected_at_s, 3),
+                f(fault.safe_state_at_s, 3),
+                f(fault.restarted_at_s, 3)
             );
         }
     }
