@@ -146,9 +146,11 @@ impl<'a> Saver<'a> {
         Saver { scope, on, error: None }
     }
 
-    fn save(&mut self, c: &Checkpoint) {
+    /// Write the checkpoint `c()` builds — built only when checkpoints are on (it walks the
+    /// jitter histogram: tens of µs per sample otherwise spent for nothing).
+    fn save(&mut self, c: impl FnOnce() -> Checkpoint) {
         if self.on {
-            if let Err(e) = self.scope.write_checkpoint("sensor", c) {
+            if let Err(e) = self.scope.write_checkpoint("sensor", &c()) {
                 self.error.get_or_insert_with(|| e.to_string());
             }
         }
@@ -173,7 +175,7 @@ fn drive<S: Transport>(
                     _ => None,
                 };
                 let n = sensor.on_schedule(answer.as_ref(), pace.now_s());
-                saver.save(&sensor.checkpoint(link_wire(link)));
+                saver.save(|| sensor.checkpoint(link.wire()));
                 n
             }
             Next::Wake { step, after_command } => {
@@ -183,10 +185,6 @@ fn drive<S: Transport>(
             Next::End { step, after_command } => return pace.finish(link, step, after_command),
         };
     }
-}
-
-fn link_wire<S: Transport>(link: &Link<S>) -> role::Wire {
-    link.wire()
 }
 
 #[allow(clippy::too_many_arguments)]
