@@ -19,9 +19,12 @@ pub fn link_err(e: LinkError) -> anyhow::Error {
     }
 }
 
-/// The default root path of iceoryx2's files; runs share it, each in a directory of its own.
+/// The default root path of iceoryx2's files: this user's own (`/tmp/kairos-<uid>`, so one
+/// user cannot squat another's); runs share it, each in a directory of its own.
 pub fn default_root() -> PathBuf {
-    std::env::temp_dir().join("kairos")
+    // SAFETY: geteuid has no failure mode.
+    let uid = unsafe { libc::geteuid() };
+    std::env::temp_dir().join(format!("kairos-{uid}"))
 }
 
 /// Check the loop flags; `default_speed` applies when `--speed` is not given.
@@ -44,12 +47,7 @@ pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
             lp.margin_ms
         )));
     }
-    if lp.prewake && lp.clock == kairos_link::ClockMode::Virtual {
-        return Err(user_msg(
-            "--prewake: needs --clock realtime (the virtual clock has no wall deadlines to wake ahead of)",
-        ));
-    }
-    Ok(LoopOptions {
+    let o = LoopOptions {
         clock: lp.clock,
         speed,
         startup_timeout: Duration::from_secs_f64(lp.startup_timeout),
@@ -60,7 +58,9 @@ pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
         resume: lp.resume,
         supervised: lp.supervised,
         prewake: lp.prewake,
-    })
+    };
+    o.validate().map_err(user_msg)?;
+    Ok(o)
 }
 
 /// A role's error that is the user's (bad run id, root, a foreign peer, a taken role, a

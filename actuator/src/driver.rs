@@ -49,6 +49,7 @@ impl<S: Transport> Ports<S> {
     pub fn wire(&self) -> Wire {
         Wire {
             command_received: self.commands.received(),
+            command_skipped: 0,
             plant_sent: self.plant.sent(),
         }
     }
@@ -161,7 +162,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// Write the checkpoint (when asked), keeping the first failure.
     pub fn save(&mut self, a: &Actuator) {
         if self.opts.checkpoint {
-            let c = a.checkpoint(self.ports.wire(), self.clock.epoch_ns().unwrap_or(0));
+            let c = a.checkpoint(self.wire(), self.clock.epoch_ns().unwrap_or(0));
             if let Err(e) = self.scope.write_checkpoint("actuator", &c) {
                 self.checkpoint_error.get_or_insert_with(|| e.to_string());
             }
@@ -325,6 +326,14 @@ impl<'a, S: Transport> Driver<'a, S> {
             self.save(a);
         }
         Ok(())
+    }
+
+    /// What the ports counted, and the commands this driver skipped.
+    pub fn wire(&self) -> Wire {
+        Wire {
+            command_skipped: self.skipped,
+            ..self.ports.wire()
+        }
     }
 
     /// Pre-wake statistics (when asked for).

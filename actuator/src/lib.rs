@@ -151,13 +151,13 @@ fn report<S: Transport>(
     t0: Instant,
     error: Option<LinkError>,
 ) -> ActuatorReport {
-    let w = a.total(ports.wire());
+    let w = a.total(driver.wire());
     let (applied, refused, saturated) = a.counts();
     let integ = a.integrator();
     ActuatorReport {
         role: "actuator".into(),
         command_received: w.command_received,
-        command_skipped: driver.skipped,
+        command_skipped: w.command_skipped,
         applied,
         tick_received: ports.ticks_received(),
         plant_sent: w.plant_sent,

@@ -32,6 +32,9 @@ pub struct Checkpoint {
     pub epoch_ns: u64,
     /// Commands received.
     pub command_received: u64,
+    /// Commands superseded by a newer one before they were applied.
+    #[serde(default)]
+    pub command_skipped: u64,
     /// Commands applied.
     pub applied: u64,
     /// Plant states published.
@@ -53,6 +56,8 @@ pub struct Checkpoint {
 pub struct Wire {
     /// Commands received.
     pub command_received: u64,
+    /// Commands superseded by a newer one before they were applied.
+    pub command_skipped: u64,
     /// Plant states sent.
     pub plant_sent: u64,
 }
@@ -124,6 +129,7 @@ impl Actuator {
         self.resumed_epoch_ns = c.epoch_ns;
         self.base = Wire {
             command_received: c.command_received,
+            command_skipped: c.command_skipped,
             plant_sent: c.plant_sent,
         };
         self.applied = c.applied;
@@ -302,6 +308,7 @@ impl Actuator {
             plant: self.integ.snapshot(),
             epoch_ns,
             command_received: w.command_received,
+            command_skipped: w.command_skipped,
             applied: self.applied,
             plant_sent: w.plant_sent,
             refused: self.refused,
@@ -316,6 +323,7 @@ impl Actuator {
     pub fn total(&self, wire: Wire) -> Wire {
         Wire {
             command_received: self.base.command_received + wire.command_received,
+            command_skipped: self.base.command_skipped + wire.command_skipped,
             plant_sent: self.base.plant_sent + wire.plant_sent,
         }
     }
@@ -437,6 +445,7 @@ mod tests {
         a.on_command(&command(0, 0, 300, 1.2), 5_000, Some(0));
         let wire = Wire {
             command_received: 1,
+            command_skipped: 0,
             plant_sent: 3,
         };
         let c = a.checkpoint(wire, 123);

@@ -39,6 +39,7 @@ impl<S: Transport> Ports<S> {
     pub fn wire(&self) -> Wire {
         Wire {
             sample_received: self.samples.received(),
+            sample_skipped: 0,
             command_sent: self.commands.sent(),
             schedule_sent: self.schedules.sent(),
         }
@@ -249,6 +250,14 @@ impl<'a, S: Transport> Driver<'a, S> {
         self.due = next_wall.map(|w| (w + margin, a.next_t_s));
         self.cpu0.get_or_insert_with(cpu_time_s);
         Ok(a)
+    }
+
+    /// What the ports counted, and the samples this driver skipped.
+    pub fn wire(&self) -> Wire {
+        Wire {
+            sample_skipped: self.skipped,
+            ..self.ports.wire()
+        }
     }
 
     /// The margin in plant seconds.

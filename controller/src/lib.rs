@@ -107,8 +107,8 @@ pub fn run_on<S: Transport>(
     if let Err(e @ LinkError::Mismatch { .. }) = joined {
         return Err(e);
     }
-    let result = joined.and_then(|_| serve(&mut ctl, &mut driver, scope, &ports, opts, &mut ckpt_error));
-    let mut r = report(&ctl, &ports, &driver, setup.sim.dt_s, t0, result.err());
+    let result = joined.and_then(|_| serve(&mut ctl, &mut driver, scope, opts, &mut ckpt_error));
+    let mut r = report(&ctl, &driver, setup.sim.dt_s, t0, result.err());
     r.resumed = resumed;
     r.checkpoint_error = ckpt_error;
     Ok(r)
@@ -119,7 +119,6 @@ fn serve<S: Transport>(
     ctl: &mut Controller,
     driver: &mut Driver<S>,
     scope: &RunScope,
-    ports: &Ports<S>,
     opts: LoopOptions,
     ckpt_error: &mut Option<String>,
 ) -> Result<(), LinkError> {
@@ -128,7 +127,7 @@ fn serve<S: Transport>(
             Event::Sample(s) => {
                 let a = driver.answer(ctl, &s)?;
                 if opts.checkpoint {
-                    if let Err(e) = scope.write_checkpoint("controller", &ctl.checkpoint(ports.wire())) {
+                    if let Err(e) = scope.write_checkpoint("controller", &ctl.checkpoint(driver.wire())) {
                         ckpt_error.get_or_insert_with(|| e.to_string());
                     }
                 }
@@ -144,19 +143,18 @@ fn serve<S: Transport>(
 
 fn report<S: Transport>(
     ctl: &Controller,
-    ports: &Ports<S>,
     driver: &Driver<S>,
     dt: f64,
     t0: Instant,
     error: Option<LinkError>,
 ) -> ControllerReport {
-    let w = ctl.total(ports.wire());
+    let w = ctl.total(driver.wire());
     let log = ctl.log();
     let (imin, imax, imean) = log.intervals_s(dt);
     ControllerReport {
         role: "controller".into(),
         sample_received: w.sample_received,
-        sample_skipped: driver.skipped,
+        sample_skipped: w.sample_skipped,
         command_sent: w.command_sent,
         schedule_sent: w.schedule_sent,
         samples: log.samples,

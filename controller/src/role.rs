@@ -33,6 +33,9 @@ pub struct Checkpoint {
     pub log: SampleLog,
     /// Samples received.
     pub sample_received: u64,
+    /// Samples superseded by a newer one before they were answered.
+    #[serde(default)]
+    pub sample_skipped: u64,
     /// Commands sent.
     pub command_sent: u64,
     /// Schedules sent.
@@ -48,6 +51,8 @@ pub struct Checkpoint {
 pub struct Wire {
     /// Samples received.
     pub sample_received: u64,
+    /// Samples superseded by a newer one before they were answered.
+    pub sample_skipped: u64,
     /// Commands sent.
     pub command_sent: u64,
     /// Schedules sent.
@@ -109,6 +114,7 @@ impl Controller {
             c.silent = k.sensor_silent_at_s;
             c.base = Wire {
                 sample_received: k.sample_received,
+                sample_skipped: k.sample_skipped,
                 command_sent: k.command_sent,
                 schedule_sent: k.schedule_sent,
             };
@@ -199,6 +205,7 @@ impl Controller {
             last: self.ctl.last_sample(),
             log: self.log.clone(),
             sample_received: w.sample_received,
+            sample_skipped: w.sample_skipped,
             command_sent: w.command_sent,
             schedule_sent: w.schedule_sent,
             refused: self.refused.clone(),
@@ -210,6 +217,7 @@ impl Controller {
     pub fn total(&self, wire: Wire) -> Wire {
         Wire {
             sample_received: self.base.sample_received + wire.sample_received,
+            sample_skipped: self.base.sample_skipped + wire.sample_skipped,
             command_sent: self.base.command_sent + wire.command_sent,
             schedule_sent: self.base.schedule_sent + wire.schedule_sent,
         }
@@ -330,6 +338,7 @@ mod tests {
         ctl.on_deadline(1.0, 0.05);
         let wire = Wire {
             sample_received: 4,
+            sample_skipped: 1,
             command_sent: 4,
             schedule_sent: 4,
         };
@@ -341,6 +350,7 @@ mod tests {
         assert_eq!(resumed.log().hash_hex(), ctl.log().hash_hex());
         assert_eq!(resumed.sensor_silent_at_s(), &[1.05]);
         assert_eq!(resumed.total(Wire::default()).command_sent, 4);
+        assert_eq!(resumed.total(Wire::default()).sample_skipped, 1);
         // Both learn the same from the next sample: the resumed one carries (t_k, x_k, u_k).
         let s = sample(4, step, &x[..2]);
         let (a, b) = (ctl.on_sample(&s), resumed.on_sample(&s));

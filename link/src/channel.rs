@@ -405,6 +405,9 @@ pub fn wait_until(
 ) -> Result<(), LinkError> {
     let t0 = Instant::now();
     while !ready()? {
+        if crate::os::termination_requested() {
+            return Err(LinkError::Terminated);
+        }
         if t0.elapsed() > timeout {
             return Err(LinkError::Timeout(timeout.as_secs_f64(), what.into()));
         }

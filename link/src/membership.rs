@@ -85,6 +85,12 @@ fn holder_pid(path: &Path) -> String {
 /// the thing claimed in the error.
 fn claim_file(path: PathBuf, what: String, content: Value, remove_on_drop: bool) -> Result<Claim, LinkError> {
     let mut f = open_lock(&path).map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", path.display())))?;
+    // Peers probe claims with a brief shared lock (verify_peers, leave_last): retry for
+    // 50 ms before calling the claim taken.
+    let t0 = Instant::now();
+    while !try_flock(&f, libc::LOCK_EX) && t0.elapsed() < Duration::from_millis(50) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
     if !try_flock(&f, libc::LOCK_EX) {
         return Err(LinkError::Taken {
             what,
@@ -192,7 +198,13 @@ impl RunScope {
                 continue; // nobody holds it: a stale file
             }
             let Some(theirs) = read_holder(&path) else { continue };
-            let fields = differing(&mine["config"], &theirs["config"]);
+            let mut fields = differing(&mine["config"], &theirs["config"]);
+            if !fields.is_empty() {
+                // A claimer writes its fingerprint just after taking the lock: the file may
+                // still hold an earlier run's. Look again before refusing.
+                std::thread::sleep(Duration::from_millis(20));
+                fields = read_holder(&path).map_or(Vec::new(), |t| differing(&mine["config"], &t["config"]));
+            }
             if !fields.is_empty() {
                 return Err(LinkError::Mismatch {
                     peer: peer.to_string(),

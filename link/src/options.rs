@@ -74,6 +74,33 @@ pub struct LoopOptions {
 }
 
 impl LoopOptions {
+    /// Check the options (as the CLI flags are checked, and a supervisor's serialized options
+    /// too): the error names the flag.
+    pub fn validate(&self) -> Result<(), String> {
+        let s = self.speed;
+        if !(s.is_finite() && s > 0.0 && s <= 1e4) {
+            return Err(format!("--speed: must be in (0, 1e4], got {s}"));
+        }
+        for (name, v) in [
+            ("--startup-timeout", self.startup_timeout),
+            ("--peer-timeout", self.peer_timeout),
+        ] {
+            if v.is_zero() || v > Duration::from_secs(3600) {
+                return Err(format!("{name}: must be in (0, 3600] s, got {}", v.as_secs_f64()));
+            }
+        }
+        let m = self.margin.as_secs_f64() * 1e3;
+        if !(1.0..=60_000.0).contains(&m) {
+            return Err(format!("--margin-ms: must be in [1, 60000] ms, got {m}"));
+        }
+        if self.prewake && self.clock == ClockMode::Virtual {
+            return Err(
+                "--prewake: needs --clock realtime (the virtual clock has no wall deadlines to wake ahead of)".into(),
+            );
+        }
+        Ok(())
+    }
+
     /// The run's clock, not yet anchored (the roles anchor it at the first sample).
     pub fn make_clock(&self) -> Box<dyn Clock> {
         match self.clock {

@@ -68,3 +68,10 @@ pub fn realtime_priority(priority: i32) -> bool {
     // SAFETY: valid sched_param; pid 0 is this process.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
 }
+
+/// Whether SIGINT or SIGTERM arrived since the last call (iceoryx2's handler, the one its
+/// WaitSet answers to; the first call installs it). Roles call it at start-up, so that a
+/// termination request before their first wait is a clean exit rather than the default death.
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}

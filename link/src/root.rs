@@ -32,8 +32,9 @@ pub fn dir_name(run_id: &str) -> String {
     format!("kairos-{:06x}", h & 0xff_ffff)
 }
 
-/// Check (or create) `root` and create the run's directory in it; returns that directory.
-pub fn prepare(root: &Path, run_id: &str) -> Result<PathBuf, LinkError> {
+/// Check `root` (create it, 0700, when missing): a symlink, a non-directory, or a directory
+/// owned by another user and writable by others is refused. Nothing in it is touched.
+pub fn check_root(root: &Path) -> Result<(), LinkError> {
     let shown = root.display();
     match std::fs::symlink_metadata(root) {
         Ok(md) => {
@@ -59,6 +60,13 @@ pub fn prepare(root: &Path, run_id: &str) -> Result<PathBuf, LinkError> {
         }
         Err(e) => return Err(bad(format!("cannot use '{shown}': {e}"))),
     }
+    Ok(())
+}
+
+/// Check (or create) `root` and create the run's directory in it; returns that directory.
+pub fn prepare(root: &Path, run_id: &str) -> Result<PathBuf, LinkError> {
+    check_root(root)?;
+    let shown = root.display();
     let dir = root.join(dir_name(run_id));
     match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
         Ok(()) => {}

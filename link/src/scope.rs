@@ -29,11 +29,13 @@ pub struct RunScope {
 }
 
 impl RunScope {
-    /// Files of the run are named `kairos_<run_id>_…` in /dev/shm and live in the run's own
+    /// Files of the run are named `kairos_<run_id>.…` in /dev/shm and live in the run's own
     /// directory `<root>/<run_id>/` (see [`crate::root`]).
     pub fn new(run_id: &str, root: &Path) -> Result<RunScope, LinkError> {
         check_run_id(run_id)?;
-        let prefix = format!("kairos_{run_id}_");
+        // Ends in '.', which run ids cannot contain: `kairos_lab.` is not a prefix of the files
+        // of run `lab_2` (`kairos_lab_2.`), so one run's cleanup never touches another's.
+        let prefix = format!("kairos_{run_id}.");
         let mut config = Config::default();
         config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ipc_err("prefix", e))?;
         let root_s = root
@@ -44,15 +46,7 @@ impl RunScope {
         if !root.is_absolute() {
             return Err(LinkError::BadRoot(format!("'{root_s}' must be an absolute path")));
         }
-        // iceoryx2's event sockets live at <dir><prefix><30 digits>.event, and a Unix socket
-        // path has at most 107 bytes.
-        let dir_len = root_s.len() + 1 + crate::root::DIR_NAME_LEN + 1;
-        if dir_len + prefix.len() + 37 > 107 {
-            return Err(LinkError::BadRoot(format!(
-                "'{root_s}' is too long for run id '{run_id}': the two together must stay within {} bytes (Unix socket paths)",
-                107 - 37 - 8 - crate::root::DIR_NAME_LEN - 2
-            )));
-        }
+        check_socket_room(root, run_id)?;
         let dir = crate::root::prepare(root, run_id)?;
         let dir_s = format!("{}/", dir.to_str().unwrap_or_default());
         let path = iceoryx2::prelude::Path::new(dir_s.as_bytes()).map_err(|e| LinkError::BadRoot(format!("{e:?}")))?;
@@ -202,6 +196,21 @@ impl RunScope {
         prune(&self.root);
         files.len()
     }
+}
+
+/// iceoryx2's event sockets live at `<run dir>/<prefix><30 digits>.event`, and a Unix socket
+/// path has at most 107 bytes: the root and the run id together must leave room for that.
+pub fn check_socket_room(root: &Path, run_id: &str) -> Result<(), LinkError> {
+    let root_s = root.to_str().unwrap_or_default().trim_end_matches('/');
+    let prefix_len = "kairos_".len() + run_id.len() + 1;
+    let dir_len = root_s.len() + 1 + crate::root::DIR_NAME_LEN + 1;
+    if dir_len + prefix_len + 37 > 107 {
+        return Err(LinkError::BadRoot(format!(
+            "'{root_s}' is too long for run id '{run_id}': the two together must stay within {} bytes (Unix socket paths)",
+            107 - 37 - 8 - crate::root::DIR_NAME_LEN - 2
+        )));
+    }
+    Ok(())
 }
 
 /// A run id names files and directories: 1–24 of [A-Za-z0-9_-], not starting with '-' (it

@@ -72,15 +72,19 @@ fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, LoopOptions)> {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--run-config: {e}")))?,
         None => run.to_config(),
     };
-    let opts = match &lp.loop_options {
+    let opts: LoopOptions = match &lp.loop_options {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--loop-options: {e}")))?,
         None => loop_options(lp, 1.0)?,
     };
+    opts.validate().map_err(|e| user_msg(format!("--loop-options: {e}")))?;
     Ok((cfg, opts))
 }
 
 /// `kairos sensor|controller|actuator`.
 pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
+    // Install the termination handler now: a SIGTERM before the first wait (the supervisor
+    // died during start-up) is then a clean exit, not the default death that leaves files.
+    kairos_link::os::termination_requested();
     // A role's report goes to whoever reads its stdout; if that is gone (a killed supervisor),
     // the write fails quietly instead of killing the role before it cleaned up.
     // SAFETY: setting a signal's disposition.
@@ -144,10 +148,14 @@ fn line<R: Serialize + Clone>(error: Option<String>, r: &R, layout: &str) -> (Op
 /// goes (a termination request, which the role answers by leaving at its next wait). Returns
 /// the parent's pid, to tell later whether the role was orphaned.
 fn orphan_guard(supervised: bool) -> i32 {
+    // The supervisor names itself (it may be gone already, and the parent then a reaper).
+    let named = std::env::var("KAIROS_SUPERVISOR")
+        .ok()
+        .and_then(|p| p.parse::<i32>().ok());
     // SAFETY: getppid and prctl(PR_SET_PDEATHSIG) have no memory effects.
     unsafe {
-        let parent = libc::getppid();
-        if supervised {
+        let parent = named.unwrap_or_else(|| libc::getppid());
+        if supervised || named.is_some() {
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
             if libc::getppid() != parent {
                 libc::raise(libc::SIGTERM); // the parent died before the guard was set

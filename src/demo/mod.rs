@@ -98,10 +98,16 @@ impl Plan {
             )));
         }
         let root = lp.root.clone().unwrap_or_else(default_root);
-        // The root is checked (and the run's directory made and removed) before any start.
-        RunScope::new(&format!("{run_id}-st"), &root)
-            .map_err(link_err)?
-            .cleanup();
+        // The root is checked before anything starts (the run directories are made by the
+        // runs, once the run id is held: a demo refused on a live id must not touch its files).
+        if !root.is_absolute() {
+            return Err(user_msg(format!(
+                "--root: '{}' must be an absolute path",
+                root.display()
+            )));
+        }
+        kairos_link::scope::check_socket_room(&root, &format!("{run_id}-st")).map_err(link_err)?;
+        kairos_link::root::check_root(&root).map_err(link_err)?;
         Ok(Plan {
             cfg,
             base_cfg,

@@ -47,6 +47,7 @@ impl Spawner {
             .arg(&self.root)
             .args(["--run-config", &self.run_config])
             .args(["--loop-options", &serde_json::to_string(&opts)?])
+            .env("KAIROS_SUPERVISOR", std::process::id().to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
@@ -57,6 +58,10 @@ impl Spawner {
         // SAFETY: only async-signal-safe calls between fork and exec.
         unsafe {
             cmd.pre_exec(move || {
+                // The supervisor's own handlers must not swallow the child's signals.
+                for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+                    libc::signal(sig, libc::SIG_DFL);
+                }
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
                 if libc::getppid() != supervisor {
                     libc::raise(libc::SIGTERM); // the supervisor died before the guard was set
@@ -68,10 +73,44 @@ impl Spawner {
     }
 }
 
+/// What a child printed, read as it goes (a child blocked on a full pipe would otherwise
+/// hang until the supervisor's timeout).
+pub struct Output {
+    out: Option<std::thread::JoinHandle<String>>,
+    err: Option<std::thread::JoinHandle<String>>,
+}
+
+impl Output {
+    /// Start reading `c`'s stdout and stderr.
+    pub fn read(c: &mut Child) -> Output {
+        fn reader(r: Option<impl std::io::Read + Send + 'static>) -> Option<std::thread::JoinHandle<String>> {
+            r.map(|mut r| {
+                std::thread::spawn(move || {
+                    let mut s = String::new();
+                    let _ = r.read_to_string(&mut s);
+                    s
+                })
+            })
+        }
+        Output {
+            out: reader(c.stdout.take()),
+            err: reader(c.stderr.take()),
+        }
+    }
+
+    /// Everything it printed (stdout, stderr), once it has exited.
+    pub fn take(&mut self) -> (String, String) {
+        let join = |h: Option<std::thread::JoinHandle<String>>| h.and_then(|h| h.join().ok()).unwrap_or_default();
+        (join(self.out.take()), join(self.err.take()))
+    }
+}
+
 /// One run's processes (killed and reaped when dropped).
 pub struct Loop {
     /// The children, by role.
     pub children: Vec<(Role, Child)>,
+    /// What each child (its last incarnation) printed.
+    pub output: Vec<Output>,
 }
 
 impl Loop {
@@ -79,12 +118,22 @@ impl Loop {
     /// does not matter for correctness (each waits for its peers) but this one connects
     /// fastest.
     pub fn start(sp: &Spawner) -> Result<Loop> {
-        let mut l = Loop { children: Vec::new() };
+        let mut l = Loop {
+            children: Vec::new(),
+            output: Vec::new(),
+        };
         for role in [Role::Actuator, Role::Controller, Role::Sensor] {
-            let child = sp.spawn(role, false)?;
+            let mut child = sp.spawn(role, false)?;
+            l.output.push(Output::read(&mut child));
             l.children.push((role, child));
         }
         Ok(l)
+    }
+
+    /// Child `k` was restarted as `child`.
+    pub fn replace(&mut self, k: usize, mut child: Child) {
+        self.output[k] = Output::read(&mut child);
+        self.children[k].1 = child;
     }
 }
 

@@ -3,7 +3,6 @@
 //! roles and collects each role's report (of its last incarnation, whose counters carry the
 //! earlier ones' through the checkpoints).
 
-use std::io::Read;
 use std::os::unix::process::ExitStatusExt;
 use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
@@ -154,7 +153,7 @@ impl Watch<'_> {
             let cleaned = self.scope.remove_dead_nodes();
             match self.sp.spawn(role, true) {
                 Ok(child) => {
-                    l.children[k].1 = child;
+                    l.replace(k, child);
                     self.restarts_of[ri] += 1;
                     self.restarts += 1;
                     if let Some(i) = rec {
@@ -174,24 +173,44 @@ impl Watch<'_> {
         }
     }
 
-    /// Stop every live role: SIGTERM (each leaves at its next wait and reports), then SIGKILL
-    /// after `grace`.
+    /// Stop every live role: continue the stopped ones first (iceoryx2 keeps only the last
+    /// signal a process got, so a SIGCONT after the SIGTERM would hide it), then SIGTERM —
+    /// each leaves at its next wait and reports — repeated every 100 ms, and SIGKILL after
+    /// `grace`.
     fn stop_all(&mut self, l: &mut Loop, grace: Duration) {
-        for (k, (_, c)) in l.children.iter().enumerate() {
-            if !self.done[k] {
-                // SAFETY: signalling our own child.
-                unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-                unsafe { libc::kill(c.id() as i32, libc::SIGCONT) };
+        let live: Vec<usize> = (0..l.children.len()).filter(|&k| !self.done[k]).collect();
+        let pids: Vec<u32> = l.children.iter().map(|(_, c)| c.id()).collect();
+        let kill = |k: usize, sig: i32| {
+            // SAFETY: signalling our own child.
+            unsafe { libc::kill(pids[k] as i32, sig) };
+        };
+        for &k in &live {
+            if stopped(pids[k]) {
+                kill(k, libc::SIGCONT);
             }
         }
         let t0 = Instant::now();
-        for (k, (_, c)) in l.children.iter_mut().enumerate() {
-            if self.done[k] {
-                continue;
+        while live.iter().any(|&k| stopped(pids[k])) && t0.elapsed() < Duration::from_millis(200) {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let mut last_term: Option<Instant> = None;
+        loop {
+            let running: Vec<usize> = live
+                .iter()
+                .copied()
+                .filter(|&k| matches!(l.children[k].1.try_wait(), Ok(None)))
+                .collect();
+            if running.is_empty() || t0.elapsed() > grace {
+                break;
             }
-            while matches!(c.try_wait(), Ok(None)) && t0.elapsed() < grace {
-                std::thread::sleep(Duration::from_millis(5));
+            if last_term.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+                running.iter().for_each(|&k| kill(k, libc::SIGTERM));
+                last_term = Some(Instant::now());
             }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        for &k in &live {
+            let c = &mut l.children[k].1;
             if matches!(c.try_wait(), Ok(None)) {
                 self.failed[k] = true;
                 let _ = c.kill();
@@ -278,15 +297,8 @@ pub fn supervise(
 /// Read each role's report off its stdout (a failed one's stderr lines become errors).
 fn collect(l: &mut Loop, failed: &[bool], errors: &mut Vec<String>) -> Roles {
     let mut roles = Roles::default();
-    for (k, (role, c)) in l.children.iter_mut().enumerate() {
-        let mut out = String::new();
-        if let Some(mut s) = c.stdout.take() {
-            let _ = s.read_to_string(&mut out);
-        }
-        let mut err = String::new();
-        if let Some(mut s) = c.stderr.take() {
-            let _ = s.read_to_string(&mut err);
-        }
+    for (k, (role, _)) in l.children.iter().enumerate() {
+        let (out, err) = l.output[k].take();
         // What a failed process said is an error; a healthy one's log lines are not.
         if failed[k] {
             for line in err.lines().filter(|l| !l.trim().is_empty()) {

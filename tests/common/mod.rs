@@ -63,10 +63,12 @@ pub fn json(out: &Output) -> serde_json::Value {
 /// Files named with the run's prefix in /dev/shm, plus anything under its root.
 pub fn leftovers(id: &str, root: &std::path::Path) -> Vec<PathBuf> {
     let mut v = Vec::new();
-    let prefix = format!("kairos_{id}-");
+    // A demo's runs are <id>-st and <id>-pe; a run's own prefix ends in '.'.
+    let prefixes = [format!("kairos_{id}-"), format!("kairos_{id}.")];
     if let Ok(rd) = std::fs::read_dir("/dev/shm") {
         for e in rd.flatten() {
-            if e.file_name().to_string_lossy().starts_with(&prefix) {
+            let name = e.file_name().to_string_lossy().to_string();
+            if prefixes.iter().any(|p| name.starts_with(p)) {
                 v.push(e.path());
             }
         }
