@@ -9,11 +9,11 @@ use kairos_core::RunConfig;
 /// Flags of a loop process (and of `demo`, which passes them on).
 #[derive(Debug, Clone, Args)]
 pub struct LoopArgs {
-    /// Run id: names the run's iceoryx2 files (kairos_<ID>_… in /dev/shm). Processes of one
+    /// Run id: names the run's iceoryx2 files (kairos_<ID>.… in /dev/shm). Processes of one
     /// loop share it; different runs must not.
     #[arg(long)]
     pub run_id: Option<String>,
-    /// Root path of the run's iceoryx2 files (default /tmp/kairos; runs may share it).
+    /// Root path of the run's iceoryx2 files (default /tmp/kairos-<uid>; runs may share it, each in a directory of its own).
     #[arg(long)]
     pub root: Option<std::path::PathBuf>,
     /// realtime (plant time follows CLOCK_MONOTONIC × speed) | virtual (lockstep).

@@ -221,6 +221,29 @@ fn a_signal_to_the_demo_stops_its_roles_and_reports_interrupted() {
             v["samples"].as_u64().unwrap() > 0,
             "the roles' reports were collected: {v}"
         );
+        // Each role stopped on the forwarded SIGTERM and printed its own report (none was
+        // SIGKILLed after the grace period, none reported from a checkpoint).
+        let errors: Vec<&str> = v["errors"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|e| e.as_str())
+            .collect();
+        for role in ["sensor", "controller", "actuator"] {
+            assert!(
+                errors
+                    .iter()
+                    .any(|e| e.starts_with(role) && e.contains("terminated by a signal")),
+                "{role} did not stop on its own: {errors:?}"
+            );
+            assert!(!v["layout"][role].as_str().unwrap_or("died").contains("died"), "{v}");
+        }
+        assert!(
+            !errors
+                .iter()
+                .any(|e| e.contains("printed no report") || e.contains("exited with")),
+            "{errors:?}"
+        );
         all_gone(&id, Duration::from_secs(5));
         assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
         let _ = std::fs::remove_dir_all(&root);
