@@ -113,16 +113,8 @@ pub fn run_on<S: Transport>(
     let resumed = ckpt.is_some();
     let mut a = Actuator::new(setup, opts.safe, ckpt);
     let mut driver = Driver::new(&ports, &waiter, scope, setup, opts);
-    // Before the first state: the peers are there and run this configuration (a mismatch is
-    // the caller's error, not a report).
-    let joined = match resumed {
-        true => Ok(()),
-        false => driver.await_peers(|| scope.verify_peers("actuator")),
-    }
-    .and_then(|_| scope.verify_peers("actuator"));
-    if let Err(e @ LinkError::Mismatch { .. }) = joined {
-        return Err(e);
-    }
+    // Before the first message: the peers are there and on this configuration.
+    let joined = scope.join("actuator", resumed, |check| driver.await_peers(check))?;
     let result = joined.and_then(|_| serve(&mut a, &mut driver));
     Ok(report(&a, &ports, &driver, resumed, t0, result.err()))
 }

@@ -97,16 +97,8 @@ pub fn run_on<S: Transport>(
     let mut ctl = Controller::new(setup, ckpt);
     let mut driver = Driver::new(&ports, &waiter, setup, opts);
     let mut ckpt_error = None;
-    // Before the first sample: the peers are there and run this configuration (a mismatch is
-    // the caller's error, not a report).
-    let joined = match resumed {
-        true => Ok(()),
-        false => driver.await_peers(|| scope.verify_peers("controller")),
-    }
-    .and_then(|_| scope.verify_peers("controller"));
-    if let Err(e @ LinkError::Mismatch { .. }) = joined {
-        return Err(e);
-    }
+    // Before the first message: the peers are there and on this configuration.
+    let joined = scope.join("controller", resumed, |check| driver.await_peers(check))?;
     let result = joined.and_then(|_| serve(&mut ctl, &mut driver, scope, opts, &mut ckpt_error));
     let mut r = report(&ctl, &driver, setup.sim.dt_s, t0, result.err());
     r.resumed = resumed;

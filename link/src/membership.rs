@@ -185,6 +185,28 @@ impl RunScope {
         }
     }
 
+    /// Join the run before the first message: wait for the peers (`await_peers`, skipped when
+    /// `resumed`) while comparing their configuration at every poll, then once more. A
+    /// mismatch is the caller's error (`Err`: refuse, exit 2); anything else that ends the
+    /// wait (a timeout, a signal) is the run's (`Ok(Err(..))`: reported).
+    pub fn join(
+        &self,
+        role: &str,
+        resumed: bool,
+        await_peers: impl FnOnce(&mut dyn FnMut() -> Result<(), LinkError>) -> Result<(), LinkError>,
+    ) -> Result<Result<(), LinkError>, LinkError> {
+        let mut check = || self.verify_peers(role);
+        let joined = match resumed {
+            true => Ok(()),
+            false => await_peers(&mut check),
+        }
+        .and_then(|_| self.verify_peers(role));
+        match joined {
+            Err(e @ LinkError::Mismatch { .. }) => Err(e),
+            other => Ok(other),
+        }
+    }
+
     /// Compare this role's configuration with every live peer's; an error names the fields
     /// that differ. Peers not (or no longer) running are skipped.
     pub fn verify_peers(&self, role: &str) -> Result<(), LinkError> {

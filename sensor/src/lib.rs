@@ -89,16 +89,8 @@ pub fn run_on<S: Transport>(
     let (resumed, mut sensor) = (ckpt.is_some(), Sensor::new(setup, opts.margin_plant_s(), ckpt));
     let mut link = Link::new(&ports, &waiter, opts);
     let mut saver = Saver::new(scope, opts.checkpoint);
-    // Before the first sample: the peers are there and on this configuration (a mismatch is
-    // the caller's error, not a report).
-    let joined = match resumed {
-        true => Ok(()),
-        false => link.await_peers(|| scope.verify_peers("sensor")),
-    }
-    .and_then(|_| scope.verify_peers("sensor"));
-    if let Err(e @ LinkError::Mismatch { .. }) = joined {
-        return Err(e);
-    }
+    // Before the first message: the peers are there and on this configuration.
+    let joined = scope.join("sensor", resumed, |check| link.await_peers(check))?;
     let (result, prewake) = match joined {
         Err(e) => (Err(e), None),
         Ok(()) => pace_and_drive(&mut sensor, &mut link, &mut saver, setup, &opts, resumed),
