@@ -82,6 +82,8 @@ pub struct Driver<'a, S: Transport> {
     pub checkpoint_error: Option<String>,
     /// Commands superseded by a newer one before they were applied.
     pub skipped: u64,
+    /// The command in hand was caught by the pre-wake spin, on time: no backlog behind it.
+    fresh: bool,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -111,6 +113,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             cpu0: None,
             checkpoint_error: None,
             skipped: 0,
+            fresh: false,
         }
     }
 
@@ -182,7 +185,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             // In realtime a backlog (the actuator was stalled) is stale: the newest command
             // wins, the older ones are counted as skipped. In lockstep every command is in
             // force for its own ticks.
-            if !self.clock.lockstep() {
+            if !self.clock.lockstep() && !std::mem::take(&mut self.fresh) {
                 while let Some(newer) = self.ports.commands.next()? {
                     self.skipped += 1;
                     c = newer;
@@ -256,7 +259,10 @@ impl<'a, S: Transport> Driver<'a, S> {
             return false;
         };
         let commands = &self.ports.commands;
+        let hits = self.prewake.stats().hits;
         if self.prewake.wait(deadline, || commands.take_one().unwrap_or(true)) {
+            // Caught while spinning (not already waiting when we woke, as after a stall).
+            self.fresh = self.prewake.stats().hits > hits;
             return true;
         }
         self.missed = Some(deadline);

@@ -76,6 +76,8 @@ pub struct Driver<'a, S: Transport> {
     pub cpu0: Option<f64>,
     /// Samples superseded by a newer one before they were answered.
     pub skipped: u64,
+    /// The sample in hand was caught by the pre-wake spin, on time: no backlog behind it.
+    fresh: bool,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -98,6 +100,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             last_rx: Instant::now(),
             cpu0: None,
             skipped: 0,
+            fresh: false,
         }
     }
 
@@ -116,9 +119,13 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// delay the answer the sensor waits for.
     fn got(&mut self, s: Option<Sample>) -> Result<Option<Event>, LinkError> {
         let Some(mut s) = s else { return Ok(None) };
-        while let Some(newer) = self.ports.samples.next()? {
-            self.skipped += 1;
-            s = newer;
+        // (A sample the pre-wake spin caught on time has nothing behind it: the look for a
+        // backlog would only add a receive call to the hop.)
+        if !std::mem::take(&mut self.fresh) {
+            while let Some(newer) = self.ports.samples.next()? {
+                self.skipped += 1;
+                s = newer;
+            }
         }
         self.last_rx = Instant::now();
         Ok(Some(Event::Sample(s)))
@@ -178,7 +185,10 @@ impl<'a, S: Transport> Driver<'a, S> {
             // (An error is surfaced by the receive that follows.)
             ports.samples.take_one().unwrap_or(true)
         };
+        let hits = self.prewake.stats().hits;
         if self.prewake.wait(deadline, ready) {
+            // Caught while spinning (not already waiting when we woke, as after a stall).
+            self.fresh = self.prewake.stats().hits > hits;
             return true;
         }
         self.missed = Some(deadline);
