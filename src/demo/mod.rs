@@ -131,8 +131,9 @@ pub fn cmd_demo_with(
     with_baseline: bool,
 ) -> Result<ExitCode> {
     let plan = Plan::check(run, lp, faults, restart)?;
-    let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
+    // The run id first: a demo refused on a live id creates nothing, not even its --out.
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.run_id).map_err(link_err)?;
+    let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
     supervisor::catch_signals();
     if !json_out {
         eprintln!(
