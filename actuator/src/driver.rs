@@ -6,6 +6,7 @@
 use std::time::{Duration, Instant};
 
 use kairos_core::Setup;
+use kairos_link::checkpoint::Checkpointer;
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
 use kairos_link::payload::{Command, PlantState, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
@@ -78,8 +79,8 @@ pub struct Driver<'a, S: Transport> {
     last_save: Instant,
     /// CPU time at the first command applied (the loop's CPU is counted from there).
     pub cpu0: Option<f64>,
-    /// The first checkpoint that could not be written.
-    pub checkpoint_error: Option<String>,
+    /// Checkpoints (and the first one that could not be written).
+    pub saver: Checkpointer<'a>,
     /// Commands superseded by a newer one before they were applied.
     pub skipped: u64,
     /// The command in hand was caught by the pre-wake spin, on time: no backlog behind it.
@@ -111,7 +112,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             last_rx: Instant::now(),
             last_save: Instant::now(),
             cpu0: None,
-            checkpoint_error: None,
+            saver: Checkpointer::new(scope, "actuator", opts.checkpoint),
             skipped: 0,
             fresh: false,
         }
@@ -164,12 +165,8 @@ impl<'a, S: Transport> Driver<'a, S> {
 
     /// Write the checkpoint (when asked), keeping the first failure.
     pub fn save(&mut self, a: &Actuator) {
-        if self.opts.checkpoint {
-            let c = a.checkpoint(self.wire(), self.clock.epoch_ns().unwrap_or(0));
-            if let Err(e) = self.scope.write_checkpoint("actuator", &c) {
-                self.checkpoint_error.get_or_insert_with(|| e.to_string());
-            }
-        }
+        let (wire, epoch) = (self.wire(), self.clock.epoch_ns().unwrap_or(0));
+        self.saver.save(|| a.checkpoint(wire, epoch));
         self.last_save = Instant::now();
     }
 

@@ -167,7 +167,7 @@ fn report<S: Transport>(
         safe_events: a.safe_events().to_vec(),
         resumed,
         prewake: driver.prewake_stats(),
-        checkpoint_error: driver.checkpoint_error.clone(),
+        checkpoint_error: driver.saver.error.clone(),
         cpu_s: cpu_time_s() - driver.cpu0.unwrap_or_else(cpu_time_s),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),

@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use iceoryx2::node::Node;
 use kairos_core::Setup;
+use kairos_link::checkpoint::Checkpointer;
 use kairos_link::clock::cpu_time_s;
 use kairos_link::prewake::PrewakeStats;
 use kairos_link::stats::Percentiles;
@@ -96,13 +97,13 @@ pub fn run_on<S: Transport>(
     let resumed = ckpt.is_some();
     let mut ctl = Controller::new(setup, ckpt);
     let mut driver = Driver::new(&ports, &waiter, setup, opts);
-    let mut ckpt_error = None;
+    let mut saver = Checkpointer::new(scope, "controller", opts.checkpoint);
     // Before the first message: the peers are there and on this configuration.
     let joined = scope.join("controller", resumed, |check| driver.await_peers(check))?;
-    let result = joined.and_then(|_| serve(&mut ctl, &mut driver, scope, opts, &mut ckpt_error));
+    let result = joined.and_then(|_| serve(&mut ctl, &mut driver, &mut saver));
     let mut r = report(&ctl, &driver, setup.sim.dt_s, t0, result.err());
     r.resumed = resumed;
-    r.checkpoint_error = ckpt_error;
+    r.checkpoint_error = saver.error;
     Ok(r)
 }
 
@@ -110,19 +111,13 @@ pub fn run_on<S: Transport>(
 fn serve<S: Transport>(
     ctl: &mut Controller,
     driver: &mut Driver<S>,
-    scope: &RunScope,
-    opts: LoopOptions,
-    ckpt_error: &mut Option<String>,
+    saver: &mut Checkpointer,
 ) -> Result<(), LinkError> {
     loop {
         match driver.next(ctl)? {
             Event::Sample(s) => {
                 let a = driver.answer(ctl, &s)?;
-                if opts.checkpoint {
-                    if let Err(e) = scope.write_checkpoint("controller", &ctl.checkpoint(driver.wire())) {
-                        ckpt_error.get_or_insert_with(|| e.to_string());
-                    }
-                }
+                saver.save(|| ctl.checkpoint(driver.wire()));
                 if ctl.done_after(&a) {
                     return Ok(());
                 }

@@ -37,6 +37,38 @@ impl RunScope {
     }
 }
 
+/// A role's checkpoint writer: writes only when checkpoints are on (building the value only
+/// then — the sensor's walks its jitter histogram) and keeps the first failure for the report.
+#[derive(Debug)]
+pub struct Checkpointer<'a> {
+    scope: &'a RunScope,
+    role: &'static str,
+    on: bool,
+    /// The first checkpoint that could not be written.
+    pub error: Option<String>,
+}
+
+impl<'a> Checkpointer<'a> {
+    /// Checkpoints of `role` in `scope`, written when `on`.
+    pub fn new(scope: &'a RunScope, role: &'static str, on: bool) -> Self {
+        Checkpointer {
+            scope,
+            role,
+            on,
+            error: None,
+        }
+    }
+
+    /// Write the checkpoint `c()` builds (when checkpoints are on).
+    pub fn save<T: serde::Serialize>(&mut self, c: impl FnOnce() -> T) {
+        if self.on {
+            if let Err(e) = self.scope.write_checkpoint(self.role, &c()) {
+                self.error.get_or_insert_with(|| e.to_string());
+            }
+        }
+    }
+}
+
 impl RunScope {
     /// Publish the run's plant epoch (CLOCK_MONOTONIC ns of plant time 0), so a supervisor
     /// can time faults and stalls on the plant clock (a checkpoint file like the roles').

@@ -17,6 +17,7 @@ use std::time::Instant;
 
 use iceoryx2::node::Node;
 use kairos_core::Setup;
+use kairos_link::checkpoint::Checkpointer;
 use kairos_link::clock::cpu_time_s;
 use kairos_link::prewake::PrewakeStats;
 use kairos_link::stats::Percentiles;
@@ -88,7 +89,7 @@ pub fn run_on<S: Transport>(
     let ckpt: Option<Checkpoint> = opts.resume.then(|| scope.read_checkpoint("sensor")).flatten();
     let (resumed, mut sensor) = (ckpt.is_some(), Sensor::new(setup, opts.margin_plant_s(), ckpt));
     let mut link = Link::new(&ports, &waiter, opts);
-    let mut saver = Saver::new(scope, opts.checkpoint);
+    let mut saver = Checkpointer::new(scope, "sensor", opts.checkpoint);
     // Before the first message: the peers are there and on this configuration.
     let joined = scope.join("sensor", resumed, |check| link.await_peers(check))?;
     let (result, prewake) = match joined {
@@ -111,7 +112,7 @@ pub fn run_on<S: Transport>(
 fn pace_and_drive<S: Transport>(
     sensor: &mut Sensor,
     link: &mut Link<S>,
-    saver: &mut Saver,
+    saver: &mut Checkpointer,
     setup: &Setup,
     opts: &LoopOptions,
     resumed: bool,
@@ -126,35 +127,12 @@ fn pace_and_drive<S: Transport>(
     }
 }
 
-/// Writes checkpoints (when asked) and keeps the first failure.
-struct Saver<'a> {
-    scope: &'a RunScope,
-    on: bool,
-    error: Option<String>,
-}
-
-impl<'a> Saver<'a> {
-    fn new(scope: &'a RunScope, on: bool) -> Self {
-        Saver { scope, on, error: None }
-    }
-
-    /// Write the checkpoint `c()` builds — built only when checkpoints are on (it walks the
-    /// jitter histogram: tens of µs per sample otherwise spent for nothing).
-    fn save(&mut self, c: impl FnOnce() -> Checkpoint) {
-        if self.on {
-            if let Err(e) = self.scope.write_checkpoint("sensor", &c()) {
-                self.error.get_or_insert_with(|| e.to_string());
-            }
-        }
-    }
-}
-
 /// The loop: the sensor says what it needs next, the pace and the ports get it.
 fn drive<S: Transport>(
     sensor: &mut Sensor,
     pace: &mut impl Pace<S>,
     link: &mut Link<S>,
-    saver: &mut Saver,
+    saver: &mut Checkpointer,
     resumed: bool,
 ) -> Result<(), LinkError> {
     let first = pace.first(link, resumed)?;
