@@ -41,6 +41,13 @@ fn finish(mut c: Child, timeout: Duration) -> Output {
     c.wait_with_output().expect("output")
 }
 
+/// Start `kairos demo --json` on run `id` under `root` with `extra` flags.
+fn start_demo(id: &str, root: &str, extra: &[&str]) -> Child {
+    let mut a = vec!["demo", "--json", "--run-id", id, "--root", root];
+    a.extend_from_slice(extra);
+    start(&a)
+}
+
 fn signal(c: &Child, sig: i32) {
     // SAFETY: signalling our own child.
     unsafe { libc::kill(c.id() as i32, sig) };
@@ -152,19 +159,7 @@ fn a_run_id_is_held_by_one_demo() {
     let id = run_id("excl");
     let root = root(&id);
     let root_s = root.to_str().unwrap().to_string();
-    let first = start(&[
-        "demo",
-        "--json",
-        "--run-id",
-        &id,
-        "--root",
-        &root_s,
-        "--t-end",
-        "4",
-        "--speed",
-        "2",
-        "--no-baseline",
-    ]);
+    let first = start_demo(&id, &root_s, &["--t-end", "4", "--speed", "2", "--no-baseline"]);
     std::thread::sleep(Duration::from_millis(500));
     let t0 = Instant::now();
     let second = kairos(
@@ -205,9 +200,7 @@ fn a_signal_to_the_demo_stops_its_roles_and_reports_interrupted() {
         let id = run_id(&format!("sig{k}"));
         let root = root(&id);
         let root_s = root.to_str().unwrap().to_string();
-        let d = start(&[
-            "demo", "--json", "--run-id", &id, "--root", &root_s, "--t-end", "30", "--speed", "1",
-        ]);
+        let d = start_demo(&id, &root_s, &["--t-end", "30", "--speed", "1"]);
         std::thread::sleep(Duration::from_millis(1500));
         let t0 = Instant::now();
         signal(&d, sig);
@@ -256,9 +249,7 @@ fn a_killed_supervisor_takes_its_roles_and_their_files_with_it() {
     let id = run_id("orph");
     let root = root(&id);
     let root_s = root.to_str().unwrap().to_string();
-    let d = start(&[
-        "demo", "--json", "--run-id", &id, "--root", &root_s, "--t-end", "30", "--speed", "1",
-    ]);
+    let d = start_demo(&id, &root_s, &["--t-end", "30", "--speed", "1"]);
     std::thread::sleep(Duration::from_millis(1500));
     assert_eq!(pids_with(&format!("{id}-st")).len(), 3, "three roles run");
     signal(&d, libc::SIGKILL);
@@ -282,19 +273,7 @@ fn a_stalled_controller_is_recovered_within_an_interval_and_reported() {
         let id = run_id(&format!("st{}", &role[..1]));
         let root = root(&id);
         let root_s = root.to_str().unwrap().to_string();
-        let d = start(&[
-            "demo",
-            "--json",
-            "--run-id",
-            &id,
-            "--root",
-            &root_s,
-            "--t-end",
-            "12",
-            "--speed",
-            "1",
-            "--no-baseline",
-        ]);
+        let d = start_demo(&id, &root_s, &["--t-end", "12", "--speed", "1", "--no-baseline"]);
         std::thread::sleep(Duration::from_millis(2500));
         let pid = pids_with(&format!("{role} --run-id {id}-st"));
         assert_eq!(pid.len(), 1, "{role}: {pid:?}");
@@ -342,21 +321,19 @@ fn a_role_killed_from_outside_is_reported_as_a_crash() {
     let id = run_id("crash");
     let root = root(&id);
     let root_s = root.to_str().unwrap().to_string();
-    let d = start(&[
-        "demo",
-        "--json",
-        "--run-id",
+    let d = start_demo(
         &id,
-        "--root",
         &root_s,
-        "--t-end",
-        "10",
-        "--speed",
-        "1",
-        "--no-baseline",
-        "--restart",
-        "on-failure",
-    ]);
+        &[
+            "--t-end",
+            "10",
+            "--speed",
+            "1",
+            "--no-baseline",
+            "--restart",
+            "on-failure",
+        ],
+    );
     std::thread::sleep(Duration::from_millis(2500));
     let pid = pids_with(&format!("controller --run-id {id}-st"));
     assert_eq!(pid.len(), 1);
@@ -442,11 +419,7 @@ fn concurrent_demos_with_distinct_ids_all_succeed() {
     let kids: Vec<Child> = ids
         .iter()
         .zip(&roots)
-        .map(|(id, r)| {
-            start(&[
-                "demo", "--json", "--run-id", id, "--root", r, "--clock", "virtual", "--t-end", "3",
-            ])
-        })
+        .map(|(id, r)| start_demo(id, r, &["--clock", "virtual", "--t-end", "3"]))
         .collect();
     for (k, c) in kids.into_iter().enumerate() {
         let o = finish(c, Duration::from_secs(120));
