@@ -243,11 +243,6 @@ impl Trigger {
         }
     }
 
-    /// The event-triggered sensor's check period in integration steps.
-    pub fn event_check_steps(&self) -> u64 {
-        steps(self.config.event_check_s, self.config.dt_s)
-    }
-
     /// The next interval in integration steps, decided at the sample (x_k, u_k).
     /// `event` returns its heartbeat: the sensor itself may transmit earlier.
     pub fn next_interval_steps(&self, plant: &Plant, x_k: &[f64], u_k: &[f64]) -> u64 {

@@ -340,13 +340,6 @@ impl<S: Service, T: Payload> Rx<S, T> {
         Ok(k)
     }
 
-    /// Every pending message, oldest first, as a list.
-    pub fn drain_all(&self) -> Result<Vec<T>, LinkError> {
-        let mut v = Vec::new();
-        self.drain(|m| v.push(*m))?;
-        Ok(v)
-    }
-
     /// The newest pending message, if any (older ones are consumed and counted).
     pub fn latest(&self) -> Result<Option<T>, LinkError> {
         let mut last = None;

@@ -3,7 +3,6 @@
 
 use std::path::{Path, PathBuf};
 
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::{
     CallbackProgression, Config, FileName, Node, NodeBuilder, NodeName, NodeState, SemanticString, SignalHandlingMode,
 };
@@ -132,20 +131,6 @@ impl RunScope {
             let _ = view.try_remove_stale_resources();
         }
         n
-    }
-
-    /// Names of the run's nodes that are alive now.
-    pub fn alive_nodes(&self) -> Vec<String> {
-        let mut alive = Vec::new();
-        let _ = Node::<Ipc>::list(&self.config, |state| {
-            if let NodeState::Alive(view) = state {
-                if let Some(d) = view.details() {
-                    alive.push(d.name().to_string());
-                }
-            }
-            CallbackProgression::Continue
-        });
-        alive
     }
 
     /// Files of this run (named with its prefix) in /dev/shm and under the root path.

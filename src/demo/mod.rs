@@ -36,6 +36,7 @@ use crate::error::{user, user_msg};
 struct Plan {
     cfg: RunConfig,
     base_cfg: RunConfig,
+    base_setup: Setup,
     setup: Setup,
     opts: LoopOptions,
     run_id: String,
@@ -77,7 +78,7 @@ impl Plan {
         let mut base = run.clone();
         base.trigger = Some(TriggerKind::Periodic);
         let base_cfg = base.to_config();
-        Setup::build(&base_cfg).map_err(user)?;
+        let base_setup = Setup::build(&base_cfg).map_err(user)?;
         // Default speed: both runs in about 15 s of wall time.
         let speed_default = (2.0 * setup.sim.t_end_s / 14.0).max(1.0);
         let mut opts = loop_options(lp, speed_default)?;
@@ -111,6 +112,7 @@ impl Plan {
         Ok(Plan {
             cfg,
             base_cfg,
+            base_setup,
             setup,
             opts,
             run_id,
@@ -148,9 +150,9 @@ pub fn cmd_demo_with(
         );
     }
     // Faults are injected into the self-triggered run; the baseline is the clean reference.
-    let mut main = run_once(&plan, &plan.cfg, "st", faults, restart)?;
+    let mut main = run_once(&plan, (&plan.cfg, &plan.setup), "st", faults, restart)?;
     let baseline = match with_baseline && supervisor::interrupted().is_none() {
-        true => Some(run_once(&plan, &plan.base_cfg, "pe", &[], restart)?),
+        true => Some(run_once(&plan, (&plan.base_cfg, &plan.base_setup), "pe", &[], restart)?),
         false => None,
     };
     if let Some(dir) = &out {
@@ -201,8 +203,15 @@ fn write_out(dir: &Path, main: &RunReport, baseline: Option<&RunReport>) -> Resu
 
 /// One run of the loop (one trigger), supervised to its end; its files are removed however
 /// it ended.
-fn run_once(plan: &Plan, cfg: &RunConfig, suffix: &str, faults: &[Fault], restart: Restart) -> Result<RunReport> {
-    let setup = Setup::build(cfg).map_err(user)?;
+/// (`run`: the configuration and the setup `Plan::check` built from it, once.)
+fn run_once(
+    plan: &Plan,
+    run: (&RunConfig, &Setup),
+    suffix: &str,
+    faults: &[Fault],
+    restart: Restart,
+) -> Result<RunReport> {
+    let (cfg, setup) = run;
     let run_id = format!("{}-{suffix}", plan.run_id);
     let scope = RunScope::new(&run_id, &plan.root).map_err(link_err)?;
     let sp = spawn::Spawner::new(&run_id, plan.root.clone(), cfg, plan.opts, plan.pin)?;
@@ -219,5 +228,5 @@ fn run_once(plan: &Plan, cfg: &RunConfig, suffix: &str, faults: &[Fault], restar
         r
     });
     let removed = scope.cleanup();
-    Ok(report::build(&setup, &sp, res?, removed))
+    Ok(report::build(setup, &sp, res?, removed))
 }
