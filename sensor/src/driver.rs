@@ -9,7 +9,7 @@ use kairos_link::channel::Attached;
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock, Monotonic, Virtual};
 use kairos_link::payload::{PlantState, Sample, Schedule, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
-use kairos_link::{names, wait_for, wait_until, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
+use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Reading, Wire};
 
@@ -189,9 +189,10 @@ impl WallPace {
 impl<S: Transport> Pace<S> for WallPace {
     fn first(&mut self, link: &mut Link<S>, resumed: bool) -> Result<PlantState, LinkError> {
         let mut first = None;
-        wait_for("the first plant state", link.opts.startup_timeout, || {
+        // (wait_until, like every start-up wait of the roles: a termination request ends it.)
+        wait_until("the first plant state", link.opts.startup_timeout, || {
             first = link.read_plant().ok().flatten();
-            first.is_some()
+            Ok(first.is_some())
         })?;
         let first = first.expect("waited for it");
         // A resumed sensor keeps the run's epoch (the actuator's); a new one starts it now.
