@@ -72,7 +72,7 @@ pub struct RunArgs {
     /// Preset (pendulum, crane) or path to a TOML plant file.
     #[arg(long, default_value = "pendulum")]
     pub plant: String,
-    /// periodic | paper | event | predictive (presets: paper; plant files: predictive).
+    /// periodic | paper | event | predictive | guarded (presets: paper; plant files: predictive).
     #[arg(long)]
     pub trigger: Option<TriggerKind>,
     /// δ ∈ (0, 1] of the paper's rule (eq. 35); preset default 0.7.
@@ -131,6 +131,23 @@ pub struct RunArgs {
     /// Initial admissible policy of pi: auto | lqr | zero | w0.
     #[arg(long, default_value = "auto")]
     pub init: InitPolicy,
+    /// The world: the plant the actuator integrates (preset, plant file, or either with
+    /// parameter changes, e.g. pendulum:mass*1.2). Default: --plant, which stays the model.
+    #[arg(long)]
+    pub world: Option<String>,
+    /// Gaussian measurement noise: standard deviation added to every state component the
+    /// sensor reads. The thresholds of event/predictive/guarded widen with it.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.0)]
+    pub noise: f64,
+    /// Seed of the measurement noise.
+    #[arg(long, default_value_t = kairos_core::config::DEFAULT_SEED)]
+    pub seed: u64,
+    /// At plant time T s the world's state jumps by (V1, V2, …): T:V1,V2,… (repeatable).
+    #[arg(long, allow_negative_numbers = true)]
+    pub push: Vec<kairos_core::world::Push>,
+    /// How often the guarded sensor compares the plant with the prediction, in s.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0.05)]
+    pub guard_period: f64,
 }
 
 impl RunArgs {
@@ -155,6 +172,11 @@ impl RunArgs {
         c.region = self.region;
         c.states = self.states;
         c.init = self.init;
+        c.world = self.world.clone();
+        c.noise = self.noise;
+        c.seed = self.seed;
+        c.pushes = self.push.clone();
+        c.guard_period_s = self.guard_period;
         c
     }
 }

@@ -31,6 +31,9 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     let mut v = serde_json::to_value(r).unwrap_or(Value::Null);
     let obj = v.as_object_mut().expect("report is an object");
     obj.insert("plant".into(), json!(setup.plant.name));
+    obj.insert("world".into(), json!(setup.world.plant.name));
+    obj.insert("noise".into(), json!(setup.world.noise.sigma));
+    obj.insert("seed".into(), json!(setup.world.noise.seed));
     obj.insert("trigger".into(), json!(t.kind.name()));
     obj.insert("critic".into(), json!(setup.critic.name()));
     obj.insert("basis".into(), json!(setup.basis.names()));
@@ -41,7 +44,8 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
         json!({
             "delta": t.delta, "lambda": t.lambda, "period_s": t.period_s, "grid": t.grid,
             "sigma": t.sigma, "epsilon": t.epsilon, "max_interval_s": t.max_interval_s,
-            "min_interval_s": t.min_interval_s,
+            "min_interval_s": t.min_interval_s, "guard_period_s": t.guard_period_s,
+            "epsilon_eff": t.epsilon_eff(),
         }),
     );
     obj.insert(

@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use kairos_core::sim::IntegratorState;
+use kairos_core::world::PushTrain;
 use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
 use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
 use kairos_link::stats::DurationHistogram;
@@ -93,11 +94,12 @@ pub struct Actuator {
 }
 
 impl Actuator {
-    /// The plant of `setup` at x0 (or a dead actuator's plant, from its checkpoint).
+    /// The world of `setup` at its x0 (or a dead actuator's plant, from its checkpoint).
     pub fn new(setup: &Setup, safe_mode: SafeMode, resume: Option<Checkpoint>) -> Actuator {
         let dt = setup.sim.dt_s;
         let mut a = Actuator {
-            integ: Integrator::new(Arc::clone(&setup.plant), dt),
+            integ: Integrator::new(Arc::clone(&setup.world.plant), dt)
+                .with_pushes(PushTrain::new(&setup.world.pushes, dt)),
             n: setup.plant.n,
             m: setup.plant.m,
             end: (setup.sim.t_end_s / dt).round() as u64,

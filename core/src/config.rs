@@ -12,7 +12,8 @@ use crate::error::ConfigError;
 use crate::plant::{Plant, PlantDefaults, MAX_STATE};
 use crate::sim::SimOptions;
 use crate::train::{policy_iteration, training_states, InitPolicy, TrainOptions, TrainReport};
-use crate::trigger::{PaperConstants, Trigger, TriggerConfig, TriggerKind};
+use crate::trigger::{noise_bands, PaperConstants, Trigger, TriggerConfig, TriggerKind};
+use crate::world::{check_pushes, Noise, Push, World};
 
 /// Everything `kairos sim` (and every loop process) is configured by. `None` means: the
 /// plant's default (for presets, the paper's own value).
@@ -57,7 +58,20 @@ pub struct RunConfig {
     pub states: usize,
     /// Initial policy of `pi`.
     pub init: InitPolicy,
+    /// The world: the plant the actuator integrates (default: `plant`, the model).
+    pub world: Option<String>,
+    /// Measurement noise σ_n per state component (default 0).
+    pub noise: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+    /// Pushes the world receives.
+    pub pushes: Vec<Push>,
+    /// Guard period of `guarded`, s (default 0.05).
+    pub guard_period_s: f64,
 }
+
+/// The default `--seed`.
+pub const DEFAULT_SEED: u64 = 1;
 
 impl RunConfig {
     /// The defaults for a plant.
@@ -82,6 +96,11 @@ impl RunConfig {
             region: None,
             states: 1000,
             init: InitPolicy::Auto,
+            world: None,
+            noise: 0.0,
+            seed: DEFAULT_SEED,
+            pushes: Vec::new(),
+            guard_period_s: 0.05,
         }
     }
 }
@@ -107,6 +126,10 @@ pub struct Setup {
     pub region: Vec<f64>,
     /// Input saturation, applied by the controller and again by the actuator.
     pub u_max: Option<f64>,
+    /// The world the actuator (and the simulator's physical side) integrates, the sensor's
+    /// noise and the pushes: the model itself, read exactly, unless `--world`, `--noise`,
+    /// `--push` say otherwise (the cost is the model's Q and R on the world's trajectory).
+    pub world: World,
 }
 
 /// Most integration steps in a run, and in any one interval (`--t-end`, `--period`,
@@ -170,6 +193,13 @@ impl Numbers {
             "in [--dt, --max-interval]",
         )?;
         check("--event-check", cfg.event_check_s, cfg.event_check_s >= dt, "≥ --dt")?;
+        check("--guard-period", cfg.guard_period_s, cfg.guard_period_s >= dt, "≥ --dt")?;
+        check(
+            "--noise",
+            cfg.noise,
+            (0.0..=MAX_STATE).contains(&cfg.noise),
+            "in [0, 1e6]",
+        )?;
         let t_end = cfg.t_end_s.unwrap_or(d.t_end_s);
         check("--t-end", t_end, t_end > 0.0 && t_end <= 1e6, "in (0, 1e6] s")?;
         if let Some(u) = cfg.u_max {
@@ -186,6 +216,7 @@ impl Numbers {
             ("--max-interval", cfg.max_interval_s),
             ("--min-interval", min_interval),
             ("--event-check", cfg.event_check_s),
+            ("--guard-period", cfg.guard_period_s),
         ];
         for (field, v) in durations {
             if v / dt > MAX_STEPS {
@@ -298,6 +329,8 @@ impl Setup {
     pub fn build_with(cfg: &RunConfig, plant: Plant) -> Result<Setup, ConfigError> {
         let d = plant.defaults.clone();
         let num = Numbers::resolve(cfg, &d)?;
+        let world = world_of(cfg, &plant)?;
+        check_pushes(&cfg.pushes, plant.n, num.t_end, num.dt)?;
         let basis = basis_of(cfg, &plant)?;
         let w0 = if basis.len() == d.w0.len() {
             d.w0.clone()
@@ -341,6 +374,9 @@ impl Setup {
             min_interval_s: num.min_interval,
             event_check_s: cfg.event_check_s,
             dt_s: num.dt,
+            guard_period_s: cfg.guard_period_s,
+            noise_band: noise_bands(cfg.noise, plant.n).0,
+            sensor_noise_band: noise_bands(cfg.noise, plant.n).1,
         };
         let constants = PaperConstants::estimate(&plant, &basis, &w_start, &x0_box, &d.n_band);
         let gains = CriticGains {
@@ -350,6 +386,7 @@ impl Setup {
             dt_s: num.dt,
         };
         let plant = Arc::new(plant);
+        let world = world.map_or_else(|| Arc::clone(&plant), Arc::new);
         let critic = Critic::new(basis.clone(), law, gains, w_start);
         let trigger = Trigger {
             config: tcfg.clone(),
@@ -370,6 +407,48 @@ impl Setup {
             train,
             region,
             u_max: cfg.u_max,
+            world: World {
+                plant: world,
+                noise: Noise {
+                    sigma: cfg.noise,
+                    seed: cfg.seed,
+                },
+                pushes: cfg.pushes.clone(),
+            },
         })
     }
+
+    /// Whether the world is the model itself.
+    pub fn world_is_model(&self) -> bool {
+        Arc::ptr_eq(&self.world.plant, &self.plant)
+    }
+}
+
+/// The world of `cfg` for the model `model`: None for the model itself, or the plant `--world` names, of the model's dimensions, with the model's Q and R.
+fn world_of(cfg: &RunConfig, model: &Plant) -> Result<Option<Plant>, ConfigError> {
+    let Some(spec) = cfg.world.as_deref().filter(|w| *w != cfg.plant) else {
+        return Ok(None);
+    };
+    let mut w = Plant::load_as(spec, "--world").map_err(|e| match e {
+        ConfigError::UnknownPlant(p) => ConfigError::invalid(
+            "--world",
+            format!("unknown plant '{p}' (presets: pendulum, crane; or a path to a .toml plant file)"),
+        ),
+        ConfigError::Io { path, reason } => ConfigError::invalid("--world", format!("cannot read '{path}': {reason}")),
+        other => other,
+    })?;
+    if (w.n, w.m) != (model.n, model.m) {
+        return Err(ConfigError::invalid(
+            "--world",
+            format!(
+                "'{}' has {} states and {} inputs, the model '{}' (--plant) {} and {}",
+                w.name, w.n, w.m, model.name, model.n, model.m
+            ),
+        ));
+    }
+    w.check_at(&[vec![0.0; w.n], w.x0.clone()], "at the origin or at x0 (--world)")?;
+    w.q = model.q.clone();
+    w.r = model.r.clone();
+    w.r_inv = model.r_inv.clone();
+    Ok(Some(w))
 }

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::linalg::vnorm;
 use crate::plant::{Plant, MAX_N};
+use crate::world::PushTrain;
 
 /// ‖x‖ above `EXPLODE_FACTOR · max(1, ‖x0‖)` counts as diverged (the integrator stops, the
 /// controller refuses; docs/method.md, "Divergence").
@@ -82,6 +83,7 @@ pub struct Integrator {
     explode_norm: f64,
     last_outside: Option<u64>,
     diverged_at: Option<u64>,
+    pushes: PushTrain,
 }
 
 impl Integrator {
@@ -102,9 +104,17 @@ impl Integrator {
             scratch: Rk4Scratch::default(),
             last_outside: None,
             diverged_at: None,
+            pushes: PushTrain::default(),
         };
         it.observe();
         it
+    }
+
+    /// The same plant, pushed by `pushes` as it reaches their steps (the world's pushes).
+    pub fn with_pushes(mut self, pushes: PushTrain) -> Integrator {
+        self.pushes = pushes;
+        self.pushes.skip_to(self.step);
+        self
     }
 
     /// Everything needed to resume this plant elsewhere (a restarted actuator).
@@ -126,6 +136,7 @@ impl Integrator {
         self.cost = s.cost;
         self.last_outside = s.last_outside;
         self.diverged_at = s.diverged_at;
+        self.pushes.skip_to(s.step);
     }
 
     fn observe(&mut self) {
@@ -150,6 +161,7 @@ impl Integrator {
             }
             self.cost += rk4::<true>(&self.plant, &mut self.x[..n], u, self.dt_s, &mut self.scratch);
             self.step += 1;
+            self.pushes.due(self.step, &mut self.x[..n]);
             self.observe();
         }
         self.diverged_at.is_none()

@@ -20,6 +20,8 @@ pub mod rng;
 pub mod sim;
 pub mod train;
 pub mod trigger;
+pub mod watch;
+pub mod world;
 
 pub use config::{RunConfig, Setup};
 pub use controller::{Controller, Decision};

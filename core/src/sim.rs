@@ -10,6 +10,8 @@ use crate::controller::{Controller, Refusal};
 use crate::hash::TrajectoryHash;
 pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
 use crate::plant::MAX_N;
+use crate::watch::Watch;
+use crate::world::{PushReport, PushTrain, Reactions, World};
 
 /// Why a run was declared diverged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -95,6 +97,12 @@ pub struct SimReport {
     pub diverged_at_s: Option<f64>,
     /// Why it diverged.
     pub diverged_reason: Option<String>,
+    /// Whether ‖x‖ ended within the settling band (2% of ‖x0‖) and stayed there.
+    pub settled: bool,
+    /// Looks of the guarded sensor at the plant between samples (`guarded` only).
+    pub guard_wakeups: Option<u64>,
+    /// The world's pushes, each with its reaction.
+    pub pushes: Vec<PushReport>,
     /// Traces (not serialised into the JSON report).
     #[serde(skip)]
     pub traces: Option<Traces>,
@@ -165,26 +173,48 @@ fn record_state(traces: &mut Option<Traces>, every: u64, integ: &Integrator, u: 
     }
 }
 
-/// Hold u from the current step until `next` (or, for `event`, until the sensor's check sees
-/// the threshold fail). False when the state diverged.
+/// What the sensor side of a run does between samples: its watch (`event`, `guarded`), how it
+/// reads the world, and what it counted.
+struct SensorSide<'w> {
+    watch: Option<Watch>,
+    world: &'w World,
+    reactions: Reactions,
+    /// Looks at the plant between scheduled instants (the guard's wake-ups).
+    looks: u64,
+}
+
+impl SensorSide<'_> {
+    /// The state the sensor reads at the integrator's step.
+    fn read(&self, integ: &Integrator) -> [f64; MAX_N] {
+        self.world.noise.read(integ.step(), integ.x())
+    }
+}
+
+/// Hold u from the current step until `next` (or, with a sensor check, until it fires).
+/// False when the state diverged.
 fn hold(
-    controller: &Controller,
     integ: &mut Integrator,
     u: &[f64],
-    x_k: &[f64],
     next: u64,
+    side: &mut SensorSide,
     trace: (&mut Option<Traces>, u64),
 ) -> bool {
-    // The sensor's own check, if the rule has one (`event`): look every check period.
-    let check = controller.trigger().config.sensor_check();
-    let (traces, every) = trace;
+    let every = side.watch.as_ref().map(|w| w.check().every_steps);
+    let (traces, trace_every) = trace;
     let mut ok = true;
     while integ.step() < next && ok {
-        let chunk = check.map_or(1, |c| c.every_steps.min(next - integ.step()));
+        let chunk = every.map_or(next - integ.step(), |c| c.min(next - integ.step()));
         ok = integ.advance(u, chunk);
-        record_state(traces, every, integ, u);
-        if check.is_some_and(|c| c.violated(integ.x(), x_k)) {
+        record_state(traces, trace_every, integ, u);
+        if integ.step() >= next || !ok {
             break;
+        }
+        if let Some(w) = side.watch.as_mut() {
+            side.looks += 1;
+            let x = side.world.noise.read(integ.step(), integ.x());
+            if w.violated(integ.step(), &x) {
+                break;
+            }
         }
     }
     ok
@@ -197,7 +227,9 @@ fn report(
     log: &SampleLog,
     divergence: Option<(u64, Divergence)>,
     traces: Option<Traces>,
+    side: &SensorSide,
 ) -> SimReport {
+    let guarded = controller.trigger().config.kind == crate::trigger::TriggerKind::Guarded;
     let dt = integ.dt_s();
     let (imin, imax, imean) = log.intervals_s(dt);
     SimReport {
@@ -217,17 +249,38 @@ fn report(
         status: if divergence.is_some() { "diverged" } else { "ok" }.into(),
         diverged_at_s: divergence.map(|(s, _)| s as f64 * dt),
         diverged_reason: divergence.map(|(_, d)| d.describe()),
+        settled: divergence.is_none() && integ.settling_time_s().is_some(),
+        guard_wakeups: guarded.then_some(side.looks),
+        pushes: side.reactions.report(),
         traces,
     }
 }
 
-/// Close the loop in one process: sample, decide, hold, integrate, until t_end.
+/// Close the loop in one process on the model itself: sample, decide, hold, integrate,
+/// until t_end.
 pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
-    let plant = Arc::clone(controller.plant());
-    let (n, m) = (plant.n, plant.m);
+    let world = World::exact(controller.plant());
+    simulate_world(controller, opts, &world)
+}
+
+/// Close the loop in one process on `world`: the sensor reads it (with its noise), the
+/// controller decides on its model, the world integrates the held input (and is pushed).
+pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &World) -> SimReport {
+    let model = Arc::clone(controller.plant());
+    let (n, m) = (model.n, model.m);
     let dt = opts.dt_s;
     let end = (opts.t_end_s / dt).round() as u64;
-    let mut integ = Integrator::new(Arc::clone(&plant), dt);
+    let mut integ = Integrator::new(Arc::clone(&world.plant), dt).with_pushes(PushTrain::new(&world.pushes, dt));
+    let mut side = SensorSide {
+        watch: controller
+            .trigger()
+            .config
+            .sensor_check()
+            .map(|c| Watch::new(c, Arc::clone(&model), dt)),
+        world,
+        reactions: Reactions::new(&world.pushes, dt),
+        looks: 0,
+    };
     let mut log = SampleLog::default();
     let mut traces = opts.trace_every_steps.map(|_| Traces::default());
     let every = opts.trace_every_steps.unwrap_or(u64::MAX).max(1);
@@ -235,8 +288,8 @@ pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
 
     while integ.step() < end {
         let step = integ.step();
-        let mut x_k = [0.0; MAX_N];
-        x_k[..n].copy_from_slice(integ.x());
+        let x_k = side.read(&integ);
+        side.reactions.on_sample(step);
         let d = controller.on_sample(step as f64 * dt, &x_k[..n]);
         log.record(step, &x_k[..n], &d.u[..m]);
         if let Some(tr) = traces.as_mut() {
@@ -253,11 +306,14 @@ pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
             divergence = Some((step, Divergence::Controller(r)));
             break;
         }
+        if let Some(w) = side.watch.as_mut() {
+            w.arm(step, &x_k[..n], &d.u[..m]);
+        }
         let next = (step + d.interval_steps).min(end);
-        if !hold(controller, &mut integ, &d.u[..m], &x_k[..n], next, (&mut traces, every)) {
+        if !hold(&mut integ, &d.u[..m], next, &mut side, (&mut traces, every)) {
             divergence = Some((integ.diverged_at().unwrap_or(integ.step()), Divergence::State));
             break;
         }
     }
-    report(controller, &integ, &log, divergence, traces)
+    report(controller, &integ, &log, divergence, traces, &side)
 }

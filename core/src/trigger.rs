@@ -21,6 +21,9 @@ crate::names::named_enum! {
         Event = "event",
         /// The controller integrates the model from x_k under u_k to the first violation.
         Predictive = "predictive",
+        /// `predictive`'s schedule, and the sensor, which knows u_k and the model, looks at the
+        /// plant every `guard_period_s` and transmits early when it has left the prediction.
+        Guarded = "guarded",
     }
 }
 
@@ -144,7 +147,37 @@ pub struct TriggerConfig {
     pub event_check_s: f64,
     /// Integration step of the model, s (1 ms).
     pub dt_s: f64,
+    /// How often the guarded sensor compares the plant with the prediction, s (default 50 ms).
+    pub guard_period_s: f64,
+    /// What the prediction's threshold adds to ε for the measurement noise (0 without
+    /// noise; [`noise_bands`]).
+    pub noise_band: f64,
+    /// What the sensor's own check adds to ε for it ([`noise_bands`]).
+    pub sensor_noise_band: f64,
 }
+
+/// The bands a measurement noise of σ_n per component on n states adds to ε (docs/method.md,
+/// "A threshold that does not chase noise"): (prediction, sensor).
+///
+/// - The controller's prediction starts from a noisy x̃_k = x_k + v and, near the origin,
+///   converges towards 0, so its deviation from x̃_k tends to ‖v‖ ≈ σ_n √n: the band
+///   2 σ_n √n is crossed by noise alone with probability e⁻² ≈ 14% at n = 1, e⁻⁴ ≈ 2% at
+///   n = 2 (‖v‖/σ_n is χ with n degrees of freedom).
+/// - The sensor compares a fresh reading with x̃_k (or with the prediction from it): two
+///   independent noises, ‖v₁ − v₂‖ ≈ σ_n √(2n), looked at every check period: the band
+///   3 σ_n √(2n) is crossed by noise alone with probability e⁻⁹ ≈ 1.2·10⁻⁴ per look at n = 2.
+pub fn noise_bands(noise_sigma: f64, n: usize) -> (f64, f64) {
+    let n = n as f64;
+    (
+        PREDICTION_BAND_K * noise_sigma * n.sqrt(),
+        SENSOR_BAND_K * noise_sigma * (2.0 * n).sqrt(),
+    )
+}
+
+/// The prediction's band, in noise norms σ_n √n.
+pub const PREDICTION_BAND_K: f64 = 2.0;
+/// The sensor's band, in norms of a difference of two readings σ_n √(2n).
+pub const SENSOR_BAND_K: f64 = 3.0;
 
 /// The mixed threshold of event/predictive: true when ‖x − x_k‖ > σ‖x‖ + ε.
 #[inline]
@@ -158,39 +191,55 @@ pub fn threshold_violated(sigma: f64, epsilon: f64, x: &[f64], x_k: &[f64]) -> b
     e2.sqrt() > sigma * x2.sqrt() + epsilon
 }
 
-/// The check an event-triggered sensor runs on its own: every `every_steps` integration steps
-/// it reads x and transmits when ‖x − x_k‖ > σ‖x‖ + ε. Only the `event` rule has one; the
-/// scheduled rules leave the sensor asleep between the instants the controller names.
+/// What the sensor compares the plant with between scheduled instants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reference {
+    /// `event`: the last transmitted x_k.
+    LastSample,
+    /// `guarded`: the model's prediction from x_k under u_k.
+    Prediction,
+}
+
+/// The check a sensor runs on its own: every `every_steps` integration steps it reads x and
+/// transmits when ‖x − r‖ > σ‖r‖ + ε, r its [`Reference`] (docs/method.md, "Triggers").
+/// `event` and `guarded` have one; the other scheduled rules leave the sensor asleep between
+/// the instants the controller names. The [`crate::watch::Watch`] runs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorCheck {
     /// Steps between two looks at the plant.
     pub every_steps: u64,
     /// Relative threshold σ.
     pub sigma: f64,
-    /// Absolute dead band ε.
+    /// Absolute dead band ε, with the noise band.
     pub epsilon: f64,
-}
-
-impl SensorCheck {
-    /// Whether x has left the band around the last transmitted x_k.
-    #[inline]
-    pub fn violated(&self, x: &[f64], x_k: &[f64]) -> bool {
-        threshold_violated(self.sigma, self.epsilon, x, x_k)
-    }
+    /// What x is compared with.
+    pub reference: Reference,
 }
 
 impl TriggerConfig {
-    /// The sensor-side check of this rule, if it has one (`event`): see [`SensorCheck`].
+    /// The sensor-side check of this rule, if it has one (`event`, `guarded`).
     pub fn sensor_check(&self) -> Option<SensorCheck> {
-        (self.kind == TriggerKind::Event).then(|| SensorCheck {
-            every_steps: steps(self.event_check_s, self.dt_s),
+        let (every_s, reference) = match self.kind {
+            TriggerKind::Event => (self.event_check_s, Reference::LastSample),
+            TriggerKind::Guarded => (self.guard_period_s, Reference::Prediction),
+            _ => return None,
+        };
+        Some(SensorCheck {
+            every_steps: steps(every_s, self.dt_s),
             sigma: self.sigma,
-            epsilon: self.epsilon,
+            epsilon: self.epsilon + self.sensor_noise_band,
+            reference,
         })
     }
 
-    /// Whether every t_{k+1} is fixed when u_k goes out (all rules but `event`, whose sensor
-    /// may transmit earlier than the heartbeat).
+    /// ε with the prediction's noise band: the absolute part of predictive's threshold (the
+    /// sensor's check adds its own band, [`SensorCheck::epsilon`]).
+    pub fn epsilon_eff(&self) -> f64 {
+        self.epsilon + self.noise_band
+    }
+
+    /// Whether every t_{k+1} is fixed when u_k goes out (all rules but `event` and
+    /// `guarded`, whose sensor may transmit earlier than the scheduled instant).
     pub fn schedule_known(&self) -> bool {
         self.sensor_check().is_none()
     }
@@ -251,7 +300,7 @@ impl Trigger {
             TriggerKind::Periodic => steps(c.period_s, c.dt_s),
             TriggerKind::Paper => self.round_paper(self.paper_interval_s(x_k)),
             TriggerKind::Event => steps(c.max_interval_s, c.dt_s),
-            TriggerKind::Predictive => self.predict_steps(plant, x_k, u_k),
+            TriggerKind::Predictive | TriggerKind::Guarded => self.predict_steps(plant, x_k, u_k),
         }
     }
 
@@ -270,7 +319,7 @@ impl Trigger {
             if !x[..n].iter().all(|v| v.is_finite()) {
                 return k.max(lo);
             }
-            if threshold_violated(c.sigma, c.epsilon, &x[..n], &x_k[..n]) {
+            if threshold_violated(c.sigma, c.epsilon_eff(), &x[..n], &x_k[..n]) {
                 return k.max(lo);
             }
         }

@@ -18,7 +18,7 @@ fn names_round_trip_and_errors_list_the_choices() {
     }
     assert_eq!(
         "sometimes".parse::<TriggerKind>().unwrap_err(),
-        "unknown trigger 'sometimes' (periodic, paper, event, predictive)"
+        "unknown trigger 'sometimes' (periodic, paper, event, predictive, guarded)"
     );
     assert_eq!(
         "clever".parse::<CriticLaw>().unwrap_err(),

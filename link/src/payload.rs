@@ -57,10 +57,11 @@ pub struct Command {
     pub t_pub_ns: u64,
 }
 
-/// controller → sensor: when to wake next.
+/// controller → sensor: when to wake next, and the u_k now in force (the guarded sensor
+/// integrates the model's prediction from x_k under it).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.schedule.v1")]
+#[type_name("kairos.schedule.v2")]
 pub struct Schedule {
     /// Equals the sample's k.
     pub seq: u64,
@@ -68,6 +69,12 @@ pub struct Schedule {
     pub next_step: u64,
     /// t_{k+1}, s.
     pub next_t_s: f64,
+    /// u_k (first `m` entries), as the command carries it.
+    pub u: [f64; MAX_M],
+    /// Input dimension.
+    pub m: u32,
+    /// Reserved (0).
+    pub flags: u32,
     /// When the controller published it, ns.
     pub t_pub_ns: u64,
 }

@@ -54,6 +54,10 @@ pub struct SensorReport {
     pub controller_silent_at_s: Vec<f64>,
     /// Plant times at which the plant state was older than the margin (actuator silent).
     pub actuator_silent_at_s: Vec<f64>,
+    /// Looks at the plant between samples (guarded only).
+    pub guard_wakeups: Option<u64>,
+    /// The world's pushes, each with the time to the first sample after it.
+    pub pushes: Vec<kairos_core::world::PushReport>,
     /// Whether this process resumed a dead sensor.
     pub resumed: bool,
     /// The first checkpoint that could not be written, if any (checkpoints on).
@@ -182,6 +186,8 @@ fn report<S: Transport>(
         prewake,
         controller_silent_at_s: c.controller_silent_at_s,
         actuator_silent_at_s: c.actuator_silent_at_s,
+        guard_wakeups: sensor.guard_wakeups(),
+        pushes: sensor.pushes(),
         resumed,
         checkpoint_error,
         cpu_s: cpu_time_s() - link.cpu0.unwrap_or_else(cpu_time_s),

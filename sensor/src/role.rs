@@ -2,7 +2,10 @@
 //! it counted. No port, no clock: the driver ([`crate::driver`]) wakes it at the instants it
 //! asks for and hands it what it read there.
 
-use kairos_core::trigger::SensorCheck;
+use std::sync::Arc;
+
+use kairos_core::watch::Watch;
+use kairos_core::world::{Noise, PushReport, Reactions};
 use kairos_core::{Setup, MAX_N};
 use kairos_link::payload::{PlantState, Sample, Schedule, NONE_U64};
 use kairos_link::stats::DurationHistogram;
@@ -64,6 +67,10 @@ pub struct Checkpoint {
     pub controller_silent_at_s: Vec<f64>,
     /// Plant times the actuator was silent.
     pub actuator_silent_at_s: Vec<f64>,
+    /// Looks at the plant between scheduled instants (guarded).
+    pub guard_wakeups: u64,
+    /// The pushes and the samples that answered them.
+    pub reactions: Reactions,
 }
 
 /// Messages the sensor's ports counted (this process only).
@@ -85,7 +92,12 @@ pub struct Sensor {
     end: u64,
     period: u64,
     margin_steps: u64,
-    check: Option<SensorCheck>,
+    /// The sensor's own check (event, guarded).
+    watch: Option<Watch>,
+    noise: Noise,
+    guarded: bool,
+    guard_wakeups: u64,
+    reactions: Reactions,
     /// The next sample's k.
     seq: u64,
     /// The instant the sensor is at (its last wake-up), steps.
@@ -123,7 +135,17 @@ impl Sensor {
             end: (setup.sim.t_end_s / dt).round() as u64,
             period: ((setup.trigger.period_s / dt).round() as u64).max(1),
             margin_steps: (margin_s / dt) as u64,
-            check: setup.trigger.sensor_check(),
+            watch: setup
+                .trigger
+                .sensor_check()
+                .map(|c| Watch::new(c, Arc::clone(&setup.plant), dt)),
+            noise: setup.world.noise,
+            guarded: setup.trigger.kind == kairos_core::trigger::TriggerKind::Guarded,
+            guard_wakeups: base.guard_wakeups,
+            reactions: match base.reactions == Reactions::default() {
+                true => Reactions::new(&setup.world.pushes, dt),
+                false => base.reactions.clone(),
+            },
             seq: base.next_seq,
             step: 0,
             x_k: [0.0; MAX_N],
@@ -143,9 +165,15 @@ impl Sensor {
     /// plant's current instant; a new one at t = 0.
     pub fn start(&mut self, first: &PlantState, resumed: bool) -> Next {
         self.step = if resumed { first.step } else { 0 };
-        self.x_k[..self.n].copy_from_slice(&first.x[..self.n]);
         self.wakeups += 1;
         self.jitter.record_ns(1);
+        self.transmit(&first.x)
+    }
+
+    /// Read `x` (the plant at the current step) as the sensor measures it, and transmit it.
+    fn transmit(&mut self, x: &[f64; MAX_N]) -> Next {
+        self.x_k = self.noise.read(self.step, &x[..self.n]);
+        self.reactions.on_sample(self.step);
         Next::Publish(self.sample())
     }
 
@@ -175,15 +203,19 @@ impl Sensor {
                 self.step + self.period
             }
         };
-        self.watching = self.check.is_some() && s.is_some();
+        self.watching = false;
+        if let (Some(w), Some(s)) = (self.watch.as_mut(), s) {
+            w.arm(self.step, &self.x_k[..self.n], &s.u[..(s.m as usize).min(s.u.len())]);
+            self.watching = true;
+        }
         self.scheduled = next.min(self.end);
         self.seq += 1;
         self.next_wake(self.seq - 1)
     }
 
     fn next_wake(&self, after_command: u64) -> Next {
-        let step = match (self.watching, self.check) {
-            (true, Some(c)) => (self.step + c.every_steps).min(self.scheduled),
+        let step = match (self.watching, &self.watch) {
+            (true, Some(w)) => (self.step + w.check().every_steps).min(self.scheduled),
             _ => self.scheduled,
         };
         if step >= self.end {
@@ -208,14 +240,17 @@ impl Sensor {
             }
         }
         self.step = step;
-        let x = &p.x[..self.n];
-        let transmit = match (self.watching, self.check) {
-            (true, Some(c)) => c.violated(x, &self.x_k[..self.n]) || step >= self.scheduled,
+        let transmit = match (self.watching, self.watch.as_mut()) {
+            (true, Some(_)) if step >= self.scheduled => true,
+            (true, Some(w)) => {
+                self.guard_wakeups += self.guarded as u64;
+                let x = self.noise.read(step, &p.x[..self.n]);
+                w.violated(step, &x[..self.n])
+            }
             _ => true,
         };
         if transmit {
-            self.x_k[..self.n].copy_from_slice(x);
-            Next::Publish(self.sample())
+            self.transmit(&p.x)
         } else {
             self.next_wake(NONE_U64)
         }
@@ -234,7 +269,19 @@ impl Sensor {
             jitter_buckets: self.jitter.buckets(),
             controller_silent_at_s: self.controller_silent.clone(),
             actuator_silent_at_s: self.actuator_silent.clone(),
+            guard_wakeups: self.guard_wakeups,
+            reactions: self.reactions.clone(),
         }
+    }
+
+    /// Looks of the guarded sensor between samples (None for the other rules).
+    pub fn guard_wakeups(&self) -> Option<u64> {
+        self.guarded.then_some(self.guard_wakeups)
+    }
+
+    /// The pushes with their reactions.
+    pub fn pushes(&self) -> Vec<PushReport> {
+        self.reactions.report()
     }
 
     /// The wake jitter so far.
@@ -284,6 +331,9 @@ mod tests {
             seq,
             next_step,
             next_t_s: next_step as f64 * 1e-3,
+            u: [0.0; kairos_core::MAX_M],
+            m: 1,
+            flags: 0,
             t_pub_ns: 0,
         }
     }

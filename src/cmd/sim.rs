@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Result;
+use kairos_core::sim::simulate_world;
 use kairos_core::trigger::TriggerKind;
-use kairos_core::{simulate, Setup, SimReport};
+use kairos_core::{Setup, SimReport};
 
 use super::{fmt_opt, fmt_vec};
 use crate::args::RunArgs;
@@ -27,7 +28,7 @@ pub fn run(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> 
         opts.trace_every_steps = Some(10);
     }
     let mut ctl = setup.controller.clone();
-    let r = simulate(&mut ctl, opts);
+    let r = simulate_world(&mut ctl, opts, &setup.world);
     setup.controller = ctl;
     let report = report::sim_json(&setup, &r);
     if let Some(dir) = out {
@@ -135,7 +136,7 @@ fn write_periodic(run: &RunArgs, dir: &Path) -> Result<()> {
     let base = Setup::build(&cfg).map_err(user)?;
     let mut base_opts = base.sim;
     base_opts.trace_every_steps = Some(10);
-    let br = simulate(&mut base.controller.clone(), base_opts);
+    let br = simulate_world(&mut base.controller.clone(), base_opts, &base.world);
     report::write_traces(dir, "periodic", &base, &br, &report::sim_json(&base, &br))
 }
 

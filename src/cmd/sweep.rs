@@ -6,8 +6,9 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use indicatif::ProgressBar;
+use kairos_core::sim::simulate_world;
 use kairos_core::trigger::TriggerKind;
-use kairos_core::{simulate, Setup, SimReport};
+use kairos_core::{Setup, SimReport};
 use serde_json::{json, Value};
 
 use super::fmt_opt;
@@ -44,7 +45,7 @@ pub fn run(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) -> R
         None => ran?,
     };
     bar.set_message("sweep: periodic baseline");
-    let base = simulate(&mut base_setup.controller.clone(), base_setup.sim);
+    let base = simulate_world(&mut base_setup.controller.clone(), base_setup.sim, &base_setup.world);
     bar.finish_and_clear();
     let mut diverged: Vec<String> = table
         .iter()
@@ -83,7 +84,7 @@ fn run_rows(setups: &[(f64, Setup)], out: Option<&Path>, bar: &ProgressBar) -> R
         if out.is_some() {
             opts.trace_every_steps = Some(10);
         }
-        let r = simulate(&mut setup.controller.clone(), opts);
+        let r = simulate_world(&mut setup.controller.clone(), opts, &setup.world);
         let mut v = report::sim_json(setup, &r);
         v["delta"] = json!(d);
         if let Some(dir) = out {

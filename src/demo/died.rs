@@ -21,6 +21,8 @@ pub fn sensor(c: kairos_sensor::Checkpoint) -> SensorReport {
         prewake: None,
         controller_silent_at_s: c.controller_silent_at_s,
         actuator_silent_at_s: c.actuator_silent_at_s,
+        guard_wakeups: Some(c.guard_wakeups),
+        pushes: c.reactions.report(),
         resumed: false,
         checkpoint_error: None,
         cpu_s: 0.0,

@@ -4,7 +4,8 @@
 
 use kairos_actuator::ActuatorReport;
 use kairos_controller::ControllerReport;
-use kairos_core::{simulate, Setup};
+use kairos_core::sim::simulate_world;
+use kairos_core::Setup;
 use kairos_link::prewake::PrewakeStats;
 use kairos_link::stats::Percentiles;
 use kairos_link::RunScope;
@@ -147,6 +148,18 @@ pub struct SimSummary {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunReport {
     pub plant: String,
+    /// The plant the actuator integrated.
+    pub world: String,
+    /// Measurement noise σ_n.
+    pub noise: f64,
+    /// Its seed.
+    pub seed: u64,
+    /// The pushes, each with the time to the first sample after it (the sensor's count).
+    pub pushes: Vec<kairos_core::world::PushReport>,
+    /// The guarded sensor's looks at the plant between samples (guarded only).
+    pub guard_wakeups: Option<u64>,
+    /// Whether ‖x‖ ended within the settling band.
+    pub settled: bool,
     pub trigger: String,
     pub critic: String,
     pub clock: String,
@@ -252,12 +265,19 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
     let messages = messages(r);
     let weights = c.map(|c| c.weights.clone()).unwrap_or_default();
     let diverged_at = a.and_then(|a| a.diverged_at_s).or(c.and_then(|c| c.refused_at_s));
-    let sim = simulate(&mut setup.controller.clone(), setup.sim);
+    let sim = simulate_world(&mut setup.controller.clone(), setup.sim, &setup.world);
     let hash = c.map(|c| c.trajectory_hash.clone());
     let virt = sp.opts.clock == kairos_link::ClockMode::Virtual;
     let faults = fault_reports(r, &res.faults);
+    let guarded = setup.trigger.kind == kairos_core::trigger::TriggerKind::Guarded;
     RunReport {
         plant: setup.plant.name.clone(),
+        world: setup.world.plant.name.clone(),
+        noise: setup.world.noise.sigma,
+        seed: setup.world.noise.seed,
+        pushes: s.map(|s| s.pushes.clone()).unwrap_or_default(),
+        guard_wakeups: s.and_then(|s| s.guard_wakeups).filter(|_| guarded),
+        settled: diverged_at.is_none() && a.is_some_and(|a| a.settling_time_s.is_some()),
         trigger: setup.trigger.kind.name().into(),
         critic: setup.critic.name().into(),
         clock: sp.opts.clock.name().into(),

@@ -5,6 +5,7 @@ use exmex::prelude::*;
 use exmex::{FloatOpsFactory, MatchLiteral};
 
 use crate::error::{one_line, printable, ConfigError};
+use crate::plant::params::Params;
 use crate::plant::{Dynamics, MAX_N};
 
 /// exmex's number literals (`[0-9.]` runs with at most one dot) plus an optional decimal
@@ -37,46 +38,115 @@ impl MatchLiteral for SciNumber {
 
 type Expr = FlatEx<f64, FloatOpsFactory<f64>, SciNumber>;
 
-/// One compiled expression and where its variables come from in x.
+/// Where one variable of an expression comes from.
+#[derive(Debug, Clone, Copy)]
+enum Slot {
+    /// x_i (0-based).
+    State(usize),
+    /// A named parameter's value.
+    Param(f64),
+}
+
+/// The most variables an expression may use: the states and up to this many parameters.
+const MAX_VARS: usize = MAX_N + 32;
+
+/// One compiled expression and where its variables come from.
 #[derive(Debug, Clone)]
 pub struct CompiledExpr {
     expr: Expr,
-    /// For each variable of the expression (in exmex's sorted order), its index in x.
-    gather: Vec<usize>,
+    /// For each variable of the expression (in exmex's sorted order), its source.
+    gather: Vec<Slot>,
 }
 
 impl CompiledExpr {
-    /// Parse `text`, a function of x1..xn; errors name `field`.
-    pub fn compile(text: &str, n: usize, field: &str) -> Result<Self, ConfigError> {
+    /// Parse `text`, a function of x1..xn and of the named `params`; errors name `field`.
+    pub fn compile(text: &str, n: usize, params: &Params, field: &str) -> Result<Self, ConfigError> {
         let shown = printable(text);
         let expr = Expr::parse(text).map_err(|e| {
-            ConfigError::invalid(field, format!("cannot parse '{shown}': {}", one_line(&e.to_string())))
+            ConfigError::invalid(
+                field,
+                format!("cannot parse '{shown}': {}", parse_reason(text, &e.to_string())),
+            )
         })?;
         let mut gather = Vec::new();
         for name in expr.var_names() {
-            let idx = name
+            let state = name
                 .strip_prefix('x')
                 .and_then(|d| d.parse::<usize>().ok())
-                .filter(|&i| i >= 1 && i <= n)
-                .ok_or_else(|| {
-                    ConfigError::invalid(
+                .filter(|&i| i >= 1 && i <= n);
+            let slot = match (state, params.iter().find(|(p, _)| p == name)) {
+                (Some(i), _) => Slot::State(i - 1),
+                (None, Some(&(_, v))) => Slot::Param(v),
+                (None, None) => {
+                    let names: Vec<&str> = params.iter().map(|(p, _)| p.as_str()).collect();
+                    let also = match names.is_empty() {
+                        true => String::new(),
+                        false => format!(" or a parameter: {}", names.join(", ")),
+                    };
+                    return Err(ConfigError::invalid(
                         field,
-                        format!("unknown variable '{}' in '{shown}' (use x1..x{n})", printable(name)),
-                    )
-                })?;
-            gather.push(idx - 1);
+                        format!(
+                            "unknown variable '{}' in '{shown}' (use x1..x{n}{also})",
+                            printable(name)
+                        ),
+                    ));
+                }
+            };
+            gather.push(slot);
+        }
+        if gather.len() > MAX_VARS {
+            return Err(ConfigError::invalid(
+                field,
+                format!("uses {} variables, at most {MAX_VARS}", gather.len()),
+            ));
         }
         Ok(CompiledExpr { expr, gather })
     }
 
     /// The value at x (NaN where exmex cannot evaluate).
     pub fn eval(&self, x: &[f64]) -> f64 {
-        let mut vars = [0.0; MAX_N];
-        for (k, &i) in self.gather.iter().enumerate() {
-            vars[k] = x[i];
+        let mut vars = [0.0; MAX_VARS];
+        for (k, s) in self.gather.iter().enumerate() {
+            vars[k] = match *s {
+                Slot::State(i) => x[i],
+                Slot::Param(v) => v,
+            };
         }
         self.expr.eval(&vars[..self.gather.len()]).unwrap_or(f64::NAN)
     }
+}
+
+/// The functions an expression may call.
+pub const FUNCTIONS: &[&str] = &[
+    "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "asinh", "acosh", "atanh", "exp", "ln", "log",
+    "log2", "log10", "sqrt", "cbrt", "abs", "signum", "floor", "ceil", "round", "trunc", "fract",
+];
+
+/// exmex's parse error in one line, or, when the text calls a function exmex does not know
+/// (`foo(x1)`), that function named with the known ones.
+fn parse_reason(text: &str, exmex: &str) -> String {
+    let b = text.as_bytes();
+    let mut i = 0;
+    while i < b.len() {
+        if b[i].is_ascii_alphabetic() {
+            let start = i;
+            while i < b.len() && (b[i].is_ascii_alphanumeric() || b[i] == b'_') {
+                i += 1;
+            }
+            let word = &text[start..i];
+            let called = text[i..].trim_start().starts_with('(');
+            if called && !FUNCTIONS.contains(&word) {
+                return format!(
+                    "unknown function '{}' (known: {})",
+                    printable(word),
+                    FUNCTIONS.join(", ")
+                );
+            }
+        } else {
+            i += 1;
+        }
+    }
+    one_line(exmex)
 }
 
 /// f and g as expressions.
@@ -117,9 +187,9 @@ mod tests {
 
     #[test]
     fn scientific_literals_read_as_numbers() {
-        let e = CompiledExpr::compile("-1e3*x1 + 2.5E-2*x2 + 1e+1 + 3.", 2, "f").unwrap();
+        let e = CompiledExpr::compile("-1e3*x1 + 2.5E-2*x2 + 1e+1 + 3.", 2, &Vec::new(), "f").unwrap();
         assert_eq!(e.eval(&[1.0, 4.0]), -1000.0 + 0.1 + 10.0 + 3.0);
         // An `e` without exponent digits is not part of the number.
-        assert!(CompiledExpr::compile("2e", 2, "f").is_err());
+        assert!(CompiledExpr::compile("2e", 2, &Vec::new(), "f").is_err());
     }
 }

@@ -19,6 +19,7 @@ use std::path::Path;
 use nalgebra::{DMatrix, DVector};
 use serde::Deserialize;
 
+use super::params::{self, Overrides, Params};
 use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
 use crate::error::{one_line, printable, ConfigError};
 use crate::plant::expr::CompiledExpr;
@@ -44,6 +45,8 @@ struct PlantFile {
     cost: Option<CostFile>,
     /// Critic settings.
     critic: Option<CriticFile>,
+    /// Named constants the expressions may use (`--world FILE:name*1.2` changes them).
+    params: Option<std::collections::BTreeMap<String, f64>>,
 }
 
 /// `[dynamics]`: f (n expressions) and g (n rows of m expressions).
@@ -90,6 +93,11 @@ struct CriticFile {
 
 /// Read and parse a plant file; errors carry the path.
 pub fn from_file(path: &Path) -> Result<Plant, ConfigError> {
+    from_file_with(path, &Vec::new(), "--plant")
+}
+
+/// [`from_file`] with its `[params]` changed by `overrides` (errors name `flag`).
+pub fn from_file_with(path: &Path, overrides: &Overrides, flag: &str) -> Result<Plant, ConfigError> {
     let shown = printable(&path.display().to_string());
     let io = |reason: String| ConfigError::Io {
         path: shown.clone(),
@@ -103,7 +111,8 @@ pub fn from_file(path: &Path) -> Result<Plant, ConfigError> {
         return Err(io(format!("larger than {MAX_FILE_BYTES} bytes ({} bytes)", md.len())));
     }
     let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
-    from_toml(&text).map_err(|e| match e {
+    from_toml_with(&text, overrides, flag, &shown).map_err(|e| match e {
+        ConfigError::Invalid { field, reason } if field == flag => ConfigError::Invalid { field, reason },
         ConfigError::PlantFile { reason, .. } => ConfigError::PlantFile {
             path: shown.clone(),
             reason,
@@ -118,11 +127,31 @@ pub fn from_file(path: &Path) -> Result<Plant, ConfigError> {
 
 /// Parse a plant file's text.
 pub fn from_toml(text: &str) -> Result<Plant, ConfigError> {
-    let file: PlantFile = toml::from_str(text).map_err(|e| ConfigError::PlantFile {
+    from_toml_with(text, &Vec::new(), "--plant", "")
+}
+
+fn from_toml_with(text: &str, overrides: &Overrides, flag: &str, shown: &str) -> Result<Plant, ConfigError> {
+    let mut file: PlantFile = toml::from_str(text).map_err(|e| ConfigError::PlantFile {
         path: String::new(),
         reason: one_line(e.message()),
     })?;
-    file.build()
+    let mut params: Params = file.params.take().unwrap_or_default().into_iter().collect();
+    for (name, v) in &params {
+        if !v.is_finite() {
+            return Err(ConfigError::invalid(
+                format!("params.{name}"),
+                format!("must be finite, got {v}"),
+            ));
+        }
+        if name.starts_with('x') && name[1..].parse::<usize>().is_ok() {
+            return Err(ConfigError::invalid(
+                format!("params.{name}"),
+                "x1..xn are the states; give the parameter another name",
+            ));
+        }
+    }
+    params::apply(&mut params, overrides, flag, shown)?;
+    file.build(params)
 }
 
 fn finite(field: &str, v: &[f64]) -> Result<(), ConfigError> {
@@ -190,7 +219,7 @@ fn linear(lin: &LinearFile, n: usize) -> Result<(Model, usize), ConfigError> {
     Ok((Model::Linear(Linear { a, b }), m))
 }
 
-fn expressions(d: &DynamicsFile, n: usize) -> Result<(Model, usize), ConfigError> {
+fn expressions(d: &DynamicsFile, n: usize, params: &Params) -> Result<(Model, usize), ConfigError> {
     if d.f.len() != n {
         return Err(ConfigError::invalid(
             "dynamics.f",
@@ -207,13 +236,13 @@ fn expressions(d: &DynamicsFile, n: usize) -> Result<(Model, usize), ConfigError
     let f =
         d.f.iter()
             .enumerate()
-            .map(|(i, s)| CompiledExpr::compile(s, n, &format!("dynamics.f[{i}]")))
+            .map(|(i, s)| CompiledExpr::compile(s, n, params, &format!("dynamics.f[{i}]")))
             .collect::<Result<Vec<_>, _>>()?;
     let g =
         d.g.iter()
             .enumerate()
             .flat_map(|(i, row)| row.iter().enumerate().map(move |(j, s)| (i, j, s)))
-            .map(|(i, j, s)| CompiledExpr::compile(s, n, &format!("dynamics.g[{i}][{j}]")))
+            .map(|(i, j, s)| CompiledExpr::compile(s, n, params, &format!("dynamics.g[{i}][{j}]")))
             .collect::<Result<Vec<_>, _>>()?;
     Ok((Model::Expr(Box::new(ExprDynamics { f, g, m })), m))
 }
@@ -271,7 +300,7 @@ fn defaults(critic: CriticFile, t_end: Option<f64>, n: usize) -> Result<PlantDef
 }
 
 impl PlantFile {
-    fn build(self) -> Result<Plant, ConfigError> {
+    fn build(self, params: Params) -> Result<Plant, ConfigError> {
         let n = self.x0.len();
         if n == 0 || n > MAX_N {
             return Err(ConfigError::invalid("x0", format!("needs 1..={MAX_N} states, got {n}")));
@@ -286,7 +315,7 @@ impl PlantFile {
             }
             (None, None) => return Err(ConfigError::invalid("dynamics", "missing: give [dynamics] or [linear]")),
             (None, Some(lin)) => linear(lin, n)?,
-            (Some(d), None) => expressions(d, n)?,
+            (Some(d), None) => expressions(d, n, &params)?,
         };
         let [q, r, r_inv] = costs(&self.cost.unwrap_or_default(), n, m)?;
         let defaults = defaults(self.critic.unwrap_or_default(), self.t_end, n)?;
@@ -304,6 +333,7 @@ impl PlantFile {
             dynamics,
             defaults,
             preset: false,
+            params,
         };
         // Evaluate once at x0 so an expression that is undefined there (ln(x1) at 0) fails now.
         let mut fx = vec![0.0; n];

@@ -5,6 +5,7 @@
 pub mod dynamics;
 pub mod expr;
 pub mod file;
+pub mod params;
 pub mod presets;
 
 use std::path::Path;
@@ -129,23 +130,52 @@ pub struct Plant {
     pub defaults: PlantDefaults,
     /// Whether the model came from a preset (presets default to the paper's trigger).
     pub preset: bool,
+    /// Named physical parameters (presets; a plant file's `[params]`), as built.
+    pub params: params::Params,
 }
 
 impl Plant {
-    /// A preset by name, or a plant file by path. A path is looked at (`stat`) before it is
+    /// A preset by name, or a plant file by path, optionally with parameter overrides
+    /// (`pendulum:mass*1.2`, see [`params`]). A path is looked at (`stat`) before it is
     /// opened, so a directory or a FIFO is named as such and never blocks the caller.
-    pub fn load(name_or_path: &str) -> Result<Plant, ConfigError> {
+    pub fn load(spec: &str) -> Result<Plant, ConfigError> {
+        Plant::load_as(spec, "--plant")
+    }
+
+    /// [`Plant::load`] for the flag `flag` (`--plant`, `--world`), which errors name. An
+    /// overridden plant is named by its whole spec.
+    pub fn load_as(spec: &str, flag: &str) -> Result<Plant, ConfigError> {
+        let split = match std::fs::metadata(spec) {
+            Ok(_) => None,
+            Err(_) => params::split_spec(spec),
+        };
+        let Some((base, overrides)) = split else {
+            return Plant::load_plain(spec, &Vec::new(), flag);
+        };
+        let mut p = Plant::load_plain(base, &overrides, flag)?;
+        p.name = spec.to_string();
+        Ok(p)
+    }
+
+    fn load_plain(name_or_path: &str, overrides: &params::Overrides, flag: &str) -> Result<Plant, ConfigError> {
         let io = |reason: &str| ConfigError::Io {
             path: printable(name_or_path),
             reason: reason.into(),
         };
+        let preset = |mut p: params::Params, build: fn(params::Params) -> Plant| {
+            params::apply(&mut p, overrides, flag, name_or_path)?;
+            if let Some((name, v)) = p.iter().find(|(_, v)| *v <= 0.0) {
+                return Err(ConfigError::invalid(flag, format!("{name} must be > 0, got {v}")));
+            }
+            Ok(build(p))
+        };
         match name_or_path {
-            "pendulum" => return Ok(Plant::pendulum()),
-            "crane" => return Ok(Plant::crane()),
+            "pendulum" => return preset(Plant::pendulum_params(), Plant::pendulum_with),
+            "crane" => return preset(Plant::crane_params(), Plant::crane_with),
             _ => {}
         }
         match std::fs::metadata(name_or_path) {
-            Ok(md) if md.is_file() => Plant::from_file(Path::new(name_or_path)),
+            Ok(md) if md.is_file() => file::from_file_with(Path::new(name_or_path), overrides, flag),
             Ok(md) if md.is_dir() => Err(io("is a directory")),
             Ok(_) => Err(io("is not a regular file (a FIFO, socket or device)")),
             Err(e) if name_or_path.ends_with(".toml") || name_or_path.contains('/') => Err(io(&match e.kind() {
@@ -185,6 +215,7 @@ impl Plant {
             dynamics: Model::Custom(dynamics),
             defaults: PlantDefaults::user(n),
             preset: false,
+            params: Vec::new(),
         };
         plant.check_at(&[vec![0.0; n], plant.x0.clone()], "at the origin or at x0")?;
         Ok(plant)

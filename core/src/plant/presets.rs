@@ -4,6 +4,7 @@
 
 use nalgebra::DMatrix;
 
+use super::params::{get, Params};
 use super::{Model, Plant, PlantDefaults};
 use crate::plant::Dynamics;
 
@@ -84,9 +85,31 @@ impl Dynamics for Crane {
 impl Plant {
     /// The torsional pendulum of Example 1 with the paper's parameters.
     pub fn pendulum() -> Plant {
-        let (mass, l, fd, grav) = (1.0 / 3.0, 2.0 / 3.0, 0.2, 9.8);
+        Plant::pendulum_with(Plant::pendulum_params())
+    }
+
+    /// The pendulum's physical parameters with the paper's values: mass M (kg), length l
+    /// (m), friction f_d (N·m·s) and gravity g (m/s²); J = 4/3 M l².
+    pub fn pendulum_params() -> Params {
+        vec![
+            ("mass".into(), 1.0 / 3.0),
+            ("length".into(), 2.0 / 3.0),
+            ("friction".into(), 0.2),
+            ("gravity".into(), 9.8),
+        ]
+    }
+
+    /// The pendulum with these parameters (names of [`Plant::pendulum_params`]).
+    pub fn pendulum_with(params: Params) -> Plant {
+        let (mass, l, fd, grav) = (
+            get(&params, "mass"),
+            get(&params, "length"),
+            get(&params, "friction"),
+            get(&params, "gravity"),
+        );
         let j = 4.0 / 3.0 * mass * l * l;
         Plant {
+            params,
             name: "pendulum".into(),
             n: 2,
             m: 1,
@@ -122,7 +145,30 @@ impl Plant {
 
     /// The overhead crane of Example 2 (M_c = 1.1 kg, m = 0.9 kg, l = 0.3 m, g = 9.81).
     pub fn crane() -> Plant {
+        Plant::crane_with(Plant::crane_params())
+    }
+
+    /// The crane's physical parameters with the paper's values: cart mass M_c (kg), load
+    /// mass m (kg), rope length l (m), gravity g (m/s²).
+    pub fn crane_params() -> Params {
+        vec![
+            ("cart_mass".into(), 1.1),
+            ("load_mass".into(), 0.9),
+            ("length".into(), 0.3),
+            ("gravity".into(), 9.81),
+        ]
+    }
+
+    /// The crane with these parameters (names of [`Plant::crane_params`]).
+    pub fn crane_with(params: Params) -> Plant {
+        let dynamics = Crane {
+            mc: get(&params, "cart_mass"),
+            m: get(&params, "load_mass"),
+            l: get(&params, "length"),
+            g: get(&params, "gravity"),
+        };
         Plant {
+            params,
             name: "crane".into(),
             n: 4,
             m: 1,
@@ -130,12 +176,7 @@ impl Plant {
             q: DMatrix::identity(4, 4),
             r: DMatrix::identity(1, 1),
             r_inv: DMatrix::identity(1, 1),
-            dynamics: Model::Crane(Crane {
-                mc: 1.1,
-                m: 0.9,
-                l: 0.3,
-                g: 9.81,
-            }),
+            dynamics: Model::Crane(dynamics),
             defaults: PlantDefaults {
                 // The paper's W0 is for its 9-term basis (no x3²); in the full basis the x3²
                 // weight starts at 0.
