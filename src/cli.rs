@@ -45,6 +45,20 @@ pub enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Every trigger on worlds that are not the model (each parameter ± --mismatch, noise, a
+    /// push) against periodic on the same world: one table of samples, cost, status, reaction.
+    Robust {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        robust: crate::cmd::robust::RobustArgs,
+        /// Print {"rows": [...], "all_ok", "missed"} instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write robust.json and robust.csv to this directory (for `kairos plot`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// The three-process loop over iceoryx2: the chosen trigger, then the periodic baseline.
     Demo {
         #[command(flatten)]

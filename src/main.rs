@@ -67,6 +67,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sim { run, json, out } => cmd::sim::run(&run, json, out),
         Cmd::Sweep { run, deltas, json, out } => cmd::sweep::run(&run, &deltas, json, out),
         Cmd::Train { run, json } => cmd::train::run(&run, json),
+        Cmd::Robust { run, robust, json, out } => cmd::robust::run(&run, &robust, json, out),
         Cmd::Demo {
             run,
             lp,

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod demo;
 pub mod plot;
+pub mod robust;
 pub mod role;
 pub mod sim;
 pub mod sweep;

@@ -10,7 +10,8 @@
 //!   [`sim`]);
 //! - `delta_<δ>_*` (`sweep --out`): `sweep_tradeoff`, `sweep_samples`, `sweep_intervals`
 //!   ([`sweep`]);
-//! - `demo.json`, `latency_st.csv`, `latency_pe.csv` (`demo --out`): `latency` ([`latency`]).
+//! - `demo.json`, `latency_st.csv`, `latency_pe.csv` (`demo --out`): `latency` ([`latency`]);
+//! - `robust.json` (`robust --out`): `robust_<parameter>` ([`robust`]).
 //!
 //! [`input`] reads the files; the figures are built as a small chart model ([`chart`]) and
 //! drawn on both backends by [`draw`], with [`legend`] placement, [`axes`] numbers and the
@@ -22,6 +23,7 @@ mod draw;
 mod input;
 mod latency;
 mod legend;
+mod robust;
 mod series;
 mod sim;
 mod sweep;
@@ -53,7 +55,7 @@ pub fn cmd_plot(dir: &Path, to: Option<&Path>, t_max: Option<f64>, json: bool) -
     let figs = figures(dir, t_max)?;
     if figs.is_empty() {
         return Err(user_msg(format!(
-            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json) or `demo --out` (demo.json)",
+            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json), `demo --out` (demo.json) or `robust --out` (robust.json)",
             dir.display()
         )));
     }
@@ -105,6 +107,13 @@ fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
         let demo: Value = serde_json::from_str(&text)
             .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", demo_path.display())))?;
         figs.extend(latency::demo_figures(dir, &demo)?);
+    }
+    let robust_path = dir.join("robust.json");
+    if robust_path.is_file() {
+        let text = fs::read_to_string(&robust_path)?;
+        let report: Value = serde_json::from_str(&text)
+            .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", robust_path.display())))?;
+        figs.extend(robust::robust_figures(&report));
     }
     Ok(figs)
 }
