@@ -20,10 +20,19 @@ const SUBCOMMANDS: &[&str] = &[
     "actuator",
     "bench",
     "plot",
+    "robust",
 ];
 
 const FLAGS: &[&str] = &[
     "--plant",
+    "--world",
+    "--noise",
+    "--seed",
+    "--push",
+    "--guard-period",
+    "--mismatch",
+    "--noises",
+    "--triggers",
     "--trigger",
     "--delta",
     "--lambda",
@@ -102,6 +111,13 @@ const VALUES: &[&str] = &[
     "realtime",
     "hold",
     "kill-controller@1",
+    "pendulum:mass*1.2",
+    "crane:length=0",
+    "pendulum:nope*2",
+    "20:0.5,0",
+    "1e300:1,1",
+    "guarded",
+    "paper,guarded",
     "kill-sensor@0",
     "kill-actuator@1e9",
     "on-failure",
@@ -154,6 +170,10 @@ fn check(cmd: &Cmd) {
             if let Some(id) = &lp.run_id {
                 let _ = kairos_link::check_run_id(id);
             }
+        }
+        Cmd::Robust { run, robust, .. } => {
+            let _ = crate::cmd::robust::check_args(run, robust);
+            build(run);
         }
         Cmd::Plot { .. } | Cmd::Bench(_) => {}
     }

@@ -408,6 +408,42 @@ mod tests {
     }
 
     #[test]
+    fn the_guarded_sensor_transmits_when_the_plant_leaves_the_prediction() {
+        let st = setup(TriggerKind::Guarded, 10.0);
+        let check = st.trigger.sensor_check().expect("guarded has a sensor check");
+        assert_eq!(check.every_steps, 50, "--guard-period 0.05 s at dt 1 ms");
+        let mut s = Sensor::new(&st, 0.05, None);
+        s.start(&plant_at(0, &[0.0, 0.0]), false);
+        // At the origin under u = 0 the model's prediction stays at the origin.
+        let next = s.on_schedule(Some(&schedule(0, 2_000)), 0.0);
+        assert!(matches!(next, Next::Wake { step: 50, .. }), "{next:?}");
+        // The plant is where predicted: look again, one guard wake-up counted, no sample.
+        let next = s.on_tick(50, &reading(50, &[0.0, 0.0]), 0.05);
+        assert!(
+            matches!(
+                next,
+                Next::Wake {
+                    step: 100,
+                    after_command: NONE_U64
+                }
+            ),
+            "{next:?}"
+        );
+        assert_eq!(s.guard_wakeups(), Some(1));
+        // A push moved it 0.5 away from the prediction: transmit at once.
+        let next = s.on_tick(100, &reading(100, &[0.5, 0.0]), 0.1);
+        assert!(
+            matches!(next, Next::Publish(k) if k.seq == 1 && k.step == 100 && k.x[0] == 0.5),
+            "{next:?}"
+        );
+        assert_eq!(s.guard_wakeups(), Some(2));
+        assert_eq!(
+            Sensor::new(&setup(TriggerKind::Predictive, 1.0), 0.05, None).guard_wakeups(),
+            None
+        );
+    }
+
+    #[test]
     fn a_stale_plant_state_past_the_margin_marks_the_actuator_silent() {
         let mut s = Sensor::new(&setup(TriggerKind::Periodic, 10.0), 0.05, None);
         s.start(&plant_at(0, &[0.5, -0.5]), false);

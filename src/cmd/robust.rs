@@ -80,19 +80,8 @@ struct Row {
 
 /// `kairos robust [--mismatch M] [--noises …] [--triggers …] [--json] [--out DIR]`.
 pub fn run(run: &RunArgs, args: &RobustArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
-    refuse_single_run_flags(run)?;
+    check_args(run, args)?;
     let m = args.mismatch;
-    if !(m.is_finite() && m > 0.0 && m < 1.0) {
-        return Err(user_msg(format!("--mismatch: must be in (0, 1), got {m}")));
-    }
-    if let Some(bad) = args.noises.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-        return Err(user_msg(format!("--noises: every level must be > 0, got {bad}")));
-    }
-    if args.triggers.contains(&TriggerKind::Periodic) {
-        return Err(user_msg(
-            "--triggers: periodic is the reference every row is compared with; list self-triggers",
-        ));
-    }
     let cases = cases(run, args)?;
     // Every setup is built (and so checked) before anything runs.
     let mut plan = Vec::new();
@@ -141,6 +130,27 @@ pub fn run(run: &RunArgs, args: &RobustArgs, json: bool, out: Option<PathBuf>) -
         print_table(&rows);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The flags alone: `--mismatch`, `--noises`, `--triggers`, and no single-run flag that has a
+/// list form here.
+pub(crate) fn check_args(run: &RunArgs, args: &RobustArgs) -> Result<()> {
+    refuse_single_run_flags(run)?;
+    let m = args.mismatch;
+    if !(m.is_finite() && m > 0.0 && m < 1.0) {
+        return Err(user_msg(format!("--mismatch: must be in (0, 1), got {m}")));
+    }
+    if let Some(bad) = args.noises.iter().find(|s| !(s.is_finite() && **s > 0.0 && **s <= 1e6)) {
+        return Err(user_msg(format!(
+            "--noises: every level must be in (0, 1e6], got {bad}"
+        )));
+    }
+    if args.triggers.contains(&TriggerKind::Periodic) {
+        return Err(user_msg(
+            "--triggers: periodic is the reference every row is compared with; list self-triggers",
+        ));
+    }
+    Ok(())
 }
 
 /// The flags that set one run's world or trigger have list forms here.

@@ -147,7 +147,7 @@ impl Plant {
     pub fn load_as(spec: &str, flag: &str) -> Result<Plant, ConfigError> {
         let split = match std::fs::metadata(spec) {
             Ok(_) => None,
-            Err(_) => params::split_spec(spec),
+            Err(_) => params::split_spec(spec).map_err(|e| ConfigError::invalid(flag, e))?,
         };
         let Some((base, overrides)) = split else {
             return Plant::load_plain(spec, &Vec::new(), flag);

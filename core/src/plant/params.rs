@@ -20,14 +20,22 @@ pub type Overrides = Vec<(String, Change)>;
 /// A plant's named parameters, in the order it lists them.
 pub type Params = Vec<(String, f64)>;
 
-/// Split `spec` into the plant (preset or path) and its overrides. A spec is overridden only
-/// when the text after its last ':' parses as overrides; `a:b.toml` stays a path.
-pub fn split_spec(spec: &str) -> Option<(&str, Overrides)> {
-    let (base, tail) = spec.rsplit_once(':')?;
+/// Split `spec` into the plant (preset or path) and its overrides: None when `spec` has no
+/// ':' or what follows its last ':' is not a list of changes (`a:b.toml` stays a path); an
+/// error when a preset or an existing file is followed by a malformed list
+/// (`pendulum:mass*nan`).
+pub fn split_spec(spec: &str) -> Result<Option<(&str, Overrides)>, String> {
+    let Some((base, tail)) = spec.rsplit_once(':') else {
+        return Ok(None);
+    };
     if base.is_empty() {
-        return None;
+        return Ok(None);
     }
-    parse_overrides(tail).ok().map(|o| (base, o))
+    match parse_overrides(tail) {
+        Ok(o) => Ok(Some((base, o))),
+        Err(e) if matches!(base, "pendulum" | "crane") || std::path::Path::new(base).is_file() => Err(e),
+        Err(_) => Ok(None),
+    }
 }
 
 /// `name=v,name*f,…` (each name a parameter identifier, each number finite).
@@ -97,7 +105,7 @@ mod tests {
 
     #[test]
     fn a_spec_splits_into_plant_and_changes() {
-        let (base, o) = split_spec("pendulum:mass*1.2,length=0.5").unwrap();
+        let (base, o) = split_spec("pendulum:mass*1.2,length=0.5").unwrap().unwrap();
         assert_eq!(base, "pendulum");
         assert_eq!(
             o,
@@ -107,8 +115,9 @@ mod tests {
             ]
         );
         // A path with a colon whose tail is not a list of changes stays a path.
-        assert!(split_spec("dir:with/colon.toml").is_none());
-        assert!(split_spec(":mass=1").is_none());
+        assert!(split_spec("dir:with/colon.toml").unwrap().is_none());
+        assert!(split_spec(":mass=1").unwrap().is_none());
+        assert!(split_spec("pendulum:mass*nan").unwrap_err().contains("finite"));
     }
 
     #[test]
