@@ -241,6 +241,29 @@ impl Numbers {
     }
 }
 
+impl Numbers {
+    /// The trigger configuration of `cfg` with these numbers, for n states.
+    fn trigger(&self, cfg: &RunConfig, kind: TriggerKind, n: usize) -> TriggerConfig {
+        let (noise_band, sensor_noise_band) = noise_bands(cfg.noise, n);
+        TriggerConfig {
+            kind,
+            period_s: self.period,
+            delta: self.delta,
+            lambda: self.lambda,
+            grid: cfg.grid,
+            sigma: cfg.sigma,
+            epsilon: cfg.epsilon,
+            max_interval_s: cfg.max_interval_s,
+            min_interval_s: self.min_interval,
+            event_check_s: cfg.event_check_s,
+            dt_s: self.dt,
+            guard_period_s: cfg.guard_period_s,
+            noise_band,
+            sensor_noise_band,
+        }
+    }
+}
+
 /// The critic's basis, and a `--states` that can determine it.
 fn basis_of(cfg: &RunConfig, plant: &Plant) -> Result<Basis, ConfigError> {
     let basis = if cfg.paper_basis || plant.defaults.paper_basis {
@@ -362,22 +385,7 @@ impl Setup {
             _ => None,
         };
         let w_start = train.as_ref().map_or(w0, |t| t.weights.clone());
-        let tcfg = TriggerConfig {
-            kind,
-            period_s: num.period,
-            delta: num.delta,
-            lambda: num.lambda,
-            grid: cfg.grid,
-            sigma: cfg.sigma,
-            epsilon: cfg.epsilon,
-            max_interval_s: cfg.max_interval_s,
-            min_interval_s: num.min_interval,
-            event_check_s: cfg.event_check_s,
-            dt_s: num.dt,
-            guard_period_s: cfg.guard_period_s,
-            noise_band: noise_bands(cfg.noise, plant.n).0,
-            sensor_noise_band: noise_bands(cfg.noise, plant.n).1,
-        };
+        let tcfg = num.trigger(cfg, kind, plant.n);
         let constants = PaperConstants::estimate(&plant, &basis, &w_start, &x0_box, &d.n_band);
         let gains = CriticGains {
             l_c: d.l_c,

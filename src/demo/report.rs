@@ -256,6 +256,22 @@ fn status(res: &LoopResult, diverged: bool, has_actuator: bool) -> &'static str 
     }
 }
 
+fn layouts(r: &Roles) -> PerRole<Option<String>> {
+    PerRole {
+        sensor: r.sensor.as_ref().map(|p| p.layout.clone()),
+        controller: r.controller.as_ref().map(|p| p.layout.clone()),
+        actuator: r.actuator.as_ref().map(|p| p.layout.clone()),
+    }
+}
+
+fn cpus(r: &Roles) -> PerRole<Option<f64>> {
+    PerRole {
+        sensor: r.sensor.as_ref().map(|p| p.report.cpu_s),
+        controller: r.controller.as_ref().map(|p| p.report.cpu_s),
+        actuator: r.actuator.as_ref().map(|p| p.report.cpu_s),
+    }
+}
+
 /// The run's report.
 pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed: usize) -> RunReport {
     let r = &res.roles;
@@ -301,11 +317,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         commands_applied: a.map(|a| a.applied),
         latency_us: a.map(|a| a.latency_us),
         hop1_us: a.map(|a| a.hop1_us),
-        layout: PerRole {
-            sensor: r.sensor.as_ref().map(|p| p.layout.clone()),
-            controller: r.controller.as_ref().map(|p| p.layout.clone()),
-            actuator: r.actuator.as_ref().map(|p| p.layout.clone()),
-        },
+        layout: layouts(r),
         hop2_us: a.map(|a| a.hop2_us),
         wake_jitter_us: s.map(|s| s.wake_jitter_us),
         controller_step_us: c.map(|c| c.step_us),
@@ -315,11 +327,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
             controller: c.and_then(|c| c.prewake),
             actuator: a.and_then(|a| a.prewake),
         },
-        cpu_s: PerRole {
-            sensor: s.map(|s| s.cpu_s),
-            controller: c.map(|c| c.cpu_s),
-            actuator: a.map(|a| a.cpu_s),
-        },
+        cpu_s: cpus(r),
         duration_s: res.wall_s,
         matches_sim: hash.as_deref() == Some(sim.trajectory_hash.as_str()),
         trajectory_hash: hash,
