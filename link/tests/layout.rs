@@ -1,0 +1,154 @@
+//! The wire layout of every payload, pinned: size, alignment, each field's offset and size,
+//! and the iceoryx2 type name. A mirror of these structs in another language (a Python
+//! `ctypes.Structure`, a C header) reads the same bytes only while all of this holds, so a
+//! change here must be deliberate: bump the payload's `type_name` version and update this
+//! table and the mirror together.
+
+use std::mem::{align_of, offset_of, size_of};
+
+use iceoryx2::prelude::ZeroCopySend;
+use kairos_core::{MAX_M, MAX_N};
+use kairos_link::payload::{Command, PlantState, Sample, Schedule, Tick};
+
+/// The size of the field that `get` borrows, without a value of `T`.
+fn field_size<T, F>(_get: fn(&T) -> &F) -> usize {
+    size_of::<F>()
+}
+
+/// (name, offset, size) of a field of `$t`.
+macro_rules! field {
+    ($t:ty, $f:ident) => {
+        (stringify!($f), offset_of!($t, $f), field_size::<$t, _>(|v| &v.$f))
+    };
+}
+
+/// The type name iceoryx2 matches publishers and subscribers by.
+fn type_name<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: only reads the name the derive generated; the layout it promises is what this
+    // file checks.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
+/// `fields` are exactly `want`, they tile the struct with no implicit padding (a mirror must
+/// spell out every byte), and the struct is `size` bytes aligned to 8.
+fn check(what: &str, fields: &[(&str, usize, usize)], want: &[(&str, usize, usize)], size: usize, align: usize) {
+    assert_eq!(fields, want, "{what}: fields (name, offset, size)");
+    let mut end = 0;
+    for &(name, off, len) in fields {
+        assert_eq!(off, end, "{what}.{name}: implicit padding before it");
+        end = off + len;
+    }
+    assert_eq!(end, size, "{what}: implicit padding at the end");
+    assert_eq!(align, 8, "{what}: alignment");
+}
+
+#[test]
+fn the_array_bounds_the_payloads_are_built_on() {
+    assert_eq!((MAX_N, MAX_M), (8, 4));
+}
+
+#[test]
+fn sample_layout() {
+    let f = [
+        field!(Sample, seq),
+        field!(Sample, step),
+        field!(Sample, t_s),
+        field!(Sample, x),
+        field!(Sample, n),
+        field!(Sample, flags),
+        field!(Sample, t_wake_ns),
+        field!(Sample, t_pub_ns),
+    ];
+    let want = [
+        ("seq", 0, 8),
+        ("step", 8, 8),
+        ("t_s", 16, 8),
+        ("x", 24, 64),
+        ("n", 88, 4),
+        ("flags", 92, 4),
+        ("t_wake_ns", 96, 8),
+        ("t_pub_ns", 104, 8),
+    ];
+    check("Sample", &f, &want, size_of::<Sample>(), align_of::<Sample>());
+    assert_eq!(size_of::<Sample>(), 112);
+    assert_eq!(type_name::<Sample>(), "kairos.sample.v1");
+}
+
+#[test]
+fn command_layout() {
+    let f = [
+        field!(Command, seq),
+        field!(Command, step),
+        field!(Command, interval_steps),
+        field!(Command, next_t_s),
+        field!(Command, u),
+        field!(Command, m),
+        field!(Command, refusal),
+        field!(Command, t_sample_pub_ns),
+        field!(Command, t_pub_ns),
+    ];
+    let want = [
+        ("seq", 0, 8),
+        ("step", 8, 8),
+        ("interval_steps", 16, 8),
+        ("next_t_s", 24, 8),
+        ("u", 32, 32),
+        ("m", 64, 4),
+        ("refusal", 68, 4),
+        ("t_sample_pub_ns", 72, 8),
+        ("t_pub_ns", 80, 8),
+    ];
+    check("Command", &f, &want, size_of::<Command>(), align_of::<Command>());
+    assert_eq!(size_of::<Command>(), 88);
+    assert_eq!(type_name::<Command>(), "kairos.command.v1");
+}
+
+#[test]
+fn schedule_layout() {
+    let f = [
+        field!(Schedule, seq),
+        field!(Schedule, next_step),
+        field!(Schedule, next_t_s),
+        field!(Schedule, t_pub_ns),
+    ];
+    let want = [("seq", 0, 8), ("next_step", 8, 8), ("next_t_s", 16, 8), ("t_pub_ns", 24, 8)];
+    check("Schedule", &f, &want, size_of::<Schedule>(), align_of::<Schedule>());
+    assert_eq!(size_of::<Schedule>(), 32);
+    assert_eq!(type_name::<Schedule>(), "kairos.schedule.v1");
+}
+
+#[test]
+fn plant_state_layout() {
+    let f = [
+        field!(PlantState, seq),
+        field!(PlantState, step),
+        field!(PlantState, x),
+        field!(PlantState, n),
+        field!(PlantState, flags),
+        field!(PlantState, cost),
+        field!(PlantState, epoch_ns),
+        field!(PlantState, t_pub_ns),
+    ];
+    let want = [
+        ("seq", 0, 8),
+        ("step", 8, 8),
+        ("x", 16, 64),
+        ("n", 80, 4),
+        ("flags", 84, 4),
+        ("cost", 88, 8),
+        ("epoch_ns", 96, 8),
+        ("t_pub_ns", 104, 8),
+    ];
+    check("PlantState", &f, &want, size_of::<PlantState>(), align_of::<PlantState>());
+    assert_eq!(size_of::<PlantState>(), 112);
+    assert_eq!(type_name::<PlantState>(), "kairos.plant.v1");
+}
+
+#[test]
+fn tick_layout() {
+    let f = [field!(Tick, seq), field!(Tick, to_step), field!(Tick, after_command)];
+    let want = [("seq", 0, 8), ("to_step", 8, 8), ("after_command", 16, 8)];
+    check("Tick", &f, &want, size_of::<Tick>(), align_of::<Tick>());
+    assert_eq!(size_of::<Tick>(), 24);
+    assert_eq!(type_name::<Tick>(), "kairos.clock.v1");
+}
