@@ -194,6 +194,40 @@ fn run_ids_that_read_as_flags_or_are_empty_start_nothing() {
 }
 
 #[test]
+fn a_root_too_long_for_the_demo_names_the_run_id_as_given() {
+    // The demo's runs are <id>-st and <id>-pe; the message must show what the user typed.
+    let root = format!("/tmp/{}", "x".repeat(90));
+    let out = kairos(&["demo", "--run-id", "abc", "--root", &root], Duration::from_secs(20));
+    let e = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{e}");
+    assert_eq!(e.lines().count(), 1, "{e}");
+    assert!(e.contains("--root") && e.contains("run id 'abc'"), "{e}");
+    assert!(!e.contains("abc-st"), "{e}");
+    assert!(out.stdout.is_empty());
+}
+
+#[test]
+fn a_role_whose_loop_never_started_reports_no_loop_cpu_time() {
+    // A sensor alone: its peers never come, so its loop never starts. Its loop CPU time is
+    // null (it was negative), its whole-process CPU time is still measured.
+    let id = run_id("lone");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let out = kairos(
+        &["sensor", "--run-id", &id, "--root", &root_s, "--startup-timeout", "0.3"],
+        Duration::from_secs(30),
+    );
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let r = json(&out);
+    assert!(r["error"].is_string(), "{r}");
+    assert!(r["cpu_s"].is_null(), "{r}");
+    assert!(r["cpu_total_s"].as_f64().is_some_and(|c| c > 0.0), "{r}");
+    assert_eq!(r["sample_sent"], 0, "{r}");
+    assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
 fn a_signal_to_the_demo_stops_its_roles_and_reports_interrupted() {
     let _s = serial();
     for (k, sig) in [libc::SIGTERM, libc::SIGINT, libc::SIGHUP].into_iter().enumerate() {

@@ -52,6 +52,12 @@ fn virtual_clock_demo_is_the_simulator_distributed() {
     assert_eq!(b["samples"], 1000);
     assert_counts(b);
     assert_eq!(b["trajectory_hash"], sim(&["--trigger", "periodic"])["trajectory_hash"]);
+    // Virtual time has no wake jitter, and without --prewake there is no pre-wake report.
+    for run in [&r, b] {
+        assert!(run["wake_jitter_us"].is_null(), "{}", run["wake_jitter_us"]);
+        assert!(run["prewake"].is_null(), "{}", run["prewake"]);
+        assert!(run["cpu_s"]["sensor"].as_f64().is_some_and(|c| c >= 0.0), "{}", run["cpu_s"]);
+    }
 }
 
 #[test]
@@ -105,6 +111,9 @@ fn realtime_short_run_counts_latency_and_leaves_nothing() {
     assert_counts(b);
     assert_eq!(b["samples"], 60);
     assert_eq!(b["latency_us"]["count"], b["commands_applied"]);
+    // Realtime: the sensor's wake-ups are measured against their deadlines.
+    assert!(r["wake_jitter_us"]["count"].as_u64().is_some_and(|n| n >= applied), "{}", r["wake_jitter_us"]);
+    assert!(r["prewake"].is_null(), "{}", r["prewake"]);
 }
 
 /// Schedule-aware wake-up: every party sleeps to just before its message is due and spins

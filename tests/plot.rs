@@ -199,7 +199,10 @@ fn demo_files_plot_as_latency_histograms() {
         "latency_ns,count\n30000,5\n40000,10\n2500000,1\n",
     )
     .unwrap();
-    ok(&kairos(&["plot", tmp.s()]));
+    let o = kairos(&["plot", tmp.s()]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("1 figure (PNG + SVG)"), "{stdout}");
     assert_figure(
         tmp.path(),
         "latency",

@@ -186,13 +186,20 @@ impl RunScope {
 /// iceoryx2's event sockets live at `<run dir>/<prefix><30 digits>.event`, and a Unix socket
 /// path has at most 107 bytes: the root and the run id together must leave room for that.
 pub fn check_socket_room(root: &Path, run_id: &str) -> Result<(), LinkError> {
+    check_socket_room_with(root, run_id, 0)
+}
+
+/// [`check_socket_room`] for the runs `<run_id><suffix>` of a supervisor (the demo's `-st` and
+/// `-pe`: `suffix_len` 3). The message names `run_id` as the user gave it, and the room left
+/// for it.
+pub fn check_socket_room_with(root: &Path, run_id: &str, suffix_len: usize) -> Result<(), LinkError> {
     let root_s = root.to_str().unwrap_or_default().trim_end_matches('/');
-    let prefix_len = "kairos_".len() + run_id.len() + 1;
+    let prefix_len = "kairos_".len() + run_id.len() + suffix_len + 1;
     let dir_len = root_s.len() + 1 + crate::root::DIR_NAME_LEN + 1;
     if dir_len + prefix_len + 37 > 107 {
         return Err(LinkError::BadRoot(format!(
             "'{root_s}' is too long for run id '{run_id}': the two together must stay within {} bytes (Unix socket paths)",
-            107 - 37 - 8 - crate::root::DIR_NAME_LEN - 2
+            107 - 37 - 8 - crate::root::DIR_NAME_LEN - 2 - suffix_len
         )));
     }
     Ok(())

@@ -58,8 +58,9 @@ pub struct SensorReport {
     pub resumed: bool,
     /// The first checkpoint that could not be written, if any (checkpoints on).
     pub checkpoint_error: Option<String>,
-    /// user + sys CPU time of the loop (from the first round trip to the end), s.
-    pub cpu_s: f64,
+    /// user + sys CPU time of the loop (from the first round trip to the end), s; None when
+    /// the loop never started.
+    pub cpu_s: Option<f64>,
     /// user + sys CPU time of the whole process, start-up included, s.
     pub cpu_total_s: f64,
     /// Wall time of the run, s.
@@ -184,7 +185,7 @@ fn report<S: Transport>(
         actuator_silent_at_s: c.actuator_silent_at_s,
         resumed,
         checkpoint_error,
-        cpu_s: cpu_time_s() - link.cpu0.unwrap_or_else(cpu_time_s),
+        cpu_s: link.cpu0.map(|cpu0| cpu_time_s() - cpu0),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),
         error: error.map(|e| e.to_string()),

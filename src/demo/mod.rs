@@ -107,7 +107,8 @@ impl Plan {
                 root.display()
             )));
         }
-        kairos_link::scope::check_socket_room(&root, &format!("{run_id}-st")).map_err(link_err)?;
+        // The runs are <id>-st and <id>-pe; the message names the id as given.
+        kairos_link::scope::check_socket_room_with(&root, &run_id, 3).map_err(link_err)?;
         kairos_link::root::check_root(&root).map_err(link_err)?;
         Ok(Plan {
             cfg,

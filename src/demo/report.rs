@@ -174,10 +174,12 @@ pub struct RunReport {
     pub hop1_us: Option<Percentiles>,
     pub layout: PerRole<Option<String>>,
     pub hop2_us: Option<Percentiles>,
+    /// None with the virtual clock: the sensor wakes at ticks, not at deadlines.
     pub wake_jitter_us: Option<Percentiles>,
     pub controller_step_us: Option<Percentiles>,
     pub critic_prepared: Option<u64>,
-    pub prewake: PerRole<Option<PrewakeStats>>,
+    /// Per role, with `--prewake`; None without it.
+    pub prewake: Option<PerRole<Option<PrewakeStats>>>,
     pub cpu_s: PerRole<Option<f64>>,
     pub duration_s: f64,
     pub sim: SimSummary,
@@ -287,18 +289,18 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
             actuator: r.actuator.as_ref().map(|p| p.layout.clone()),
         },
         hop2_us: a.map(|a| a.hop2_us),
-        wake_jitter_us: s.map(|s| s.wake_jitter_us),
+        wake_jitter_us: s.filter(|_| !virt).map(|s| s.wake_jitter_us),
         controller_step_us: c.map(|c| c.step_us),
         critic_prepared: c.map(|c| c.prepared_used),
-        prewake: PerRole {
+        prewake: sp.opts.prewake.then(|| PerRole {
             sensor: s.and_then(|s| s.prewake),
             controller: c.and_then(|c| c.prewake),
             actuator: a.and_then(|a| a.prewake),
-        },
+        }),
         cpu_s: PerRole {
-            sensor: s.map(|s| s.cpu_s),
-            controller: c.map(|c| c.cpu_s),
-            actuator: a.map(|a| a.cpu_s),
+            sensor: s.and_then(|s| s.cpu_s),
+            controller: c.and_then(|c| c.cpu_s),
+            actuator: a.and_then(|a| a.cpu_s),
         },
         duration_s: res.wall_s,
         matches_sim: hash.as_deref() == Some(sim.trajectory_hash.as_str()),

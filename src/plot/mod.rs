@@ -73,8 +73,9 @@ pub fn cmd_plot(dir: &Path, to: Option<&Path>, t_max: Option<f64>, json: bool) -
         );
     } else {
         println!(
-            "kairos plot: {} figures (PNG + SVG) in {}: {}",
+            "kairos plot: {} figure{} (PNG + SVG) in {}: {}",
             figs.len(),
+            if figs.len() == 1 { "" } else { "s" },
             out.display(),
             names.join(", ")
         );
