@@ -455,44 +455,68 @@ pub fn percentiles_row(label: &str, interval_ms: Option<f64>, p: &Percentiles, c
     )
 }
 
-/// The targets, as ratios of figures measured in this run: each `{value, target, met}`
-/// (absent when what it compares was not measured). Percentiles are the runs at the loop's
-/// interval; CPU is per process over the mode's wall time.
+/// Fewest samples a target is judged from. A ratio of runs with fewer samples (`--quick`'s 3 s
+/// modes take 7 self-triggered samples) is reported with its count but neither met nor missed:
+/// a p99 of fewer than 100 values is not a 99th percentile but the maximum.
+pub const MIN_JUDGED_SAMPLES: u64 = 100;
+
+/// The targets, as ratios of figures measured in this run: each `{value, target,
+/// at_most, count, judged, met}` (absent when what it compares was not measured). `count` is
+/// the fewest samples among the runs compared; below [`MIN_JUDGED_SAMPLES`] `judged` is false
+/// and `met` null. Percentiles are the runs at the loop's interval; CPU is per process over the
+/// mode's wall time.
 pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
     let lat = |m: &str, q: &str| modes.get(m).and_then(|v| v["latency_us"][q].as_f64());
+    let n_mode = |m: &str| modes.get(m).and_then(|v| v["latency_us"]["count"].as_u64());
     let floor = |t: Transport, q: &str| {
         floors.get(t).map(|f| match q {
             "p50" => f.main.latency.p50,
             _ => f.main.latency.p99,
         })
     };
+    let n_floor = |t: Transport| floors.get(t).map(|f| f.main.latency.count);
+    let fewest = |a: Option<u64>, b: Option<u64>| a.zip(b).map(|(a, b)| a.min(b));
     let cpu_share = |m: &str, role: &str| {
         let v = modes.get(m)?;
         Some(v["cpu_s"][role].as_f64()? / v["duration_s"].as_f64()?.max(1e-9))
     };
     let mut out = Map::new();
-    let mut put = |key: String, value: Option<f64>, target: f64, at_most: bool| {
-        if let Some(v) = value.filter(|v| v.is_finite()) {
-            let met = if at_most { v <= target } else { v >= target };
+    let mut put = |key: String, value: Option<f64>, count: Option<u64>, target: f64, at_most: bool| {
+        if let (Some(v), Some(n)) = (value.filter(|v| v.is_finite()), count) {
+            let judged = n >= MIN_JUDGED_SAMPLES;
+            let met = judged.then_some(if at_most { v <= target } else { v >= target });
             out.insert(
                 key,
-                json!({"value": v, "target": target, "at_most": at_most, "met": met}),
+                json!({"value": v, "target": target, "at_most": at_most, "count": n, "judged": judged, "met": met}),
             );
         }
     };
     for m in ["periodic", "paper", "predictive"] {
+        let n = fewest(n_mode(m), n_floor(Transport::Event));
         let r50 = lat(m, "p50").zip(floor(Transport::Event, "p50")).map(|(a, b)| a / b);
         let r99 = lat(m, "p99").zip(floor(Transport::Event, "p99")).map(|(a, b)| a / b);
-        put(format!("{m}_p50_over_event_floor"), r50, 1.5, true);
-        put(format!("{m}_p99_over_event_floor"), r99, 2.0, true);
+        put(format!("{m}_p50_over_event_floor"), r50, n, 1.5, true);
+        put(format!("{m}_p99_over_event_floor"), r99, n, 2.0, true);
     }
     for m in ["prewake", "prewake-pin"] {
         let r = lat(m, "p50").zip(floor(Transport::Spin, "p50")).map(|(a, b)| a / b);
-        put(format!("{m}_p50_over_spin_floor"), r, 1.5, true);
+        put(
+            format!("{m}_p50_over_spin_floor"),
+            r,
+            fewest(n_mode(m), n_floor(Transport::Spin)),
+            1.5,
+            true,
+        );
         let gain = lat("periodic", "p50").zip(lat(m, "p50")).map(|(a, b)| a / b);
-        put(format!("periodic_p50_over_{m}_p50"), gain, 10.0, false);
+        put(
+            format!("periodic_p50_over_{m}_p50"),
+            gain,
+            fewest(n_mode("periodic"), n_mode(m)),
+            10.0,
+            false,
+        );
         for role in ["controller", "actuator"] {
-            put(format!("{m}_{role}_cpu_share"), cpu_share(m, role), 0.03, true);
+            put(format!("{m}_{role}_cpu_share"), cpu_share(m, role), n_mode(m), 0.03, true);
         }
     }
     for m in ["paper", "predictive"] {
@@ -500,17 +524,31 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
             .get(m)
             .zip(modes.get("periodic"))
             .and_then(|(a, b)| Some(a["cpu_s"]["sensor"].as_f64()? / b["cpu_s"]["sensor"].as_f64()?));
-        put(format!("{m}_sensor_cpu_over_periodic"), r, 0.2, true);
+        let n = fewest(n_mode(m), n_mode("periodic"));
+        put(format!("{m}_sensor_cpu_over_periodic"), r, n, 0.2, true);
     }
     for q in ["p50", "p99"] {
         let best = ["prewake", "prewake-pin", "periodic"]
             .iter()
-            .filter_map(|m| lat(m, q))
-            .fold(None, |a: Option<f64>, v| Some(a.map_or(v, |a| a.min(v))));
-        let r = best.zip(floor(Transport::Uds, q)).map(|(a, b)| a / b);
-        put(format!("best_kairos_{q}_over_uds"), r, 1.0, true);
+            .filter_map(|m| Some((lat(m, q)?, n_mode(m)?)))
+            .fold(None, |a: Option<(f64, u64)>, v| Some(a.map_or(v, |a| if v.0 < a.0 { v } else { a })));
+        let r = best.zip(floor(Transport::Uds, q)).map(|((a, _), b)| a / b);
+        let n = fewest(best.map(|b| b.1), n_floor(Transport::Uds));
+        put(format!("best_kairos_{q}_over_uds"), r, n, 1.0, true);
     }
     Value::Object(out)
+}
+
+/// A target's verdict as printed: met, MISSED, or not judged with its count.
+fn verdict(v: &Value) -> String {
+    match v["met"].as_bool() {
+        Some(true) => "met".into(),
+        Some(false) => "MISSED".into(),
+        None => format!(
+            "not judged ({} samples < {MIN_JUDGED_SAMPLES})",
+            v["count"].as_u64().map_or("?".into(), |n| n.to_string())
+        ),
+    }
 }
 
 /// The `kairos bench --json` object: `machine`, `floor` {`event`, `spin`}, `uds`, `modes`
@@ -651,7 +689,7 @@ fn print_table(m: &Value, floors: &Floors, modes: &Map<String, Value>) {
                 v["value"].as_f64().unwrap_or(f64::NAN),
                 if v["at_most"] == true { "<=" } else { ">=" },
                 v["target"],
-                if v["met"] == true { "met" } else { "MISSED" }
+                verdict(v)
             );
         }
     }
@@ -659,7 +697,46 @@ fn print_table(m: &Value, floors: &Floors, modes: &Map<String, Value>) {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_mode_seconds;
+    use super::{parse_mode_seconds, targets, verdict, Floors, MIN_JUDGED_SAMPLES};
+    use serde_json::{json, Map, Value};
+
+    /// A loop mode's JSON as `targets` reads it.
+    fn mode(samples: u64, sensor_cpu_s: f64) -> Value {
+        json!({"latency_us": {"count": samples, "p50": 100.0, "p99": 200.0},
+               "cpu_s": {"sensor": sensor_cpu_s, "controller": 0.01, "actuator": 0.01},
+               "duration_s": 3.0})
+    }
+
+    #[test]
+    fn a_target_from_too_few_samples_is_not_judged_and_says_its_count() {
+        // --quick: 3 s modes, the paper trigger takes 7 samples there.
+        let mut modes = Map::new();
+        modes.insert("periodic".into(), mode(60, 0.1));
+        modes.insert("paper".into(), mode(7, 0.05));
+        let t = targets(&Floors { runs: Vec::new() }, &modes);
+        let r = &t["paper_sensor_cpu_over_periodic"];
+        assert_eq!(r["count"], 7, "{r}");
+        assert_eq!(r["judged"], false, "{r}");
+        assert!(r["met"].is_null(), "{r}");
+        assert!((r["value"].as_f64().unwrap() - 0.5).abs() < 1e-12, "{r}");
+        assert_eq!(verdict(r), format!("not judged (7 samples < {MIN_JUDGED_SAMPLES})"));
+    }
+
+    #[test]
+    fn a_target_from_enough_samples_is_met_or_missed() {
+        let mut modes = Map::new();
+        modes.insert("periodic".into(), mode(1000, 0.1));
+        modes.insert("paper".into(), mode(104, 0.05));
+        modes.insert("predictive".into(), mode(120, 0.01));
+        let t = targets(&Floors { runs: Vec::new() }, &modes);
+        let paper = &t["paper_sensor_cpu_over_periodic"];
+        assert_eq!((paper["count"].as_u64(), paper["judged"].as_bool()), (Some(104), Some(true)));
+        assert_eq!(paper["met"], false, "0.5 > 0.2: {paper}");
+        assert_eq!(verdict(paper), "MISSED");
+        let pred = &t["predictive_sensor_cpu_over_periodic"];
+        assert_eq!(pred["met"], true, "0.1 <= 0.2: {pred}");
+        assert_eq!(verdict(pred), "met");
+    }
 
     #[test]
     fn mode_seconds_is_zero_or_in_its_range() {
