@@ -122,7 +122,7 @@ pub struct RunArgs {
     #[arg(long, default_value = "full", value_parser = ["full", "paper"])]
     pub basis: String,
     /// Half-width R of the box [−R, R]ⁿ for policy iteration and the D_f/D_g/D_u estimates
-    /// (default: the box spanned by |x0|).
+    /// (default: the box spanned by |x0|, every axis at least ¼‖x0‖).
     #[arg(long, allow_negative_numbers = true)]
     pub region: Option<f64>,
     /// States drawn for policy iteration.

@@ -295,6 +295,25 @@ fn train_json_matches_the_riccati_weights() {
 }
 
 #[test]
+fn train_on_a_plant_at_rest_along_an_axis_trains_over_a_box_that_spans_it() {
+    // x0 = [1, 0]: the default box was ±[1, 0.001]; every axis is now at least ¼‖x0‖.
+    let dir = TempDir::new("region");
+    let plant = dir.write(
+        "di.toml",
+        "name = \"di\"\nx0 = [1.0, 0.0]\n[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[0.0], [1.0]]\n",
+    );
+    let v = json_of(&["train", "--plant", &plant, "--json"]);
+    assert_eq!(v["region"], serde_json::json!([1.0, 0.25]), "{v}");
+    let out = kairos(&["train", "--plant", &plant]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("Ω = ±[1.0000, 0.2500] (default: the box spanned by |x0|"), "{text}");
+    let out = kairos(&["train", "--plant", &plant, "--region", "0.5"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("Ω = ±[0.5000, 0.5000] (--region)"), "{text}");
+}
+
+#[test]
 fn sweep_json_has_one_row_per_delta() {
     let v = json_of(&["sweep", "--json"]);
     let rows = v["rows"].as_array().expect("rows");

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use kairos_core::critic::CriticLaw;
+use kairos_core::plant::MIN_REGION_FRACTION;
 use kairos_core::Setup;
 use serde_json::json;
 
@@ -43,8 +44,14 @@ pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
             }))?
         );
     } else {
+        // Where the box came from (docs/method.md, "Policy iteration").
+        let source = match (cfg.region, setup.plant.defaults.train_region) {
+            (Some(_), _) => "--region".to_string(),
+            (None, Some(_)) => format!("the {} default", setup.plant.name),
+            (None, None) => format!("default: the box spanned by |x0|, every axis ≥ {MIN_REGION_FRACTION}·‖x0‖"),
+        };
         println!(
-            "kairos train: plant {}, {} states in ±{}, initial policy {}",
+            "kairos train: plant {}, {} states in Ω = ±{} ({source}), initial policy {}",
             setup.plant.name,
             cfg.states,
             fmt_vec(&setup.region),

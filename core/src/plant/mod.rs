@@ -30,6 +30,10 @@ pub const MAX_STATE: f64 = 1e6;
 pub const MAX_GAIN: f64 = 1e6;
 /// Smallest eigenvalue of R accepted (R⁻¹ enters û).
 pub const MIN_R_EIGENVALUE: f64 = 1e-6;
+/// Smallest half-width of the default region Ω along any axis, as a fraction of ‖x0‖
+/// (docs/method.md, "Policy iteration"). Below every |x0_i| / ‖x0‖ of the presets (pendulum
+/// 0.71, crane 0.36), so their boxes are exactly ±|x0|.
+pub const MIN_REGION_FRACTION: f64 = 0.25;
 
 /// The dynamics a plant carries: the built-in kinds are matched directly (their f and g
 /// inline into RK4), anything else goes through the [`Dynamics`] trait object.
@@ -297,9 +301,13 @@ impl Plant {
         DMatrix::from_row_slice(self.n, self.m, &g)
     }
 
-    /// The default region Ω: the box spanned by |x0| (each half-width at least 1e-3).
+    /// The default region Ω: the box spanned by |x0|, each half-width at least
+    /// [`MIN_REGION_FRACTION`] of ‖x0‖ (and at least 1e-3), so that a component of x0 that is
+    /// zero (x0 = [1, 0]: a rate at rest) still spans the states the run visits.
     pub fn default_region(&self) -> Vec<f64> {
-        self.x0.iter().map(|v| v.abs().max(1e-3)).collect()
+        let norm = self.x0.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let floor = (MIN_REGION_FRACTION * norm).max(1e-3);
+        self.x0.iter().map(|v| v.abs().max(floor)).collect()
     }
 
     /// The plant-file field that defines f_i (or g_ij with `Some(j)`), for error messages
@@ -455,6 +463,19 @@ g = [["0"], ["5.0625"]]
             matches!(e, ConfigError::Invalid { ref field, .. } if field == "x0"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_default_region_spans_every_axis_even_where_x0_is_zero() {
+        let p = Plant::custom("di", Arc::new(DoubleIntegrator), vec![1.0, 0.0]).unwrap();
+        assert_eq!(p.default_region(), vec![1.0, 0.25]);
+        let p = Plant::custom("di", Arc::new(DoubleIntegrator), vec![0.0, -4.0]).unwrap();
+        assert_eq!(p.default_region(), vec![1.0, 4.0]);
+        let p = Plant::custom("di", Arc::new(DoubleIntegrator), vec![0.0, 0.0]).unwrap();
+        assert_eq!(p.default_region(), vec![1e-3, 1e-3]);
+        // The presets' boxes are ±|x0| exactly (their Table I and crane numbers depend on it).
+        assert_eq!(Plant::pendulum().default_region(), vec![1.0, 1.0]);
+        assert_eq!(Plant::crane().default_region(), vec![0.5, 0.5, 0.8, 0.9]);
     }
 
     #[test]
