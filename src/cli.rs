@@ -31,17 +31,22 @@ pub enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Run `sim` over several δ (Table I) and print it beside the paper's numbers.
+    /// Run `sim` over several values of the trigger's parameter: δ of paper (Table I, beside
+    /// the paper's numbers) or σ of event/predictive; and the periodic baseline.
     Sweep {
         #[command(flatten)]
         run: RunArgs,
-        /// Comma-separated δ values.
-        #[arg(long, value_delimiter = ',', default_value = "0.1,0.3,0.5,0.7,0.9,1")]
-        deltas: Vec<f64>,
-        /// Print {"rows": [...]} instead of the table.
+        /// Comma-separated δ values, for the paper trigger [default: 0.1,0.3,0.5,0.7,0.9,1].
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        deltas: Option<Vec<f64>>,
+        /// Comma-separated σ values, for event/predictive [default: 0.1,0.2,0.3,0.4,0.6,0.8].
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        sigmas: Option<Vec<f64>>,
+        /// Print {"parameter", "rows": [...], "baseline"} instead of the table.
         #[arg(long)]
         json: bool,
-        /// Write each row's traces to this directory (delta_<δ>_*.csv).
+        /// Write each row's traces to this directory (delta_<δ>_*.csv or sigma_<σ>_*.csv) and
+        /// the baseline's (periodic_*.csv).
         #[arg(long)]
         out: Option<PathBuf>,
     },

@@ -65,7 +65,13 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
         Cmd::Sim { run, json, out } => cmd::sim::run(&run, json, out),
-        Cmd::Sweep { run, deltas, json, out } => cmd::sweep::run(&run, &deltas, json, out),
+        Cmd::Sweep {
+            run,
+            deltas,
+            sigmas,
+            json,
+            out,
+        } => cmd::sweep::run(&run, cmd::sweep::Values { deltas, sigmas }, json, out),
         Cmd::Train { run, json } => cmd::train::run(&run, json),
         Cmd::Demo {
             run,

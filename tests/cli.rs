@@ -329,6 +329,44 @@ fn sweep_json_has_one_row_per_delta() {
     assert!(samples.windows(2).all(|w| w[1] < w[0]), "{samples:?}");
     let v = json_of(&["sweep", "--deltas", "0.2,0.4", "--json"]);
     assert_eq!(v["rows"].as_array().unwrap().len(), 2);
+    assert_eq!(v["parameter"], "delta");
+    assert!(v["baseline"]["delta"].is_null());
+}
+
+#[test]
+fn sweep_of_a_sigma_trigger_sweeps_sigma_and_says_so() {
+    // The predictive trigger has no δ: sweeping δ gave six identical rows under a "(paper …)"
+    // header. Its parameter is σ.
+    let args = [
+        "sweep", "--trigger", "predictive", "--critic", "pi", "--sigmas", "0.1,0.4,0.8", "--t-end", "10",
+    ];
+    let v = json_of(&[&args[..], &["--json"]].concat());
+    assert_eq!(v["parameter"], "sigma");
+    let rows = v["rows"].as_array().expect("rows");
+    let sigmas: Vec<f64> = rows.iter().map(|r| r["sigma"].as_f64().expect("sigma")).collect();
+    assert_eq!(sigmas, [0.1, 0.4, 0.8]);
+    for r in rows {
+        assert!(r.get("delta").is_none(), "a σ row has no delta: {r}");
+        assert_eq!(r["trigger"], "predictive");
+        assert_eq!(r["trigger_params"]["sigma"], r["sigma"]);
+    }
+    // A looser threshold samples less (79, 31, 20 over 10 s).
+    let samples: Vec<u64> = rows.iter().map(|r| r["samples"].as_u64().unwrap()).collect();
+    assert!(samples.windows(2).all(|w| w[1] < w[0]), "{samples:?}");
+    assert!(v["baseline"]["sigma"].is_null());
+    assert_eq!(v["baseline"]["trigger"], "periodic");
+    let out = kairos(&args);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let first = text.lines().next().unwrap_or_default();
+    assert!(first.starts_with("Sweep of σ — pendulum (predictive, critic pi)"), "{text}");
+    // A plant file defaults to predictive: its sweep is over σ (the default list) as well.
+    let dir = TempDir::new("sweepfile");
+    let plant = dir.write("t.toml", &plant_file(GOOD_DYNAMICS));
+    let v = json_of(&["sweep", "--plant", &plant, "--t-end", "5", "--json"]);
+    assert_eq!(v["parameter"], "sigma");
+    let sigmas: Vec<f64> = v["rows"].as_array().unwrap().iter().map(|r| r["sigma"].as_f64().unwrap()).collect();
+    assert_eq!(sigmas, [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]);
 }
 
 #[test]

@@ -175,6 +175,36 @@ fn an_out_dir_that_cannot_be_written_is_refused_before_the_run() {
 }
 
 #[test]
+fn sweep_flags_that_do_not_fit_its_trigger_are_refused_before_anything_runs() {
+    let tmp = TempDir::new("sweepflags");
+    let pred = ["--trigger", "predictive", "--critic", "pi"];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        // periodic has no parameter to sweep (it is the baseline).
+        (vec!["--trigger", "periodic"], "--trigger"),
+        // A lone --delta beside --deltas means nothing.
+        (vec!["--delta", "0.5"], "--delta"),
+        (vec!["--delta", "0.5", "--deltas", "0.3,0.7"], "--delta"),
+        // σ of a paper sweep, δ of a σ sweep.
+        (vec!["--sigmas", "0.2,0.4"], "--sigmas"),
+        ([&pred[..], &["--deltas", "0.3"]].concat(), "--deltas"),
+        // Values out of range or given twice (they name the files of --out).
+        (vec!["--deltas", "0.3,0.3"], "--deltas"),
+        (vec!["--deltas=-0.5"], "--deltas"),
+        ([&pred[..], &["--sigmas=0.2,-1"]].concat(), "--sigmas"),
+        ([&pred[..], &["--sigmas", "0.4,0.4"]].concat(), "--sigmas"),
+    ];
+    for (i, (extra, want)) in cases.iter().enumerate() {
+        let out_dir = tmp.join(&format!("run{i}"));
+        // At --t-end 1e6 a run would take minutes: a refusal within the timeout ran nothing.
+        let mut args = vec!["sweep", "--t-end", "1000000", "--out", out_dir.as_str()];
+        args.extend(extra);
+        let out = kairos(&args, REFUSED_WITHIN);
+        assert_refused(&args, &out, &[want]);
+        assert!(!Path::new(&out_dir).exists(), "{args:?} created {out_dir}");
+    }
+}
+
+#[test]
 fn plot_to_an_unwritable_place_is_refused_with_one_line() {
     let tmp = TempDir::new("plot");
     let run = tmp.join("run");

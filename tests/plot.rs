@@ -177,6 +177,34 @@ fn sweep_out_then_plot_draws_the_tradeoff() {
     assert_figure(tmp.path(), "sweep_intervals", &["interval Δₖ (s)", "δ = 0.7"]);
     // No sim files in a sweep directory: only the sweep's figures.
     assert!(!tmp.path().join("states.png").exists());
+    // The periodic baseline's cost is the cost panel's reference, as its count is the samples
+    // panel's (sweep --out writes the baseline beside the rows).
+    let base: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(tmp.path().join("periodic_report.json")).unwrap()).unwrap();
+    assert_eq!(base["samples"], 1000);
+    let cost = format!("(cost {:.4})", base["cost"].as_f64().unwrap());
+    assert_figure(tmp.path(), "sweep_tradeoff", &["periodic h = 0.05 s (1000)", &cost]);
+}
+
+#[test]
+fn a_sigma_sweep_plots_against_sigma() {
+    let tmp = TempDir::new("sweepsigma");
+    ok(&kairos(&[
+        "sweep", "--trigger", "predictive", "--critic", "pi", "--sigmas", "0.2,0.8", "--t-end", "10", "--out", tmp.s(),
+    ]));
+    assert!(tmp.path().join("sigma_0.8_report.json").is_file());
+    let o = kairos(&["plot", tmp.s()]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("3 figures"));
+    assert_figure(
+        tmp.path(),
+        "sweep_tradeoff",
+        &["Samples against σ", "σ of the threshold", "Cost against σ", "(cost "],
+    );
+    assert_figure(tmp.path(), "sweep_samples", &["σ = 0.2", "σ = 0.8"]);
+    // No Table I beside a σ sweep.
+    let svg = fs::read_to_string(tmp.path().join("sweep_tradeoff.svg")).unwrap();
+    assert!(!svg.contains("paper, Table I"));
 }
 
 #[test]

@@ -1,5 +1,6 @@
-//! `kairos sweep`: `sim` over several δ, printed beside the paper's Table I (or as JSON), with
-//! the periodic baseline for reference.
+//! `kairos sweep`: `sim` over several values of the chosen trigger's parameter — δ of the paper
+//! rule (eq. 35, Table I, printed beside the paper's numbers) or σ of the event/predictive
+//! threshold — with the periodic baseline for reference, as a table or as JSON.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -7,57 +8,178 @@ use std::process::ExitCode;
 use anyhow::Result;
 use indicatif::ProgressBar;
 use kairos_core::trigger::TriggerKind;
-use kairos_core::{simulate, Setup, SimReport};
+use kairos_core::{simulate, ConfigError, RunConfig, Setup, SimReport};
 use serde_json::{json, Value};
 
 use super::fmt_opt;
 use super::progress::progress;
 use super::sim::{exit_code, OutDir};
 use crate::args::RunArgs;
-use crate::error::user;
+use crate::error::{user, user_msg};
 use crate::paper::TABLE_I;
 use crate::report;
 
-/// One row of the table: δ, its run and the interval band eq. 35 can produce.
+/// The δ values swept by default (Table I's).
+pub const DEFAULT_DELTAS: [f64; 6] = [0.1, 0.3, 0.5, 0.7, 0.9, 1.0];
+/// The σ values swept by default (the default σ is 0.4).
+pub const DEFAULT_SIGMAS: [f64; 6] = [0.1, 0.2, 0.3, 0.4, 0.6, 0.8];
+
+/// The parameter a sweep varies: the one of its trigger.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Param {
+    /// δ of the paper rule (eq. 35), `--deltas`.
+    Delta,
+    /// σ of the event/predictive threshold ‖x − x_k‖ > σ‖x‖ + ε, `--sigmas`.
+    Sigma,
+}
+
+impl Param {
+    /// Its JSON key and file prefix (`delta`, `sigma`).
+    pub fn key(self) -> &'static str {
+        match self {
+            Param::Delta => "delta",
+            Param::Sigma => "sigma",
+        }
+    }
+
+    /// Its symbol in text.
+    fn symbol(self) -> &'static str {
+        match self {
+            Param::Delta => "δ",
+            Param::Sigma => "σ",
+        }
+    }
+
+    /// The flag of its values.
+    fn flag(self) -> &'static str {
+        match self {
+            Param::Delta => "--deltas",
+            Param::Sigma => "--sigmas",
+        }
+    }
+
+    /// `cfg` with the parameter at `v`.
+    fn set(self, cfg: &mut RunConfig, v: f64) {
+        match self {
+            Param::Delta => cfg.delta = Some(v),
+            Param::Sigma => cfg.sigma = v,
+        }
+    }
+
+    /// A row's configuration error, naming the list flag rather than the single one.
+    fn rename(self, e: ConfigError) -> ConfigError {
+        let single = &self.flag()[..self.flag().len() - 1];
+        match e {
+            ConfigError::Invalid { field, reason } if field == single => ConfigError::Invalid {
+                field: self.flag().into(),
+                reason,
+            },
+            other => other,
+        }
+    }
+}
+
+/// The values `--deltas` and `--sigmas` gave (None: not given).
+pub struct Values {
+    /// `--deltas`.
+    pub deltas: Option<Vec<f64>>,
+    /// `--sigmas`.
+    pub sigmas: Option<Vec<f64>>,
+}
+
+/// What a sweep varies and over which values: the trigger's parameter, checked against the
+/// flags given. `kind` is the run's trigger (the flag's, or the plant's default).
+fn plan(run: &RunArgs, kind: TriggerKind, values: Values) -> Result<(Param, Vec<f64>)> {
+    if run.delta.is_some() {
+        return Err(user_msg(
+            "--delta: sweep takes its δ values from --deltas; a single --delta means nothing here",
+        ));
+    }
+    let (param, given, other) = match kind {
+        TriggerKind::Periodic => {
+            return Err(user_msg(
+                "--trigger: sweep varies δ of paper or σ of event/predictive; periodic has neither (it is the sweep's baseline)",
+            ))
+        }
+        TriggerKind::Paper => (Param::Delta, values.deltas, values.sigmas.map(|_| Param::Sigma)),
+        TriggerKind::Event | TriggerKind::Predictive => {
+            (Param::Sigma, values.sigmas, values.deltas.map(|_| Param::Delta))
+        }
+    };
+    if let Some(other) = other {
+        return Err(user_msg(format!(
+            "{}: the trigger is {}, whose parameter is {} (give {} or another --trigger)",
+            other.flag(),
+            kind.name(),
+            param.symbol(),
+            param.flag()
+        )));
+    }
+    let vals = given.unwrap_or_else(|| match param {
+        Param::Delta => DEFAULT_DELTAS.to_vec(),
+        Param::Sigma => DEFAULT_SIGMAS.to_vec(),
+    });
+    // Each value names its files (delta_0.7_…): the same value twice would overwrite them.
+    for (i, v) in vals.iter().enumerate() {
+        if vals[..i].contains(v) {
+            return Err(user_msg(format!("{}: {v} is given twice", param.flag())));
+        }
+    }
+    Ok((param, vals))
+}
+
+/// One row of the table: the parameter's value, its run and the interval band eq. 35 can
+/// produce.
 type Row = (f64, SimReport, (f64, f64));
 
-/// `kairos sweep [--deltas …] [--json] [--out DIR]`. Every run is set up (and `--out` made
-/// ready) before the first one starts, so a bad δ or directory is refused with nothing run or
-/// written. Exits [`super::sim::DIVERGED`] when a row or the baseline diverged.
-pub fn run(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
-    let bar = progress(Some(deltas.len() as u64 + 1), "sweep: δ", json);
-    let mut setups = Vec::with_capacity(deltas.len());
-    for &d in deltas {
-        bar.set_message(format!("sweep: set up δ = {d}"));
+/// `kairos sweep [--deltas …|--sigmas …] [--json] [--out DIR]`. Every run is set up (and
+/// `--out` made ready) before the first one starts, so a bad value or directory is refused
+/// with nothing run or written. Exits [`super::sim::DIVERGED`] when a row or the baseline
+/// diverged.
+pub fn run(run: &RunArgs, values: Values, json: bool, out: Option<PathBuf>) -> Result<ExitCode> {
+    let kind = match run.trigger {
+        Some(k) => k,
+        // The plant's default trigger (presets: paper; plant files: predictive).
+        None => Setup::build(&run.to_config()).map_err(user)?.trigger.kind,
+    };
+    let (param, vals) = plan(run, kind, values)?;
+    let sym = param.symbol();
+    let bar = progress(Some(vals.len() as u64 + 1), &format!("sweep: {sym}"), json);
+    let mut setups = Vec::with_capacity(vals.len());
+    for &v in &vals {
+        bar.set_message(format!("sweep: set up {sym} = {v}"));
         let mut cfg = run.to_config();
-        cfg.delta = Some(d);
-        setups.push((d, Setup::build(&cfg).map_err(user)?));
+        cfg.trigger = Some(kind);
+        param.set(&mut cfg, v);
+        setups.push((v, Setup::build(&cfg).map_err(|e| user(param.rename(e)))?));
     }
     // The periodic baseline with the same critic, for reference.
     let mut cfg = run.to_config();
     cfg.trigger = Some(TriggerKind::Periodic);
     let base_setup = Setup::build(&cfg).map_err(user)?;
     let out = out.map(|dir| OutDir::prepare("--out", &dir)).transpose()?;
-    let ran = run_rows(&setups, out.as_ref().map(OutDir::path), &bar);
-    let (rows, table) = match out {
+    let ran = run_rows(param, &setups, out.as_ref().map(OutDir::path), &bar)
+        .and_then(|(rows, table)| {
+            bar.set_message("sweep: periodic baseline");
+            let base = run_baseline(param, &base_setup, out.as_ref().map(OutDir::path))?;
+            Ok((rows, table, base))
+        });
+    let (rows, table, (base, b)) = match out {
         Some(dir) => dir.keep_if(ran)?,
         None => ran?,
     };
-    bar.set_message("sweep: periodic baseline");
-    let base = simulate(&mut base_setup.controller.clone(), base_setup.sim);
     bar.finish_and_clear();
     let mut diverged: Vec<String> = table
         .iter()
         .filter(|(_, r, _)| r.status != "ok")
-        .map(|(d, _, _)| format!("δ = {d}"))
+        .map(|(v, _, _)| format!("{sym} = {v}"))
         .collect();
     if base.status != "ok" {
         diverged.push("the periodic baseline".into());
     }
     if json {
-        let mut b = report::sim_json(&base_setup, &base);
-        b["delta"] = Value::Null;
-        println!("{}", serde_json::to_string(&json!({"rows": rows, "baseline": b}))?);
+        let v = json!({"parameter": param.key(), "rows": rows, "baseline": b});
+        println!("{}", serde_json::to_string(&v)?);
     } else {
         if !diverged.is_empty() {
             println!(
@@ -67,46 +189,83 @@ pub fn run(run: &RunArgs, deltas: &[f64], json: bool, out: Option<PathBuf>) -> R
                 diverged.join(", ")
             );
         }
-        print_table(run, &base_setup, &table, &base);
+        let first = &setups[0].1;
+        match param {
+            Param::Delta => print_table_i(first, &table, &base_setup, &base),
+            Param::Sigma => print_sigma_table(first, &table, &base_setup, &base),
+        }
     }
     Ok(exit_code(!diverged.is_empty()))
 }
 
-/// Simulate each δ's setup, writing its traces to `out` (delta_<δ>_*): the JSON rows and the
-/// table's rows.
-fn run_rows(setups: &[(f64, Setup)], out: Option<&Path>, bar: &ProgressBar) -> Result<(Vec<Value>, Vec<Row>)> {
+/// Simulate each value's setup, writing its traces to `out` (`delta_<δ>_*`, `sigma_<σ>_*`):
+/// the JSON rows (each with its value under the parameter's key) and the table's rows.
+fn run_rows(
+    param: Param,
+    setups: &[(f64, Setup)],
+    out: Option<&Path>,
+    bar: &ProgressBar,
+) -> Result<(Vec<Value>, Vec<Row>)> {
     let mut rows = Vec::new();
     let mut table = Vec::new();
-    for (d, setup) in setups {
-        bar.set_message(format!("sweep: δ = {d}"));
+    for (v, setup) in setups {
+        bar.set_message(format!("sweep: {} = {v}", param.symbol()));
         let mut opts = setup.sim;
         if out.is_some() {
             opts.trace_every_steps = Some(10);
         }
         let r = simulate(&mut setup.controller.clone(), opts);
-        let mut v = report::sim_json(setup, &r);
-        v["delta"] = json!(d);
+        let mut j = report::sim_json(setup, &r);
+        j[param.key()] = json!(v);
         if let Some(dir) = out {
-            report::write_traces(dir, &format!("delta_{d}"), setup, &r, &v)?;
+            report::write_traces(dir, &format!("{}_{v}", param.key()), setup, &r, &j)?;
         }
         let band = setup.controller.trigger().paper_band_s();
-        table.push((*d, r, band));
-        rows.push(v);
+        table.push((*v, r, band));
+        rows.push(j);
         bar.inc(1);
     }
     Ok((rows, table))
 }
 
-/// Table I: kairos's rows beside the paper's (pendulum), then the periodic baseline `base`
-/// (`setup` is its setup).
-fn print_table(run: &RunArgs, setup: &Setup, table: &[Row], base: &SimReport) {
-    let pendulum = setup.plant.name == "pendulum";
+/// The periodic baseline and its JSON (the parameter's key null), written to `out` as
+/// `periodic_*` (the trade-off figure draws its samples and cost).
+fn run_baseline(param: Param, setup: &Setup, out: Option<&Path>) -> Result<(SimReport, Value)> {
+    let mut opts = setup.sim;
+    if out.is_some() {
+        opts.trace_every_steps = Some(10);
+    }
+    let base = simulate(&mut setup.controller.clone(), opts);
+    let mut b = report::sim_json(setup, &base);
+    b[param.key()] = Value::Null;
+    if let Some(dir) = out {
+        report::write_traces(dir, "periodic", setup, &base, &b)?;
+    }
+    Ok((base, b))
+}
+
+/// The header line: what was swept, on which plant, trigger and critic.
+fn header(what: &str, first: &Setup, tail: &str) {
     println!(
-        "Table I — {} ({}, critic {}): kairos | paper",
-        setup.plant.name,
-        run.trigger.map_or("paper", |t| t.name()),
-        setup.critic.name()
+        "{what} — {} ({}, critic {}){tail}",
+        first.plant.name,
+        first.trigger.kind.name(),
+        first.critic.name()
     );
+}
+
+/// The periodic baseline's line.
+fn baseline_line(base_setup: &Setup, base: &SimReport, tail: &str) {
+    println!(
+        "periodic h = {} s: {} samples, cost {:.4}{tail}",
+        base_setup.trigger.period_s, base.samples, base.cost
+    );
+}
+
+/// Table I: kairos's δ rows beside the paper's (pendulum), then the periodic baseline.
+fn print_table_i(first: &Setup, table: &[Row], base_setup: &Setup, base: &SimReport) {
+    let pendulum = first.plant.name == "pendulum";
+    header("Table I, sweep of δ", first, ": kairos | paper");
     println!(
         "{:>5} | {:>8} {:>7} {:>7} {:>11} {:>9} {:>8} {:>8} | {:>8} {:>7} {:>7} {:>9}",
         "δ", "samples", "Δmin", "Δmax", "band", "settle_s", "cost", "status", "samples", "Δmin", "Δmax", "settle_s"
@@ -129,11 +288,37 @@ fn print_table(run: &RunArgs, setup: &Setup, table: &[Row], base: &SimReport) {
             ps
         );
     }
-    println!(
-        "Δmin/Δmax: realised intervals; band: the interval range eq. 35 can produce (rounded)\nperiodic h = {} s: {} samples, cost {:.4}{}",
-        setup.trigger.period_s,
-        base.samples,
-        base.cost,
-        if pendulum { " | paper: 1000 samples" } else { "" }
+    println!("Δmin/Δmax: realised intervals; band: the interval range eq. 35 can produce (rounded)");
+    baseline_line(base_setup, base, if pendulum { " | paper: 1000 samples" } else { "" });
+}
+
+/// The σ rows (no band: eq. 35 is not the rule), then the periodic baseline.
+fn print_sigma_table(first: &Setup, table: &[Row], base_setup: &Setup, base: &SimReport) {
+    let t = &first.trigger;
+    header(
+        "Sweep of σ",
+        first,
+        &format!(
+            ": sample when ‖x − xₖ‖ > σ‖x‖ + ε, ε = {}, Δmax = {} s",
+            t.epsilon, t.max_interval_s
+        ),
     );
+    println!(
+        "{:>5} | {:>8} {:>7} {:>7} {:>9} {:>8} {:>8}",
+        "σ", "samples", "Δmin", "Δmax", "settle_s", "cost", "status"
+    );
+    for (s, r, _) in table {
+        println!(
+            "{:>5} | {:>8} {:>7} {:>7} {:>9} {:>8.4} {:>8}",
+            s,
+            r.samples,
+            fmt_opt(r.interval_min_s, 3),
+            fmt_opt(r.interval_max_s, 3),
+            fmt_opt(r.settling_time_s, 2),
+            r.cost,
+            r.status
+        );
+    }
+    println!("Δmin/Δmax: realised intervals");
+    baseline_line(base_setup, base, "");
 }

@@ -165,17 +165,28 @@ pub(super) fn trigger_label(r: &Value) -> String {
     }
 }
 
-/// `delta_<δ>_report.json` files in `dir`, as (δ, tag), sorted by δ.
-pub(super) fn sweep_tags(dir: &Path) -> Result<Vec<(f64, String)>> {
-    let mut tags = Vec::new();
+/// The swept parameter of a `sweep --out` directory and its runs, as (value, tag) sorted by
+/// value: `delta_<δ>_report.json` files, else `sigma_<σ>_report.json` ("delta" or "sigma"; None
+/// when there are neither).
+pub(super) fn sweep_tags(dir: &Path) -> Result<Option<(&'static str, Vec<(f64, String)>)>> {
+    let mut found: [(&'static str, Vec<(f64, String)>); 2] = [("delta", Vec::new()), ("sigma", Vec::new())];
     for e in fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
         let name = e?.file_name().to_string_lossy().to_string();
-        if let Some(d) = name.strip_prefix("delta_").and_then(|s| s.strip_suffix("_report.json")) {
-            if let Ok(v) = d.parse::<f64>() {
-                tags.push((v, format!("delta_{d}")));
+        for (key, tags) in found.iter_mut() {
+            let value = name
+                .strip_prefix(*key)
+                .and_then(|s| s.strip_prefix('_'))
+                .and_then(|s| s.strip_suffix("_report.json"));
+            if let Some(v) = value {
+                if let Ok(x) = v.parse::<f64>() {
+                    tags.push((x, format!("{key}_{v}")));
+                }
             }
         }
     }
-    tags.sort_by(|a, b| a.0.total_cmp(&b.0));
-    Ok(tags)
+    let found = found.into_iter().find(|(_, tags)| !tags.is_empty());
+    Ok(found.map(|(key, mut tags)| {
+        tags.sort_by(|a, b| a.0.total_cmp(&b.0));
+        (key, tags)
+    }))
 }

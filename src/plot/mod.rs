@@ -8,8 +8,8 @@
 //! - `samples.csv`, `trace.csv`, `report.json` (`sim --out`), with `periodic_*` beside them:
 //!   `weights`, `states`, `control`, `samples`, `intervals` (the paper's Figs. 1–5 / 6–10;
 //!   [`sim`]);
-//! - `delta_<δ>_*` (`sweep --out`): `sweep_tradeoff`, `sweep_samples`, `sweep_intervals`
-//!   ([`sweep`]);
+//! - `delta_<δ>_*` or `sigma_<σ>_*`, with `periodic_*` (`sweep --out`): `sweep_tradeoff`,
+//!   `sweep_samples`, `sweep_intervals` ([`sweep`]);
 //! - `demo.json`, `latency_st.csv`, `latency_pe.csv` (`demo --out`): `latency` ([`latency`]).
 //!
 //! [`input`] reads the files; the figures are built as a small chart model ([`chart`]) and
@@ -53,7 +53,7 @@ pub fn cmd_plot(dir: &Path, to: Option<&Path>, t_max: Option<f64>, json: bool) -
     let figs = figures(dir, t_max)?;
     if figs.is_empty() {
         return Err(user_msg(format!(
-            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json) or `demo --out` (demo.json)",
+            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json or sigma_*_report.json) or `demo --out` (demo.json)",
             dir.display()
         )));
     }
@@ -91,14 +91,18 @@ fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
         let base = Run::load(dir, "periodic")?;
         figs.extend(sim::sim_figures(&run, base.as_ref(), t_max));
     }
-    let mut rows = Vec::new();
-    for (d, tag) in sweep_tags(dir)? {
-        if let Some(r) = Run::load(dir, &tag)? {
-            rows.push((d, r));
+    if let Some((param, tags)) = sweep_tags(dir)? {
+        let mut rows = Vec::new();
+        for (v, tag) in tags {
+            if let Some(r) = Run::load(dir, &tag)? {
+                rows.push((v, r));
+            }
         }
-    }
-    if !rows.is_empty() {
-        figs.extend(sweep::sweep_figures(&rows));
+        if !rows.is_empty() {
+            // The periodic baseline, written by sweep --out beside the rows.
+            let base = Run::load(dir, "periodic")?;
+            figs.extend(sweep::sweep_figures(param, &rows, base.as_ref()));
+        }
     }
     let demo_path = dir.join("demo.json");
     if demo_path.is_file() {
