@@ -34,6 +34,7 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     obj.insert("trigger".into(), json!(t.kind.name()));
     obj.insert("critic".into(), json!(setup.critic.name()));
     obj.insert("basis".into(), json!(setup.basis.names()));
+    obj.insert("names".into(), json!(setup.plant.names));
     obj.insert("t_end_s".into(), json!(setup.sim.t_end_s));
     obj.insert("dt_s".into(), json!(setup.sim.dt_s));
     obj.insert(

@@ -113,6 +113,22 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
         "w0.toml",
         plant_file(&format!("{GOOD_DYNAMICS}[critic]\nw0 = [1.0, 2.0]\n")),
     );
+    let names_len = file(
+        "names_len.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\nstates = [\"angle\"]\n")),
+    );
+    let input_units_len = file(
+        "input_units_len.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\ninput_units = [\"N\", \"N\"]\n")),
+    );
+    let names_ctrl = file(
+        "names_ctrl.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\nstate_units = [\"rad\", \"rad\\n/s\"]\n")),
+    );
+    let names_unknown = file(
+        "names_unknown.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\nstate = [\"a\", \"b\"]\n")),
+    );
     let not_toml = file("not_toml.toml", "name = \"t\"\nx0 = [1.0,\n".into());
     let missing = dir.path().join("missing.toml").display().to_string();
 
@@ -156,6 +172,10 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
         (vec!["--plant", &both], "dynamics: give either [dynamics] or [linear], not both"),
         (vec!["--plant", &neither], "dynamics: missing"),
         (vec!["--plant", &w0_len], "critic.w0: expected 3 weights"),
+        (vec!["--plant", &names_len], "names.states: expected one entry per state of x0 (2), got 1"),
+        (vec!["--plant", &input_units_len], "names.input_units: expected one entry per input (1), got 2"),
+        (vec!["--plant", &names_ctrl], "names.state_units[1]: must be at most 40 characters"),
+        (vec!["--plant", &names_unknown], "unknown field `state`"),
         (vec!["--plant", &not_toml], "unclosed array"),
         (vec!["--plant", &missing], "--plant: cannot read"),
     ];

@@ -121,7 +121,7 @@ fn sim_out_then_plot_draws_the_papers_five_figures_against_the_periodic_baseline
         "states",
         &[
             "time t (s)",
-            "state x",
+            "x1 (rad), x2 (rad/s)",
             "self-triggered, δ = 0.7",
             "periodic, h = 0.05 s",
         ],
@@ -159,6 +159,49 @@ fn plot_to_writes_elsewhere_and_json_lists_the_files() {
     // Crane: 4 states, 10 basis terms (more than the legend holds inside), the CARE weights known.
     assert_figure(&figs, "states", &["x4", "solid: self-triggered", "dashed: periodic"]);
     assert_figure(&figs, "weights", &["Ŵ10 (x4²)", "CARE of the linearisation"]);
+}
+
+#[test]
+fn states_and_inputs_are_plotted_in_the_plants_units() {
+    let tmp = TempDir::new("names");
+    // A plant file names its states, inputs and units; report.json carries them to the plot.
+    let plant = tmp.path().join("spring.toml");
+    fs::write(
+        &plant,
+        "name = \"spring\"\nx0 = [1.0, -1.0]\n[linear]\na = [[0.0, 1.0], [-1.0, -0.5]]\nb = [[0.0], [1.0]]\n\
+         [names]\nstates = [\"position\", \"velocity\"]\nstate_units = [\"m\", \"m/s\"]\n\
+         inputs = [\"force\"]\ninput_units = [\"N\"]\n",
+    )
+    .unwrap();
+    let run = tmp.path().join("run");
+    ok(&kairos(&["sim", "--plant", plant.to_str().unwrap(), "--t-end", "10", "--out", run.to_str().unwrap()]));
+    let report: serde_json::Value = serde_json::from_str(&fs::read_to_string(run.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["names"]["state_units"], serde_json::json!(["m", "m/s"]));
+    assert_eq!(report["names"]["inputs"], serde_json::json!(["force"]));
+    ok(&kairos(&["plot", run.to_str().unwrap()]));
+    assert_figure(&run, "states", &["x1 position (m)", "x2 velocity (m/s)", "x1 (m), x2 (m/s)"]);
+    assert_figure(&run, "control", &["control u1 force (N)"]);
+    // The presets know theirs.
+    let pend = tmp.path().join("pend");
+    ok(&kairos(&["sim", "--t-end", "10", "--out", pend.to_str().unwrap()]));
+    ok(&kairos(&["plot", pend.to_str().unwrap()]));
+    assert_figure(&pend, "states", &["x1 angle θ (rad)", "x2 angular rate ω (rad/s)"]);
+    assert_figure(&pend, "control", &["control u1 torque (N·m)"]);
+}
+
+#[test]
+fn the_cranes_states_of_different_scales_get_panels_of_their_own() {
+    let tmp = TempDir::new("cranepanels");
+    ok(&kairos(&["sim", "--plant", "crane", "--out", tmp.s()]));
+    ok(&kairos(&["plot", tmp.s()]));
+    // x4 (swing rate, ≈ 5 rad/s) in a panel below x1–x3 (≈ 1): two y axes, a taller figure.
+    let (w, h, _) = png_colours(&tmp.path().join("states.png"));
+    assert_eq!((w, h), (1000, 800));
+    assert_figure(tmp.path(), "states", &["x1 (m), x2 (m/s), x3 (rad)", "x4 (rad/s)", "x4 swing rate (rad/s)"]);
+    // Every CARE weight is on an axis: the final weights beside them, one column per term.
+    assert_figure(tmp.path(), "weights", &["final Ŵᵢ of the run", "CARE of the linearisation", "x3²"]);
+    let svg = fs::read_to_string(tmp.path().join("weights.svg")).unwrap();
+    assert!(!svg.contains("off the axis"), "no CARE weight is left off an axis");
 }
 
 #[test]

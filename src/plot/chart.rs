@@ -3,6 +3,8 @@
 
 use plotters::prelude::*;
 
+use super::theme::{SIZE, STACKED_PANEL_HEIGHT};
+
 /// How a series is drawn.
 #[derive(Clone, Copy, PartialEq)]
 pub(super) enum Style {
@@ -73,6 +75,9 @@ pub(super) struct Panel {
     /// Force 0 into the y range.
     pub(super) y_zero: bool,
     pub(super) legend: Corner,
+    /// Names of the whole numbers 1, 2, … of the x axis (a panel over basis terms): labelled
+    /// by these, other ticks unlabelled. Empty: numbers as they are.
+    pub(super) x_names: Vec<String>,
     pub(super) series: Vec<Series>,
 }
 
@@ -88,6 +93,7 @@ impl Panel {
             y_range: None,
             y_zero: false,
             legend: Corner::UpperRight,
+            x_names: Vec::new(),
             series: Vec::new(),
         }
     }
@@ -97,14 +103,42 @@ impl Panel {
 pub(super) struct Figure {
     pub(super) name: String,
     pub(super) panels: Vec<Panel>,
+    /// The panels one above the other (sharing their time axis), not side by side.
+    pub(super) stack: bool,
 }
 
 impl Figure {
     /// A figure of one panel.
     pub(super) fn single(name: &str, panel: Panel) -> Figure {
+        Figure::row(name, vec![panel])
+    }
+
+    /// Panels side by side.
+    pub(super) fn row(name: &str, panels: Vec<Panel>) -> Figure {
         Figure {
             name: name.into(),
-            panels: vec![panel],
+            panels,
+            stack: false,
+        }
+    }
+
+    /// Panels one above the other.
+    pub(super) fn column(name: &str, panels: Vec<Panel>) -> Figure {
+        Figure {
+            name: name.into(),
+            panels,
+            stack: true,
+        }
+    }
+
+    /// Its size in pixels: [`SIZE`], taller for a column of panels ([`STACKED_PANEL_HEIGHT`]
+    /// each).
+    pub(super) fn size(&self) -> (u32, u32) {
+        let k = self.panels.len() as u32;
+        if self.stack && k > 1 {
+            (SIZE.0, SIZE.1.max(k * STACKED_PANEL_HEIGHT))
+        } else {
+            SIZE
         }
     }
 }

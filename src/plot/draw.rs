@@ -15,7 +15,7 @@ use super::axes::{extent, finite, padded, tick};
 use super::chart::{Corner, Figure, Panel, Series, Style};
 use super::legend::{draw_side_legend, legend_px, place_legend};
 use super::theme::{
-    CAPTION_FONT, LEGEND_FONT, LEGEND_INSIDE_MAX, LEGEND_MARGIN, LEGEND_SAMPLE, MARGIN, MARGIN_RIGHT, SIZE,
+    CAPTION_FONT, LEGEND_FONT, LEGEND_INSIDE_MAX, LEGEND_MARGIN, LEGEND_SAMPLE, MARGIN, MARGIN_RIGHT,
     X_LABEL_AREA, Y_LABEL_AREA,
 };
 
@@ -27,14 +27,15 @@ pub(super) fn err_s<E: std::fmt::Display>(e: E) -> String {
 /// Write `fig` as OUT/NAME.png and OUT/NAME.svg.
 pub(super) fn save(fig: &Figure, out: &Path) -> Result<[PathBuf; 2]> {
     let png = out.join(format!("{}.png", fig.name));
+    let size = fig.size();
     {
-        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+        let root = BitMapBackend::new(&png, size).into_drawing_area();
         draw_figure(&root, fig).map_err(|e| anyhow!("{}: {e}", png.display()))?;
         root.present().map_err(|e| anyhow!("{}: {e}", png.display()))?;
     }
     let svg = out.join(format!("{}.svg", fig.name));
     {
-        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        let root = SVGBackend::new(&svg, size).into_drawing_area();
         draw_figure(&root, fig).map_err(|e| anyhow!("{}: {e}", svg.display()))?;
         root.present().map_err(|e| anyhow!("{}: {e}", svg.display()))?;
     }
@@ -43,7 +44,8 @@ pub(super) fn save(fig: &Figure, out: &Path) -> Result<[PathBuf; 2]> {
 
 fn draw_figure<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, fig: &Figure) -> Result<(), String> {
     root.fill(&WHITE).map_err(err_s)?;
-    let areas = root.split_evenly((1, fig.panels.len().max(1)));
+    let k = fig.panels.len().max(1);
+    let areas = root.split_evenly(if fig.stack { (k, 1) } else { (1, k) });
     for (area, p) in areas.iter().zip(&fig.panels) {
         draw_panel(area, p)?;
     }
@@ -74,10 +76,14 @@ fn ranges(p: &Panel) -> ((f64, f64), (f64, f64)) {
 
 fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> Result<(), String> {
     let ((x0, x1), (y0, y1)) = ranges(p);
-    let body = area
-        .margin(8, 0, 0, 0)
-        .titled(&p.title, ("sans-serif", f64::from(CAPTION_FONT), FontStyle::Bold))
-        .map_err(err_s)?;
+    // A panel under another in a column may go without a title of its own.
+    let body = if p.title.is_empty() {
+        area.margin(8, 0, 0, 0)
+    } else {
+        area.margin(8, 0, 0, 0)
+            .titled(&p.title, ("sans-serif", f64::from(CAPTION_FONT), FontStyle::Bold))
+            .map_err(err_s)?
+    };
     let legend = legend_px(p);
     let labels = p.series.iter().filter(|s| s.label.is_some()).count();
     let (chart_area, side) = match legend {
@@ -105,7 +111,11 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &Panel) -> R
         .x_label_area_size(X_LABEL_AREA)
         .y_label_area_size(Y_LABEL_AREA);
     if p.log_x {
-        let chart = b.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(err_s)?;
+        // Ticks at 1, 2, 5 × 10^k (plotters' own log axis labels the decades only), grid lines
+        // at every 1…9 × 10^k.
+        let (bold, light) = log_ticks(x0, x1);
+        let x = (x0..x1).log_scale().with_key_points(bold).with_light_points(light);
+        let chart = b.build_cartesian_2d(x, y0..y1).map_err(err_s)?;
         fill(chart, p, corner)?;
     } else {
         let chart = b.build_cartesian_2d(x0..x1, y0..y1).map_err(err_s)?;
@@ -164,13 +174,23 @@ where
     X: Ranged<ValueType = f64> + ValueFormatter<f64>,
 {
     let fmt = |v: &f64| tick(*v);
+    let x_fmt = |v: &f64| {
+        if p.x_names.is_empty() {
+            return tick(*v);
+        }
+        let k = v.round();
+        match p.x_names.get((k as usize).wrapping_sub(1)) {
+            Some(name) if (v - k).abs() < 1e-9 && k >= 1.0 => name.clone(),
+            _ => String::new(),
+        }
+    };
     chart
         .configure_mesh()
         .x_desc(p.x_desc.as_str())
         .y_desc(p.y_desc.as_str())
         .x_labels(10)
         .y_labels(8)
-        .x_label_formatter(&fmt)
+        .x_label_formatter(&x_fmt)
         .y_label_formatter(&fmt)
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
@@ -229,5 +249,43 @@ fn legend_entry<'a, DB: DrawingBackend + 'a>(anno: &mut SeriesAnno<'a, DB>, s: &
                     + Circle::new((13, 0), 3, style.filled())
             });
         }
+    }
+}
+
+/// The tick values of a log axis over [x0, x1]: labelled ones at 1, 2 and 5 × 10^k, grid lines
+/// at 1…9 × 10^k.
+pub(super) fn log_ticks(x0: f64, x1: f64) -> (Vec<f64>, Vec<f64>) {
+    let (mut bold, mut light) = (Vec::new(), Vec::new());
+    if !(x0 > 0.0 && x1 > x0 && x1.is_finite()) {
+        return (bold, light);
+    }
+    let (lo, hi) = (x0.log10().floor() as i32, x1.log10().ceil() as i32);
+    for e in lo..=hi {
+        let decade = 10f64.powi(e);
+        for m in 1..=9 {
+            let v = f64::from(m) * decade;
+            if v < x0 || v > x1 {
+                continue;
+            }
+            light.push(v);
+            if matches!(m, 1 | 2 | 5) {
+                bold.push(v);
+            }
+        }
+    }
+    (bold, light)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::log_ticks;
+
+    #[test]
+    fn a_log_axis_is_labelled_at_1_2_5_per_decade() {
+        let (bold, light) = log_ticks(30.0, 2500.0);
+        assert_eq!(bold, [50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0]);
+        assert_eq!(light.len(), 18, "{light:?}");
+        assert_eq!(light.first(), Some(&30.0));
+        assert_eq!(light.last(), Some(&2000.0));
     }
 }

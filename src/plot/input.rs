@@ -5,6 +5,7 @@ use std::fs;
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use kairos_core::plant::Names;
 use serde_json::Value;
 
 use crate::error::user_msg;
@@ -85,6 +86,8 @@ pub(super) struct Run {
     /// w1..wl after the update at t_k.
     pub(super) w: Vec<Vec<f64>>,
     pub(super) report: Value,
+    /// The report's names and units of states and inputs (absent from older traces).
+    pub(super) names: Option<Names>,
 }
 
 impl Run {
@@ -124,6 +127,7 @@ impl Run {
             u: samples.indexed("u"),
             interval: samples.need("interval_s", &samples_path)?,
             w: samples.indexed("w"),
+            names: serde_json::from_value(report["names"].clone()).ok(),
             report,
         }))
     }
@@ -142,10 +146,49 @@ impl Run {
         trigger_label(&self.report)
     }
 
+    /// "x1 cart position (m)": state i (from 0) with its name and unit, as far as known.
+    pub(super) fn state_label(&self, i: usize) -> String {
+        let n = self.names.as_ref();
+        label(&format!("x{}", i + 1), n.map(|n| &n.states), n.map(|n| &n.state_units), i)
+    }
+
+    /// "u1 torque (N·m)": input j (from 0) with its name and unit, as far as known.
+    pub(super) fn input_label(&self, j: usize) -> String {
+        let n = self.names.as_ref();
+        label(&format!("u{}", j + 1), n.map(|n| &n.inputs), n.map(|n| &n.input_units), j)
+    }
+
+    /// The unit of state i (from 0), if the report names it.
+    pub(super) fn state_unit(&self, i: usize) -> Option<&str> {
+        unit(self.names.as_ref().map(|n| &n.state_units), i)
+    }
+
+    /// The unit of input j (from 0), if the report names it.
+    pub(super) fn input_unit(&self, j: usize) -> Option<&str> {
+        unit(self.names.as_ref().map(|n| &n.input_units), j)
+    }
+
     /// Its report's settling time, s.
     pub(super) fn settling(&self) -> Option<f64> {
         self.report["settling_time_s"].as_f64()
     }
+}
+
+/// `sym`, then the i-th name and (unit) where they are given and not empty.
+fn label(sym: &str, names: Option<&Vec<String>>, units: Option<&Vec<String>>, i: usize) -> String {
+    let mut s = sym.to_string();
+    if let Some(name) = names.and_then(|v| v.get(i)).filter(|v| !v.is_empty()) {
+        s = format!("{s} {name}");
+    }
+    match unit(units, i) {
+        Some(u) => format!("{s} ({u})"),
+        None => s,
+    }
+}
+
+/// The i-th unit, where it is given and not empty.
+fn unit(units: Option<&Vec<String>>, i: usize) -> Option<&str> {
+    units.and_then(|v| v.get(i)).map(String::as_str).filter(|u| !u.is_empty())
 }
 
 /// "self-triggered, δ = 0.7", "periodic, h = 0.05 s", … from a report's trigger keys.

@@ -80,7 +80,9 @@ fn riccati_weights(report: &Value, l: usize) -> Option<Vec<f64>> {
     (w.len() == l).then_some(w)
 }
 
-/// Fig. 1 / 6: critic weights, with the CARE weights dashed.
+/// Fig. 1 / 6: critic weights. Where the CARE weights of the linearisation are known, a panel
+/// below sets the final weights beside them term by term (all of them on its axis), and the
+/// weights panel draws them dashed when every one fits its axis.
 fn weights(v: &View) -> Figure {
     let run = v.run;
     let mut p = Panel::new(
@@ -92,94 +94,182 @@ fn weights(v: &View) -> Figure {
     let riccati = riccati_weights(&run.report, run.w.len());
     for (j, w) in run.w.iter().enumerate() {
         let term = names.get(j).map_or(String::new(), |s| format!(" ({})", pretty_term(s)));
-        let last = w.last().map_or(String::new(), |x| format!(": {x:.3}"));
-        let care = riccati
-            .as_ref()
-            .map_or(String::new(), |r| format!(", CARE {:.3}", r[j]));
+        // With the CARE panel the values are there; without it the legend gives the final one.
+        let last = match (&riccati, w.last()) {
+            (None, Some(x)) => format!(": {x:.3}"),
+            _ => String::new(),
+        };
         let pts = clip_x(step(&run.t, w, v.t_end), v.t_view);
-        p.series.push(Series::new(
-            format!("Ŵ{}{term}{last}{care}", j + 1),
-            pts,
-            color(j),
-            Style::Line,
-        ));
-    }
-    if let Some(wr) = &riccati {
-        care_lines(&mut p, wr, v.t_view);
+        p.series
+            .push(Series::new(format!("Ŵ{}{term}{last}", j + 1), pts, color(j), Style::Line));
     }
     p.x_range = Some((0.0, v.t_view));
-    Figure::single("weights", p)
+    let Some(wr) = riccati else {
+        return Figure::single("weights", p);
+    };
+    care_lines(&mut p, &wr, v.t_view);
+    let finals: Vec<f64> = run.w.iter().map(|w| w.last().copied().unwrap_or(f64::NAN)).collect();
+    let terms: Vec<String> = (0..wr.len())
+        .map(|j| names.get(j).map_or(format!("{}", j + 1), |s| pretty_term(s)))
+        .collect();
+    Figure::column("weights", vec![p, care_panel(&finals, &wr, terms)])
 }
 
-/// The CARE weights `wr` as dashed lines to `t_view`: those near the learned weights, so the
-/// y axis spans the learned weights (the others are only in the legend, which gives every
-/// value), with a legend entry saying how many are off the axis.
+/// The CARE weights `wr` as dashed lines to `t_view`, when every one lies near the learned
+/// weights (else none: a line off the axis says nothing, and the CARE panel has them all).
 fn care_lines(p: &mut Panel, wr: &[f64], t_view: f64) {
     let learned = extent(p.series.iter().flat_map(|s| s.pts.iter().map(|q| q.1))).unwrap_or((-1.0, 1.0));
     let span = (learned.1 - learned.0).max(0.1);
     let near = |v: f64| v >= learned.0 - 1.5 * span && v <= learned.1 + 1.5 * span;
-    for (j, &v) in wr.iter().enumerate() {
-        if near(v) {
-            p.series
-                .push(Series::new("", vec![(0.0, v), (t_view, v)], color(j), Style::Dashed).width(1));
-        }
+    if !wr.iter().all(|&v| near(v)) {
+        return;
     }
-    let off = wr.iter().filter(|&&v| !near(v)).count();
-    let note = if off > 0 {
-        format!(" ({off} off the axis)")
-    } else {
-        String::new()
-    };
+    for (j, &v) in wr.iter().enumerate() {
+        p.series
+            .push(Series::new("", vec![(0.0, v), (t_view, v)], color(j), Style::Dashed).width(1));
+    }
     p.series.push(
-        Series::new(
-            format!("dashed: CARE of the linearisation{note}"),
-            Vec::new(),
-            GREY,
-            Style::Dashed,
-        )
-        .width(1),
+        Series::new("dashed: CARE of the linearisation", Vec::new(), GREY, Style::Dashed).width(1),
     );
 }
 
-/// Fig. 2 / 7: states, self-triggered solid, periodic dashed.
-fn states(v: &View) -> Figure {
-    let mut p = Panel::new(
-        format!("States x(t) — {}{}", v.plant, v.window),
-        "time t (s)",
-        "state xᵢ (plant units)",
-    );
-    for (r, is_base) in &v.runs {
-        for (i, x) in r.trace_x.iter().enumerate() {
-            let style = if *is_base { Style::Dashed } else { Style::Line };
-            let pts = clip_x(zip(&r.trace_t, x), v.t_view);
-            p.series.push(Series::new("", pts, color(i), style));
+/// The final weights beside the CARE weights, one position per basis term (named `terms`).
+fn care_panel(finals: &[f64], wr: &[f64], terms: Vec<String>) -> Panel {
+    let mut p = Panel::new("", "basis term of Ŵᵢ (i = 1, 2, … left to right)", "final Ŵᵢ and CARE weight");
+    let at = |v: &[f64]| -> Vec<(f64, f64)> { v.iter().enumerate().map(|(j, &w)| ((j + 1) as f64, w)).collect() };
+    p.series
+        .push(Series::new("final Ŵᵢ of the run", at(finals), color(0), Style::Markers));
+    p.series.push(Series::new(
+        "CARE of the linearisation (optimal near 0)",
+        at(wr),
+        color(3),
+        Style::Markers,
+    ));
+    p.x_range = Some((0.5, wr.len() as f64 + 0.5));
+    p.x_names = terms;
+    p.y_zero = true;
+    p
+}
+
+/// States whose peaks differ by more than this factor are drawn in panels of their own (the
+/// crane's swing rate, ≈ 5 rad/s, flattened its position, velocity and angle, ≈ 1).
+const SCALE_RATIO: f64 = 3.0;
+/// Most state panels (the smallest scales share the last).
+const MAX_STATE_PANELS: usize = 4;
+
+/// The states grouped by scale (`peaks`: the largest |x_i| shown): each group's peaks within
+/// [`SCALE_RATIO`] of its largest; groups in order of their first state, states in order.
+fn scale_groups(peaks: &[f64]) -> Vec<Vec<usize>> {
+    let top = peaks.iter().copied().fold(0.0, f64::max);
+    let mut order: Vec<usize> = (0..peaks.len()).collect();
+    order.sort_by(|&a, &b| peaks[b].total_cmp(&peaks[a]));
+    let mut groups: Vec<(f64, Vec<usize>)> = Vec::new();
+    for i in order {
+        let (p, full) = (peaks[i], groups.len() >= MAX_STATE_PANELS);
+        match groups.last_mut() {
+            // Sorted by peak: only the last group can take it. A state that stays at 0 joins it.
+            Some((max, g)) if full || p * SCALE_RATIO >= *max || p <= 1e-9 * top => g.push(i),
+            _ => groups.push((p, vec![i])),
         }
     }
-    // Legend: a colour per state, a line style per run.
-    for i in 0..v.run.trace_x.len() {
-        p.series
-            .push(Series::new(format!("x{}", i + 1), Vec::new(), color(i), Style::Line));
+    let mut groups: Vec<Vec<usize>> = groups
+        .into_iter()
+        .map(|(_, mut g)| {
+            g.sort_unstable();
+            g
+        })
+        .collect();
+    groups.sort_by_key(|g| g[0]);
+    groups
+}
+
+/// Fig. 2 / 7: states, self-triggered solid, periodic dashed; states of very different scales
+/// in panels of their own, one above the other.
+fn states(v: &View) -> Figure {
+    let run = v.run;
+    let n = run.trace_x.len();
+    let peaks: Vec<f64> = (0..n)
+        .map(|i| {
+            let pts = v.runs.iter().flat_map(|(r, _)| clip_x(zip(&r.trace_t, &r.trace_x[i]), v.t_view));
+            extent(pts.map(|q| q.1.abs())).map_or(0.0, |e| e.1)
+        })
+        .collect();
+    let groups = scale_groups(&peaks);
+    let mut panels = Vec::new();
+    for (gi, group) in groups.iter().enumerate() {
+        let title = if gi == 0 {
+            format!("States x(t) — {}{}", v.plant, v.window)
+        } else {
+            String::new()
+        };
+        let mut p = Panel::new(title, "time t (s)", &state_axis(run, group, groups.len()));
+        for (r, is_base) in &v.runs {
+            let style = if *is_base { Style::Dashed } else { Style::Line };
+            for &i in group {
+                let pts = clip_x(zip(&r.trace_t, &r.trace_x[i]), v.t_view);
+                p.series.push(Series::new("", pts, color(i), style));
+            }
+        }
+        // Legend: a colour per state, a line style per run (in the first panel).
+        for &i in group {
+            p.series
+                .push(Series::new(run.state_label(i), Vec::new(), color(i), Style::Line));
+        }
+        if gi == 0 {
+            for (r, is_base) in &v.runs {
+                let style = if *is_base { Style::Dashed } else { Style::Line };
+                p.series.push(Series::new(
+                    format!("{}: {}", if *is_base { "dashed" } else { "solid" }, r.label()),
+                    Vec::new(),
+                    GREY,
+                    style,
+                ));
+            }
+        }
+        p.x_range = Some((0.0, v.t_view));
+        panels.push(p);
     }
-    for (r, is_base) in &v.runs {
-        let style = if *is_base { Style::Dashed } else { Style::Line };
-        p.series.push(Series::new(
-            format!("{}: {}", if *is_base { "dashed" } else { "solid" }, r.label()),
-            Vec::new(),
-            GREY,
-            style,
-        ));
+    Figure::column("states", panels)
+}
+
+/// The y axis of a state panel: its states with their units ("x1 (m), x2 (m/s)"), or
+/// "state xᵢ (plant units)" when the run names no unit and all states share the panel.
+fn state_axis(run: &Run, group: &[usize], panels: usize) -> String {
+    let any_unit = group.iter().any(|&i| run.state_unit(i).is_some());
+    if !any_unit && panels == 1 {
+        return "state xᵢ (plant units)".into();
     }
-    p.x_range = Some((0.0, v.t_view));
-    Figure::single("states", p)
+    let parts: Vec<String> = group
+        .iter()
+        .map(|&i| match run.state_unit(i) {
+            Some(u) => format!("x{} ({u})", i + 1),
+            None => format!("x{}", i + 1),
+        })
+        .collect();
+    parts.join(", ")
 }
 
 /// Fig. 3 / 8: control, held between samples.
 fn control(v: &View) -> Figure {
-    let m = v.run.u.len();
+    let run = v.run;
+    let m = run.u.len();
+    let y_desc = if m == 1 {
+        format!("control {}", run.input_label(0))
+    } else if (0..m).any(|j| run.input_unit(j).is_some()) {
+        let parts: Vec<String> = (0..m)
+            .map(|j| match run.input_unit(j) {
+                Some(u) => format!("u{} ({u})", j + 1),
+                None => format!("u{}", j + 1),
+            })
+            .collect();
+        format!("control {}", parts.join(", "))
+    } else {
+        "control uⱼ (plant units)".into()
+    };
     let mut p = Panel::new(
         format!("Control input u(t), held between samples — {}{}", v.plant, v.window),
         "time t (s)",
-        "control uⱼ (plant units)",
+        &y_desc,
     );
     for (ri, (r, is_base)) in v.runs.iter().enumerate() {
         for (j, u) in r.u.iter().enumerate() {
@@ -187,7 +277,7 @@ fn control(v: &View) -> Figure {
             let label = if m == 1 {
                 r.label()
             } else {
-                format!("u{} {}", j + 1, r.label())
+                format!("{} {}", run.input_label(j), r.label())
             };
             // One input: a colour per run; several: a colour per input, the baseline dashed.
             let (c, style) = if m == 1 {
@@ -252,4 +342,22 @@ fn intervals(v: &View) -> Figure {
     p.x_range = Some((0.0, t_end));
     p.y_zero = true;
     Figure::single("intervals", p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::scale_groups;
+
+    #[test]
+    fn states_of_very_different_scales_get_panels_of_their_own() {
+        // The crane over its first 10 s: x4 (swing rate) peaks at 5.2, the others at 0.5–1.1.
+        assert_eq!(scale_groups(&[0.5, 1.139, 0.8, 5.223]), vec![vec![0, 1, 2], vec![3]]);
+        // The pendulum: one panel.
+        assert_eq!(scale_groups(&[1.0, 1.415]), vec![vec![0, 1]]);
+        // A state that stays at 0 shares the smallest scale's panel.
+        assert_eq!(scale_groups(&[100.0, 0.0, 1.0]), vec![vec![0], vec![1, 2]]);
+        // At most four panels.
+        let g = scale_groups(&[1e5, 1e4, 1e3, 1e2, 1e1, 1.0]);
+        assert_eq!(g, vec![vec![0], vec![1], vec![2], vec![3, 4, 5]]);
+    }
 }

@@ -95,10 +95,7 @@ fn tradeoff(s: &Swept, rows: &[(f64, Run)], base: Option<&Run>) -> Figure {
     }
     right.x_range = Some((0.0, s.x_max));
     right.legend = Corner::UpperLeft;
-    Figure {
-        name: "sweep_tradeoff".into(),
-        panels: vec![left, right],
-    }
+    Figure::row("sweep_tradeoff", vec![left, right])
 }
 
 /// The cumulative samples of every run.

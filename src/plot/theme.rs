@@ -7,6 +7,8 @@ use plotters::prelude::*;
 
 /// Pixel size of every figure (PNG pixels; SVG user units).
 pub(super) const SIZE: (u32, u32) = (1000, 620);
+/// Height of each panel of a figure whose panels are stacked (at least [`SIZE`]'s height).
+pub(super) const STACKED_PANEL_HEIGHT: u32 = 400;
 
 /// Colours: the Tableau 10 palette (distinct, colour-blind friendly enough, print well).
 const PALETTE: [RGBColor; 10] = [

@@ -22,6 +22,7 @@ use serde::Deserialize;
 use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
 use crate::error::{one_line, printable, ConfigError};
 use crate::plant::expr::CompiledExpr;
+use crate::plant::names::NamesFile;
 
 /// Largest plant file read, bytes.
 pub const MAX_FILE_BYTES: u64 = 1 << 20;
@@ -44,6 +45,8 @@ struct PlantFile {
     cost: Option<CostFile>,
     /// Critic settings.
     critic: Option<CriticFile>,
+    /// Names and units of the states and inputs (`[names]`, see [`super::names`]).
+    names: Option<NamesFile>,
 }
 
 /// `[dynamics]`: f (n expressions) and g (n rows of m expressions).
@@ -293,6 +296,7 @@ impl PlantFile {
         if self.name.trim().is_empty() {
             return Err(ConfigError::invalid("name", "must not be empty"));
         }
+        let names = self.names.unwrap_or_default().build(n, m)?;
         let plant = Plant {
             name: self.name,
             n,
@@ -304,6 +308,7 @@ impl PlantFile {
             dynamics,
             defaults,
             preset: false,
+            names,
         };
         // Evaluate once at x0 so an expression that is undefined there (ln(x1) at 0) fails now.
         let mut fx = vec![0.0; n];

@@ -5,6 +5,7 @@
 pub mod dynamics;
 pub mod expr;
 pub mod file;
+pub mod names;
 pub mod presets;
 
 use std::path::Path;
@@ -14,6 +15,7 @@ use nalgebra::DMatrix;
 
 pub use dynamics::{Dynamics, Linear};
 pub use expr::{CompiledExpr, ExprDynamics};
+pub use names::Names;
 pub use presets::{Crane, Pendulum};
 
 use crate::error::{printable, ConfigError};
@@ -133,6 +135,8 @@ pub struct Plant {
     pub defaults: PlantDefaults,
     /// Whether the model came from a preset (presets default to the paper's trigger).
     pub preset: bool,
+    /// What the states and inputs are and their units (reports, figures).
+    pub names: Names,
 }
 
 impl Plant {
@@ -189,6 +193,7 @@ impl Plant {
             dynamics: Model::Custom(dynamics),
             defaults: PlantDefaults::user(n),
             preset: false,
+            names: Names::unnamed(n, m),
         };
         plant.check_at(&[vec![0.0; n], plant.x0.clone()], "at the origin or at x0")?;
         Ok(plant)

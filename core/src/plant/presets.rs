@@ -117,6 +117,7 @@ impl Plant {
                 train_region: None,
             },
             preset: true,
+            names: super::Names::pendulum(),
         }
     }
 
@@ -158,6 +159,7 @@ impl Plant {
                 train_region: Some(0.2),
             },
             preset: true,
+            names: super::Names::crane(),
         }
     }
 }
