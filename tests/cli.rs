@@ -123,7 +123,9 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
     );
     let names_ctrl = file(
         "names_ctrl.toml",
-        plant_file(&format!("{GOOD_DYNAMICS}[names]\nstate_units = [\"rad\", \"rad\\n/s\"]\n")),
+        plant_file(&format!(
+            "{GOOD_DYNAMICS}[names]\nstate_units = [\"rad\", \"rad\\n/s\"]\n"
+        )),
     );
     let names_unknown = file(
         "names_unknown.toml",
@@ -327,7 +329,10 @@ fn train_on_a_plant_at_rest_along_an_axis_trains_over_a_box_that_spans_it() {
     let out = kairos(&["train", "--plant", &plant]);
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("Ω = ±[1.0000, 0.2500] (default: the box spanned by |x0|"), "{text}");
+    assert!(
+        text.contains("Ω = ±[1.0000, 0.2500] (default: the box spanned by |x0|"),
+        "{text}"
+    );
     let out = kairos(&["train", "--plant", &plant, "--region", "0.5"]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("Ω = ±[0.5000, 0.5000] (--region)"), "{text}");
@@ -358,7 +363,15 @@ fn sweep_of_a_sigma_trigger_sweeps_sigma_and_says_so() {
     // The predictive trigger has no δ: sweeping δ gave six identical rows under a "(paper …)"
     // header. Its parameter is σ.
     let args = [
-        "sweep", "--trigger", "predictive", "--critic", "pi", "--sigmas", "0.1,0.4,0.8", "--t-end", "10",
+        "sweep",
+        "--trigger",
+        "predictive",
+        "--critic",
+        "pi",
+        "--sigmas",
+        "0.1,0.4,0.8",
+        "--t-end",
+        "10",
     ];
     let v = json_of(&[&args[..], &["--json"]].concat());
     assert_eq!(v["parameter"], "sigma");
@@ -379,13 +392,21 @@ fn sweep_of_a_sigma_trigger_sweeps_sigma_and_says_so() {
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
     let first = text.lines().next().unwrap_or_default();
-    assert!(first.starts_with("Sweep of σ — pendulum (predictive, critic pi)"), "{text}");
+    assert!(
+        first.starts_with("Sweep of σ — pendulum (predictive, critic pi)"),
+        "{text}"
+    );
     // A plant file defaults to predictive: its sweep is over σ (the default list) as well.
     let dir = TempDir::new("sweepfile");
     let plant = dir.write("t.toml", &plant_file(GOOD_DYNAMICS));
     let v = json_of(&["sweep", "--plant", &plant, "--t-end", "5", "--json"]);
     assert_eq!(v["parameter"], "sigma");
-    let sigmas: Vec<f64> = v["rows"].as_array().unwrap().iter().map(|r| r["sigma"].as_f64().unwrap()).collect();
+    let sigmas: Vec<f64> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["sigma"].as_f64().unwrap())
+        .collect();
     assert_eq!(sigmas, [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]);
 }
 

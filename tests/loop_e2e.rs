@@ -56,7 +56,11 @@ fn virtual_clock_demo_is_the_simulator_distributed() {
     for run in [&r, b] {
         assert!(run["wake_jitter_us"].is_null(), "{}", run["wake_jitter_us"]);
         assert!(run["prewake"].is_null(), "{}", run["prewake"]);
-        assert!(run["cpu_s"]["sensor"].as_f64().is_some_and(|c| c >= 0.0), "{}", run["cpu_s"]);
+        assert!(
+            run["cpu_s"]["sensor"].as_f64().is_some_and(|c| c >= 0.0),
+            "{}",
+            run["cpu_s"]
+        );
     }
 }
 
@@ -112,7 +116,11 @@ fn realtime_short_run_counts_latency_and_leaves_nothing() {
     assert_eq!(b["samples"], 60);
     assert_eq!(b["latency_us"]["count"], b["commands_applied"]);
     // Realtime: the sensor's wake-ups are measured against their deadlines.
-    assert!(r["wake_jitter_us"]["count"].as_u64().is_some_and(|n| n >= applied), "{}", r["wake_jitter_us"]);
+    assert!(
+        r["wake_jitter_us"]["count"].as_u64().is_some_and(|n| n >= applied),
+        "{}",
+        r["wake_jitter_us"]
+    );
     assert!(r["prewake"].is_null(), "{}", r["prewake"]);
 }
 

@@ -174,12 +174,25 @@ fn states_and_inputs_are_plotted_in_the_plants_units() {
     )
     .unwrap();
     let run = tmp.path().join("run");
-    ok(&kairos(&["sim", "--plant", plant.to_str().unwrap(), "--t-end", "10", "--out", run.to_str().unwrap()]));
-    let report: serde_json::Value = serde_json::from_str(&fs::read_to_string(run.join("report.json")).unwrap()).unwrap();
+    ok(&kairos(&[
+        "sim",
+        "--plant",
+        plant.to_str().unwrap(),
+        "--t-end",
+        "10",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["names"]["state_units"], serde_json::json!(["m", "m/s"]));
     assert_eq!(report["names"]["inputs"], serde_json::json!(["force"]));
     ok(&kairos(&["plot", run.to_str().unwrap()]));
-    assert_figure(&run, "states", &["x1 position (m)", "x2 velocity (m/s)", "x1 (m), x2 (m/s)"]);
+    assert_figure(
+        &run,
+        "states",
+        &["x1 position (m)", "x2 velocity (m/s)", "x1 (m), x2 (m/s)"],
+    );
     assert_figure(&run, "control", &["control u1 force (N)"]);
     // The presets know theirs.
     let pend = tmp.path().join("pend");
@@ -197,9 +210,17 @@ fn the_cranes_states_of_different_scales_get_panels_of_their_own() {
     // x4 (swing rate, ≈ 5 rad/s) in a panel below x1–x3 (≈ 1): two y axes, a taller figure.
     let (w, h, _) = png_colours(&tmp.path().join("states.png"));
     assert_eq!((w, h), (1000, 800));
-    assert_figure(tmp.path(), "states", &["x1 (m), x2 (m/s), x3 (rad)", "x4 (rad/s)", "x4 swing rate (rad/s)"]);
+    assert_figure(
+        tmp.path(),
+        "states",
+        &["x1 (m), x2 (m/s), x3 (rad)", "x4 (rad/s)", "x4 swing rate (rad/s)"],
+    );
     // Every CARE weight is on an axis: the final weights beside them, one column per term.
-    assert_figure(tmp.path(), "weights", &["final Ŵᵢ of the run", "CARE of the linearisation", "x3²"]);
+    assert_figure(
+        tmp.path(),
+        "weights",
+        &["final Ŵᵢ of the run", "CARE of the linearisation", "x3²"],
+    );
     let svg = fs::read_to_string(tmp.path().join("weights.svg")).unwrap();
     assert!(!svg.contains("off the axis"), "no CARE weight is left off an axis");
 }
@@ -233,7 +254,17 @@ fn sweep_out_then_plot_draws_the_tradeoff() {
 fn a_sigma_sweep_plots_against_sigma() {
     let tmp = TempDir::new("sweepsigma");
     ok(&kairos(&[
-        "sweep", "--trigger", "predictive", "--critic", "pi", "--sigmas", "0.2,0.8", "--t-end", "10", "--out", tmp.s(),
+        "sweep",
+        "--trigger",
+        "predictive",
+        "--critic",
+        "pi",
+        "--sigmas",
+        "0.2,0.8",
+        "--t-end",
+        "10",
+        "--out",
+        tmp.s(),
     ]));
     assert!(tmp.path().join("sigma_0.8_report.json").is_file());
     let o = kairos(&["plot", tmp.s()]);

@@ -516,7 +516,13 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
             false,
         );
         for role in ["controller", "actuator"] {
-            put(format!("{m}_{role}_cpu_share"), cpu_share(m, role), n_mode(m), 0.03, true);
+            put(
+                format!("{m}_{role}_cpu_share"),
+                cpu_share(m, role),
+                n_mode(m),
+                0.03,
+                true,
+            );
         }
     }
     for m in ["paper", "predictive"] {
@@ -531,7 +537,9 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
         let best = ["prewake", "prewake-pin", "periodic"]
             .iter()
             .filter_map(|m| Some((lat(m, q)?, n_mode(m)?)))
-            .fold(None, |a: Option<(f64, u64)>, v| Some(a.map_or(v, |a| if v.0 < a.0 { v } else { a })));
+            .fold(None, |a: Option<(f64, u64)>, v| {
+                Some(a.map_or(v, |a| if v.0 < a.0 { v } else { a }))
+            });
         let r = best.zip(floor(Transport::Uds, q)).map(|((a, _), b)| a / b);
         let n = fewest(best.map(|b| b.1), n_floor(Transport::Uds));
         put(format!("best_kairos_{q}_over_uds"), r, n, 1.0, true);
@@ -730,7 +738,10 @@ mod tests {
         modes.insert("predictive".into(), mode(120, 0.01));
         let t = targets(&Floors { runs: Vec::new() }, &modes);
         let paper = &t["paper_sensor_cpu_over_periodic"];
-        assert_eq!((paper["count"].as_u64(), paper["judged"].as_bool()), (Some(104), Some(true)));
+        assert_eq!(
+            (paper["count"].as_u64(), paper["judged"].as_bool()),
+            (Some(104), Some(true))
+        );
         assert_eq!(paper["met"], false, "0.5 > 0.2: {paper}");
         assert_eq!(verdict(paper), "MISSED");
         let pred = &t["predictive_sensor_cpu_over_periodic"];

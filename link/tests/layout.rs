@@ -111,7 +111,12 @@ fn schedule_layout() {
         field!(Schedule, next_t_s),
         field!(Schedule, t_pub_ns),
     ];
-    let want = [("seq", 0, 8), ("next_step", 8, 8), ("next_t_s", 16, 8), ("t_pub_ns", 24, 8)];
+    let want = [
+        ("seq", 0, 8),
+        ("next_step", 8, 8),
+        ("next_t_s", 16, 8),
+        ("t_pub_ns", 24, 8),
+    ];
     check("Schedule", &f, &want, size_of::<Schedule>(), align_of::<Schedule>());
     assert_eq!(size_of::<Schedule>(), 32);
     assert_eq!(type_name::<Schedule>(), "kairos.schedule.v1");
@@ -139,7 +144,13 @@ fn plant_state_layout() {
         ("epoch_ns", 96, 8),
         ("t_pub_ns", 104, 8),
     ];
-    check("PlantState", &f, &want, size_of::<PlantState>(), align_of::<PlantState>());
+    check(
+        "PlantState",
+        &f,
+        &want,
+        size_of::<PlantState>(),
+        align_of::<PlantState>(),
+    );
     assert_eq!(size_of::<PlantState>(), 112);
     assert_eq!(type_name::<PlantState>(), "kairos.plant.v1");
 }

@@ -158,12 +158,11 @@ pub fn run(run: &RunArgs, values: Values, json: bool, out: Option<PathBuf>) -> R
     cfg.trigger = Some(TriggerKind::Periodic);
     let base_setup = Setup::build(&cfg).map_err(user)?;
     let out = out.map(|dir| OutDir::prepare("--out", &dir)).transpose()?;
-    let ran = run_rows(param, &setups, out.as_ref().map(OutDir::path), &bar)
-        .and_then(|(rows, table)| {
-            bar.set_message("sweep: periodic baseline");
-            let base = run_baseline(param, &base_setup, out.as_ref().map(OutDir::path))?;
-            Ok((rows, table, base))
-        });
+    let ran = run_rows(param, &setups, out.as_ref().map(OutDir::path), &bar).and_then(|(rows, table)| {
+        bar.set_message("sweep: periodic baseline");
+        let base = run_baseline(param, &base_setup, out.as_ref().map(OutDir::path))?;
+        Ok((rows, table, base))
+    });
     let (rows, table, (base, b)) = match out {
         Some(dir) => dir.keep_if(ran)?,
         None => ran?,

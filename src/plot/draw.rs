@@ -15,8 +15,8 @@ use super::axes::{extent, finite, padded, tick};
 use super::chart::{Corner, Figure, Panel, Series, Style};
 use super::legend::{draw_side_legend, legend_px, place_legend};
 use super::theme::{
-    CAPTION_FONT, LEGEND_FONT, LEGEND_INSIDE_MAX, LEGEND_MARGIN, LEGEND_SAMPLE, MARGIN, MARGIN_RIGHT,
-    X_LABEL_AREA, Y_LABEL_AREA,
+    CAPTION_FONT, LEGEND_FONT, LEGEND_INSIDE_MAX, LEGEND_MARGIN, LEGEND_SAMPLE, MARGIN, MARGIN_RIGHT, X_LABEL_AREA,
+    Y_LABEL_AREA,
 };
 
 /// A plotters error as text (its error types differ by backend).

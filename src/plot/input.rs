@@ -149,13 +149,23 @@ impl Run {
     /// "x1 cart position (m)": state i (from 0) with its name and unit, as far as known.
     pub(super) fn state_label(&self, i: usize) -> String {
         let n = self.names.as_ref();
-        label(&format!("x{}", i + 1), n.map(|n| &n.states), n.map(|n| &n.state_units), i)
+        label(
+            &format!("x{}", i + 1),
+            n.map(|n| &n.states),
+            n.map(|n| &n.state_units),
+            i,
+        )
     }
 
     /// "u1 torque (N·m)": input j (from 0) with its name and unit, as far as known.
     pub(super) fn input_label(&self, j: usize) -> String {
         let n = self.names.as_ref();
-        label(&format!("u{}", j + 1), n.map(|n| &n.inputs), n.map(|n| &n.input_units), j)
+        label(
+            &format!("u{}", j + 1),
+            n.map(|n| &n.inputs),
+            n.map(|n| &n.input_units),
+            j,
+        )
     }
 
     /// The unit of state i (from 0), if the report names it.
@@ -188,7 +198,10 @@ fn label(sym: &str, names: Option<&Vec<String>>, units: Option<&Vec<String>>, i:
 
 /// The i-th unit, where it is given and not empty.
 fn unit(units: Option<&Vec<String>>, i: usize) -> Option<&str> {
-    units.and_then(|v| v.get(i)).map(String::as_str).filter(|u| !u.is_empty())
+    units
+        .and_then(|v| v.get(i))
+        .map(String::as_str)
+        .filter(|u| !u.is_empty())
 }
 
 /// "self-triggered, δ = 0.7", "periodic, h = 0.05 s", … from a report's trigger keys.
@@ -208,11 +221,13 @@ pub(super) fn trigger_label(r: &Value) -> String {
     }
 }
 
-/// The swept parameter of a `sweep --out` directory and its runs, as (value, tag) sorted by
-/// value: `delta_<δ>_report.json` files, else `sigma_<σ>_report.json` ("delta" or "sigma"; None
-/// when there are neither).
-pub(super) fn sweep_tags(dir: &Path) -> Result<Option<(&'static str, Vec<(f64, String)>)>> {
-    let mut found: [(&'static str, Vec<(f64, String)>); 2] = [("delta", Vec::new()), ("sigma", Vec::new())];
+/// The runs of one sweep: (value, file tag) sorted by value.
+pub(super) type SweepTags = Vec<(f64, String)>;
+
+/// The swept parameter of a `sweep --out` directory and its runs: `delta_<δ>_report.json`
+/// files, else `sigma_<σ>_report.json` ("delta" or "sigma"; None when there are neither).
+pub(super) fn sweep_tags(dir: &Path) -> Result<Option<(&'static str, SweepTags)>> {
+    let mut found: [(&'static str, SweepTags); 2] = [("delta", Vec::new()), ("sigma", Vec::new())];
     for e in fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
         let name = e?.file_name().to_string_lossy().to_string();
         for (key, tags) in found.iter_mut() {

@@ -100,8 +100,12 @@ fn weights(v: &View) -> Figure {
             _ => String::new(),
         };
         let pts = clip_x(step(&run.t, w, v.t_end), v.t_view);
-        p.series
-            .push(Series::new(format!("Ŵ{}{term}{last}", j + 1), pts, color(j), Style::Line));
+        p.series.push(Series::new(
+            format!("Ŵ{}{term}{last}", j + 1),
+            pts,
+            color(j),
+            Style::Line,
+        ));
     }
     p.x_range = Some((0.0, v.t_view));
     let Some(wr) = riccati else {
@@ -128,14 +132,17 @@ fn care_lines(p: &mut Panel, wr: &[f64], t_view: f64) {
         p.series
             .push(Series::new("", vec![(0.0, v), (t_view, v)], color(j), Style::Dashed).width(1));
     }
-    p.series.push(
-        Series::new("dashed: CARE of the linearisation", Vec::new(), GREY, Style::Dashed).width(1),
-    );
+    p.series
+        .push(Series::new("dashed: CARE of the linearisation", Vec::new(), GREY, Style::Dashed).width(1));
 }
 
 /// The final weights beside the CARE weights, one position per basis term (named `terms`).
 fn care_panel(finals: &[f64], wr: &[f64], terms: Vec<String>) -> Panel {
-    let mut p = Panel::new("", "basis term of Ŵᵢ (i = 1, 2, … left to right)", "final Ŵᵢ and CARE weight");
+    let mut p = Panel::new(
+        "",
+        "basis term of Ŵᵢ (i = 1, 2, … left to right)",
+        "final Ŵᵢ and CARE weight",
+    );
     let at = |v: &[f64]| -> Vec<(f64, f64)> { v.iter().enumerate().map(|(j, &w)| ((j + 1) as f64, w)).collect() };
     p.series
         .push(Series::new("final Ŵᵢ of the run", at(finals), color(0), Style::Markers));
@@ -190,7 +197,10 @@ fn states(v: &View) -> Figure {
     let n = run.trace_x.len();
     let peaks: Vec<f64> = (0..n)
         .map(|i| {
-            let pts = v.runs.iter().flat_map(|(r, _)| clip_x(zip(&r.trace_t, &r.trace_x[i]), v.t_view));
+            let pts = v
+                .runs
+                .iter()
+                .flat_map(|(r, _)| clip_x(zip(&r.trace_t, &r.trace_x[i]), v.t_view));
             extent(pts.map(|q| q.1.abs())).map_or(0.0, |e| e.1)
         })
         .collect();

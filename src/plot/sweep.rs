@@ -63,7 +63,11 @@ fn tradeoff(s: &Swept, rows: &[(f64, Run)], base: Option<&Run>) -> Figure {
         .filter_map(|(v, r)| Some((*v, r.report["cost"].as_f64()?)))
         .collect();
     let sym = s.sym;
-    let mut left = Panel::new(format!("Samples against {sym} — {}", s.plant), s.x_desc, "samples in the run");
+    let mut left = Panel::new(
+        format!("Samples against {sym} — {}", s.plant),
+        s.x_desc,
+        "samples in the run",
+    );
     left.series
         .push(Series::new("kairos", samples, color(0), Style::LineMarkers).width(2));
     if s.plant == "pendulum" && sym == "δ" && first["trigger"] == "paper" {
@@ -71,7 +75,9 @@ fn tradeoff(s: &Swept, rows: &[(f64, Run)], base: Option<&Run>) -> Figure {
             .push(Series::new("paper, Table I", paper_samples(), color(3), Style::Markers));
     }
     // The periodic baseline: its own report where sweep --out wrote one, else t_end / h.
-    let period = base.map_or(&first["trigger_params"]["period_s"], |b| &b.report["trigger_params"]["period_s"]);
+    let period = base.map_or(&first["trigger_params"]["period_s"], |b| {
+        &b.report["trigger_params"]["period_s"]
+    });
     let base_samples = base
         .and_then(|b| b.report["samples"].as_f64())
         .or_else(|| period.as_f64().map(|h| (s.t_end / h).round()));
