@@ -113,6 +113,24 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
         "w0.toml",
         plant_file(&format!("{GOOD_DYNAMICS}[critic]\nw0 = [1.0, 2.0]\n")),
     );
+    let names_len = file(
+        "names_len.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\nstates = [\"angle\"]\n")),
+    );
+    let input_units_len = file(
+        "input_units_len.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\ninput_units = [\"N\", \"N\"]\n")),
+    );
+    let names_ctrl = file(
+        "names_ctrl.toml",
+        plant_file(&format!(
+            "{GOOD_DYNAMICS}[names]\nstate_units = [\"rad\", \"rad\\n/s\"]\n"
+        )),
+    );
+    let names_unknown = file(
+        "names_unknown.toml",
+        plant_file(&format!("{GOOD_DYNAMICS}[names]\nstate = [\"a\", \"b\"]\n")),
+    );
     let not_toml = file("not_toml.toml", "name = \"t\"\nx0 = [1.0,\n".into());
     let missing = dir.path().join("missing.toml").display().to_string();
 
@@ -156,6 +174,10 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
         (vec!["--plant", &both], "dynamics: give either [dynamics] or [linear], not both"),
         (vec!["--plant", &neither], "dynamics: missing"),
         (vec!["--plant", &w0_len], "critic.w0: expected 3 weights"),
+        (vec!["--plant", &names_len], "names.states: expected one entry per state of x0 (2), got 1"),
+        (vec!["--plant", &input_units_len], "names.input_units: expected one entry per input (1), got 2"),
+        (vec!["--plant", &names_ctrl], "names.state_units[1]: must be at most 40 characters"),
+        (vec!["--plant", &names_unknown], "unknown field `state`"),
         (vec!["--plant", &not_toml], "unclosed array"),
         (vec!["--plant", &missing], "--plant: cannot read"),
     ];
@@ -295,6 +317,28 @@ fn train_json_matches_the_riccati_weights() {
 }
 
 #[test]
+fn train_on_a_plant_at_rest_along_an_axis_trains_over_a_box_that_spans_it() {
+    // x0 = [1, 0]: the default box was ±[1, 0.001]; every axis is now at least ¼‖x0‖.
+    let dir = TempDir::new("region");
+    let plant = dir.write(
+        "di.toml",
+        "name = \"di\"\nx0 = [1.0, 0.0]\n[linear]\na = [[0.0, 1.0], [0.0, 0.0]]\nb = [[0.0], [1.0]]\n",
+    );
+    let v = json_of(&["train", "--plant", &plant, "--json"]);
+    assert_eq!(v["region"], serde_json::json!([1.0, 0.25]), "{v}");
+    let out = kairos(&["train", "--plant", &plant]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("Ω = ±[1.0000, 0.2500] (default: the box spanned by |x0|"),
+        "{text}"
+    );
+    let out = kairos(&["train", "--plant", &plant, "--region", "0.5"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("Ω = ±[0.5000, 0.5000] (--region)"), "{text}");
+}
+
+#[test]
 fn sweep_json_has_one_row_per_delta() {
     let v = json_of(&["sweep", "--json"]);
     let rows = v["rows"].as_array().expect("rows");
@@ -310,6 +354,60 @@ fn sweep_json_has_one_row_per_delta() {
     assert!(samples.windows(2).all(|w| w[1] < w[0]), "{samples:?}");
     let v = json_of(&["sweep", "--deltas", "0.2,0.4", "--json"]);
     assert_eq!(v["rows"].as_array().unwrap().len(), 2);
+    assert_eq!(v["parameter"], "delta");
+    assert!(v["baseline"]["delta"].is_null());
+}
+
+#[test]
+fn sweep_of_a_sigma_trigger_sweeps_sigma_and_says_so() {
+    // The predictive trigger has no δ: sweeping δ gave six identical rows under a "(paper …)"
+    // header. Its parameter is σ.
+    let args = [
+        "sweep",
+        "--trigger",
+        "predictive",
+        "--critic",
+        "pi",
+        "--sigmas",
+        "0.1,0.4,0.8",
+        "--t-end",
+        "10",
+    ];
+    let v = json_of(&[&args[..], &["--json"]].concat());
+    assert_eq!(v["parameter"], "sigma");
+    let rows = v["rows"].as_array().expect("rows");
+    let sigmas: Vec<f64> = rows.iter().map(|r| r["sigma"].as_f64().expect("sigma")).collect();
+    assert_eq!(sigmas, [0.1, 0.4, 0.8]);
+    for r in rows {
+        assert!(r.get("delta").is_none(), "a σ row has no delta: {r}");
+        assert_eq!(r["trigger"], "predictive");
+        assert_eq!(r["trigger_params"]["sigma"], r["sigma"]);
+    }
+    // A looser threshold samples less (79, 31, 20 over 10 s).
+    let samples: Vec<u64> = rows.iter().map(|r| r["samples"].as_u64().unwrap()).collect();
+    assert!(samples.windows(2).all(|w| w[1] < w[0]), "{samples:?}");
+    assert!(v["baseline"]["sigma"].is_null());
+    assert_eq!(v["baseline"]["trigger"], "periodic");
+    let out = kairos(&args);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let first = text.lines().next().unwrap_or_default();
+    assert!(
+        first.starts_with("Sweep of σ — pendulum (predictive, critic pi)"),
+        "{text}"
+    );
+    // A plant file defaults to predictive: its sweep is over σ (the default list) as well.
+    let dir = TempDir::new("sweepfile");
+    let plant = dir.write("t.toml", &plant_file(GOOD_DYNAMICS));
+    let v = json_of(&["sweep", "--plant", &plant, "--t-end", "5", "--json"]);
+    assert_eq!(v["parameter"], "sigma");
+    let sigmas: Vec<f64> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["sigma"].as_f64().unwrap())
+        .collect();
+    assert_eq!(sigmas, [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]);
 }
 
 #[test]

@@ -121,7 +121,7 @@ fn sim_out_then_plot_draws_the_papers_five_figures_against_the_periodic_baseline
         "states",
         &[
             "time t (s)",
-            "state x",
+            "x1 (rad), x2 (rad/s)",
             "self-triggered, δ = 0.7",
             "periodic, h = 0.05 s",
         ],
@@ -162,6 +162,70 @@ fn plot_to_writes_elsewhere_and_json_lists_the_files() {
 }
 
 #[test]
+fn states_and_inputs_are_plotted_in_the_plants_units() {
+    let tmp = TempDir::new("names");
+    // A plant file names its states, inputs and units; report.json carries them to the plot.
+    let plant = tmp.path().join("spring.toml");
+    fs::write(
+        &plant,
+        "name = \"spring\"\nx0 = [1.0, -1.0]\n[linear]\na = [[0.0, 1.0], [-1.0, -0.5]]\nb = [[0.0], [1.0]]\n\
+         [names]\nstates = [\"position\", \"velocity\"]\nstate_units = [\"m\", \"m/s\"]\n\
+         inputs = [\"force\"]\ninput_units = [\"N\"]\n",
+    )
+    .unwrap();
+    let run = tmp.path().join("run");
+    ok(&kairos(&[
+        "sim",
+        "--plant",
+        plant.to_str().unwrap(),
+        "--t-end",
+        "10",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
+    let report: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(run.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["names"]["state_units"], serde_json::json!(["m", "m/s"]));
+    assert_eq!(report["names"]["inputs"], serde_json::json!(["force"]));
+    ok(&kairos(&["plot", run.to_str().unwrap()]));
+    assert_figure(
+        &run,
+        "states",
+        &["x1 position (m)", "x2 velocity (m/s)", "x1 (m), x2 (m/s)"],
+    );
+    assert_figure(&run, "control", &["control u1 force (N)"]);
+    // The presets know theirs.
+    let pend = tmp.path().join("pend");
+    ok(&kairos(&["sim", "--t-end", "10", "--out", pend.to_str().unwrap()]));
+    ok(&kairos(&["plot", pend.to_str().unwrap()]));
+    assert_figure(&pend, "states", &["x1 angle θ (rad)", "x2 angular rate ω (rad/s)"]);
+    assert_figure(&pend, "control", &["control u1 torque (N·m)"]);
+}
+
+#[test]
+fn the_cranes_states_of_different_scales_get_panels_of_their_own() {
+    let tmp = TempDir::new("cranepanels");
+    ok(&kairos(&["sim", "--plant", "crane", "--out", tmp.s()]));
+    ok(&kairos(&["plot", tmp.s()]));
+    // x4 (swing rate, ≈ 5 rad/s) in a panel below x1–x3 (≈ 1): two y axes, a taller figure.
+    let (w, h, _) = png_colours(&tmp.path().join("states.png"));
+    assert_eq!((w, h), (1000, 800));
+    assert_figure(
+        tmp.path(),
+        "states",
+        &["x1 (m), x2 (m/s), x3 (rad)", "x4 (rad/s)", "x4 swing rate (rad/s)"],
+    );
+    // Every CARE weight is on an axis: the final weights beside them, one column per term.
+    assert_figure(
+        tmp.path(),
+        "weights",
+        &["final Ŵᵢ of the run", "CARE of the linearisation", "x3²"],
+    );
+    let svg = fs::read_to_string(tmp.path().join("weights.svg")).unwrap();
+    assert!(!svg.contains("off the axis"), "no CARE weight is left off an axis");
+}
+
+#[test]
 fn sweep_out_then_plot_draws_the_tradeoff() {
     let tmp = TempDir::new("sweep");
     ok(&kairos(&["sweep", "--deltas", "0.3,0.7,1", "--out", tmp.s()]));
@@ -177,6 +241,44 @@ fn sweep_out_then_plot_draws_the_tradeoff() {
     assert_figure(tmp.path(), "sweep_intervals", &["interval Δₖ (s)", "δ = 0.7"]);
     // No sim files in a sweep directory: only the sweep's figures.
     assert!(!tmp.path().join("states.png").exists());
+    // The periodic baseline's cost is the cost panel's reference, as its count is the samples
+    // panel's (sweep --out writes the baseline beside the rows).
+    let base: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(tmp.path().join("periodic_report.json")).unwrap()).unwrap();
+    assert_eq!(base["samples"], 1000);
+    let cost = format!("(cost {:.4})", base["cost"].as_f64().unwrap());
+    assert_figure(tmp.path(), "sweep_tradeoff", &["periodic h = 0.05 s (1000)", &cost]);
+}
+
+#[test]
+fn a_sigma_sweep_plots_against_sigma() {
+    let tmp = TempDir::new("sweepsigma");
+    ok(&kairos(&[
+        "sweep",
+        "--trigger",
+        "predictive",
+        "--critic",
+        "pi",
+        "--sigmas",
+        "0.2,0.8",
+        "--t-end",
+        "10",
+        "--out",
+        tmp.s(),
+    ]));
+    assert!(tmp.path().join("sigma_0.8_report.json").is_file());
+    let o = kairos(&["plot", tmp.s()]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("3 figures"));
+    assert_figure(
+        tmp.path(),
+        "sweep_tradeoff",
+        &["Samples against σ", "σ of the threshold", "Cost against σ", "(cost "],
+    );
+    assert_figure(tmp.path(), "sweep_samples", &["σ = 0.2", "σ = 0.8"]);
+    // No Table I beside a σ sweep.
+    let svg = fs::read_to_string(tmp.path().join("sweep_tradeoff.svg")).unwrap();
+    assert!(!svg.contains("paper, Table I"));
 }
 
 #[test]
@@ -199,7 +301,10 @@ fn demo_files_plot_as_latency_histograms() {
         "latency_ns,count\n30000,5\n40000,10\n2500000,1\n",
     )
     .unwrap();
-    ok(&kairos(&["plot", tmp.s()]));
+    let o = kairos(&["plot", tmp.s()]);
+    ok(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("1 figure (PNG + SVG)"), "{stdout}");
     assert_figure(
         tmp.path(),
         "latency",

@@ -187,10 +187,12 @@ pub struct RunReport {
     pub hop1_us: Option<Percentiles>,
     pub layout: PerRole<Option<String>>,
     pub hop2_us: Option<Percentiles>,
+    /// None with the virtual clock: the sensor wakes at ticks, not at deadlines.
     pub wake_jitter_us: Option<Percentiles>,
     pub controller_step_us: Option<Percentiles>,
     pub critic_prepared: Option<u64>,
-    pub prewake: PerRole<Option<PrewakeStats>>,
+    /// Per role, with `--prewake`; None without it.
+    pub prewake: Option<PerRole<Option<PrewakeStats>>>,
     pub cpu_s: PerRole<Option<f64>>,
     pub duration_s: f64,
     pub sim: SimSummary,
@@ -266,9 +268,9 @@ fn layouts(r: &Roles) -> PerRole<Option<String>> {
 
 fn cpus(r: &Roles) -> PerRole<Option<f64>> {
     PerRole {
-        sensor: r.sensor.as_ref().map(|p| p.report.cpu_s),
-        controller: r.controller.as_ref().map(|p| p.report.cpu_s),
-        actuator: r.actuator.as_ref().map(|p| p.report.cpu_s),
+        sensor: r.sensor.as_ref().and_then(|p| p.report.cpu_s),
+        controller: r.controller.as_ref().and_then(|p| p.report.cpu_s),
+        actuator: r.actuator.as_ref().and_then(|p| p.report.cpu_s),
     }
 }
 
@@ -319,14 +321,14 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         hop1_us: a.map(|a| a.hop1_us),
         layout: layouts(r),
         hop2_us: a.map(|a| a.hop2_us),
-        wake_jitter_us: s.map(|s| s.wake_jitter_us),
+        wake_jitter_us: s.filter(|_| !virt).map(|s| s.wake_jitter_us),
         controller_step_us: c.map(|c| c.step_us),
         critic_prepared: c.map(|c| c.prepared_used),
-        prewake: PerRole {
+        prewake: sp.opts.prewake.then(|| PerRole {
             sensor: s.and_then(|s| s.prewake),
             controller: c.and_then(|c| c.prewake),
             actuator: a.and_then(|a| a.prewake),
-        },
+        }),
         cpu_s: cpus(r),
         duration_s: res.wall_s,
         matches_sim: hash.as_deref() == Some(sim.trajectory_hash.as_str()),

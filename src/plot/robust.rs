@@ -78,5 +78,6 @@ fn figure(rows: &[Value], plant: &str, p: &str, triggers: &[String]) -> Figure {
     Figure {
         name: format!("robust_{p}"),
         panels: vec![left, right],
+        stack: false,
     }
 }

@@ -23,6 +23,7 @@ use super::params::{self, Overrides, Params};
 use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
 use crate::error::{one_line, printable, ConfigError};
 use crate::plant::expr::CompiledExpr;
+use crate::plant::names::NamesFile;
 
 /// Largest plant file read, bytes.
 pub const MAX_FILE_BYTES: u64 = 1 << 20;
@@ -47,6 +48,8 @@ struct PlantFile {
     critic: Option<CriticFile>,
     /// Named constants the expressions may use (`--world FILE:name*1.2` changes them).
     params: Option<std::collections::BTreeMap<String, f64>>,
+    /// Names and units of the states and inputs (`[names]`, see [`super::names`]).
+    names: Option<NamesFile>,
 }
 
 /// `[dynamics]`: f (n expressions) and g (n rows of m expressions).
@@ -322,6 +325,7 @@ impl PlantFile {
         if self.name.trim().is_empty() {
             return Err(ConfigError::invalid("name", "must not be empty"));
         }
+        let names = self.names.unwrap_or_default().build(n, m)?;
         let plant = Plant {
             name: self.name,
             n,
@@ -334,6 +338,7 @@ impl PlantFile {
             defaults,
             preset: false,
             params,
+            names,
         };
         // Evaluate once at x0 so an expression that is undefined there (ln(x1) at 0) fails now.
         let mut fx = vec![0.0; n];

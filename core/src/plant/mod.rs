@@ -5,6 +5,7 @@
 pub mod dynamics;
 pub mod expr;
 pub mod file;
+pub mod names;
 pub mod params;
 pub mod presets;
 
@@ -15,6 +16,7 @@ use nalgebra::DMatrix;
 
 pub use dynamics::{Dynamics, Linear};
 pub use expr::{CompiledExpr, ExprDynamics};
+pub use names::Names;
 pub use presets::{Crane, Pendulum};
 
 use crate::error::{printable, ConfigError};
@@ -31,6 +33,10 @@ pub const MAX_STATE: f64 = 1e6;
 pub const MAX_GAIN: f64 = 1e6;
 /// Smallest eigenvalue of R accepted (R⁻¹ enters û).
 pub const MIN_R_EIGENVALUE: f64 = 1e-6;
+/// Smallest half-width of the default region Ω along any axis, as a fraction of ‖x0‖
+/// (docs/method.md, "Policy iteration"). Below every |x0_i| / ‖x0‖ of the presets (pendulum
+/// 0.71, crane 0.36), so their boxes are exactly ±|x0|.
+pub const MIN_REGION_FRACTION: f64 = 0.25;
 
 /// The dynamics a plant carries: the built-in kinds are matched directly (their f and g
 /// inline into RK4), anything else goes through the [`Dynamics`] trait object.
@@ -132,6 +138,8 @@ pub struct Plant {
     pub preset: bool,
     /// Named physical parameters (presets; a plant file's `[params]`), as built.
     pub params: params::Params,
+    /// What the states and inputs are and their units (reports, figures).
+    pub names: Names,
 }
 
 impl Plant {
@@ -216,6 +224,7 @@ impl Plant {
             defaults: PlantDefaults::user(n),
             preset: false,
             params: Vec::new(),
+            names: Names::unnamed(n, m),
         };
         plant.check_at(&[vec![0.0; n], plant.x0.clone()], "at the origin or at x0")?;
         Ok(plant)
@@ -328,9 +337,13 @@ impl Plant {
         DMatrix::from_row_slice(self.n, self.m, &g)
     }
 
-    /// The default region Ω: the box spanned by |x0| (each half-width at least 1e-3).
+    /// The default region Ω: the box spanned by |x0|, each half-width at least
+    /// [`MIN_REGION_FRACTION`] of ‖x0‖ (and at least 1e-3), so that a component of x0 that is
+    /// zero (x0 = [1, 0]: a rate at rest) still spans the states the run visits.
     pub fn default_region(&self) -> Vec<f64> {
-        self.x0.iter().map(|v| v.abs().max(1e-3)).collect()
+        let norm = self.x0.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let floor = (MIN_REGION_FRACTION * norm).max(1e-3);
+        self.x0.iter().map(|v| v.abs().max(floor)).collect()
     }
 
     /// The plant-file field that defines f_i (or g_ij with `Some(j)`), for error messages
@@ -486,6 +499,19 @@ g = [["0"], ["5.0625"]]
             matches!(e, ConfigError::Invalid { ref field, .. } if field == "x0"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_default_region_spans_every_axis_even_where_x0_is_zero() {
+        let p = Plant::custom("di", Arc::new(DoubleIntegrator), vec![1.0, 0.0]).unwrap();
+        assert_eq!(p.default_region(), vec![1.0, 0.25]);
+        let p = Plant::custom("di", Arc::new(DoubleIntegrator), vec![0.0, -4.0]).unwrap();
+        assert_eq!(p.default_region(), vec![1.0, 4.0]);
+        let p = Plant::custom("di", Arc::new(DoubleIntegrator), vec![0.0, 0.0]).unwrap();
+        assert_eq!(p.default_region(), vec![1e-3, 1e-3]);
+        // The presets' boxes are ±|x0| exactly (their Table I and crane numbers depend on it).
+        assert_eq!(Plant::pendulum().default_region(), vec![1.0, 1.0]);
+        assert_eq!(Plant::crane().default_region(), vec![0.5, 0.5, 0.8, 0.9]);
     }
 
     #[test]

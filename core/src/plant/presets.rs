@@ -140,6 +140,7 @@ impl Plant {
                 train_region: None,
             },
             preset: true,
+            names: super::Names::pendulum(),
         }
     }
 
@@ -199,6 +200,7 @@ impl Plant {
                 train_region: Some(0.2),
             },
             preset: true,
+            names: super::Names::crane(),
         }
     }
 }
