@@ -57,9 +57,18 @@ pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_
         Ok(bytes) => bytes.iter().for_each(|b| h.word(u64::from(*b))),
         Err(_) => cfg.plant.bytes().for_each(|b| h.word(u64::from(b))),
     }
+    // The world's file too, when it is one (with or without parameter changes).
+    let mut w = kairos_core::hash::TrajectoryHash::default();
+    if let Some(spec) = &cfg.world {
+        let base = spec.rsplit_once(':').map_or(spec.as_str(), |(b, _)| b);
+        if let Ok(bytes) = std::fs::read(spec).or_else(|_| std::fs::read(base)) {
+            bytes.iter().for_each(|b| w.word(u64::from(*b)));
+        }
+    }
     if let Some(o) = v.as_object_mut() {
         o.insert("plant".into(), setup.plant.name.clone().into());
         o.insert("plant_digest".into(), h.hex().into());
+        o.insert("world_digest".into(), w.hex().into());
         o.insert("clock".into(), opts.clock.name().into());
         o.insert("speed".into(), opts.speed.into());
     }

@@ -175,6 +175,24 @@ fn print_summary(setup: &Setup, r: &SimReport) {
         fmt_opt(r.settling_time_s, 3),
         r.cost
     );
+    if r.status == "ok" && !r.settled {
+        println!("  NOT SETTLED: ‖x‖ did not end within 2% of ‖x0‖ (settled: false); the final state is below");
+    }
+    if !setup.world_is_model() || setup.world.noise.is_on() || !setup.world.pushes.is_empty() {
+        let reactions: Vec<String> = r
+            .pushes
+            .iter()
+            .map(|p| format!("{} s → {}", p.at_s, fmt_opt(p.reaction_s, 3)))
+            .collect();
+        println!(
+            "  world {}   noise σ_n {} (seed {})   pushes [{}]{}",
+            setup.world.plant.name,
+            setup.world.noise.sigma,
+            setup.world.noise.seed,
+            reactions.join(", "),
+            r.guard_wakeups.map_or(String::new(), |g| format!("   guard looks {g}"))
+        );
+    }
     println!(
         "  weights {}   final state {}",
         fmt_vec(&r.weights),

@@ -192,4 +192,18 @@ mod tests {
         // An `e` without exponent digits is not part of the number.
         assert!(CompiledExpr::compile("2e", 2, &Vec::new(), "f").is_err());
     }
+
+    #[test]
+    fn an_unknown_function_is_named_with_the_known_ones() {
+        let e = CompiledExpr::compile("foo(x1) + sin(x2)", 2, &Vec::new(), "dynamics.f[1]").unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with("dynamics.f[1]:") && msg.contains("unknown function 'foo'"),
+            "{msg}"
+        );
+        assert!(msg.contains("sin, cos") && !msg.contains('\n'), "{msg}");
+        // A parameter is a variable, not a function.
+        let p: Params = vec![("k".into(), 2.0)];
+        assert_eq!(CompiledExpr::compile("k*x1", 1, &p, "f").unwrap().eval(&[3.0]), 6.0);
+    }
 }
