@@ -267,7 +267,7 @@ impl Numbers {
 /// The critic's basis, and a `--states` that can determine it.
 fn basis_of(cfg: &RunConfig, plant: &Plant) -> Result<Basis, ConfigError> {
     let basis = if cfg.paper_basis || plant.defaults.paper_basis {
-        if plant.name != "crane" {
+        if !matches!(plant.dynamics, crate::plant::Model::Crane(_)) {
             return Err(ConfigError::invalid(
                 "--basis",
                 "the paper basis exists only for the crane",

@@ -53,7 +53,10 @@ impl Watch {
         self.x_k[..n].copy_from_slice(&x_k[..n]);
         self.pred[..n].copy_from_slice(&x_k[..n]);
         self.pred_step = step;
-        self.u[..m].copy_from_slice(&u_k[..m]);
+        // A shorter u_k (a malformed schedule) leaves the missing inputs at zero.
+        let k = m.min(u_k.len());
+        self.u[..k].copy_from_slice(&u_k[..k]);
+        self.u[k..m].fill(0.0);
     }
 
     /// The state the reference is at `step` (the prediction is integrated forward to it).
