@@ -482,14 +482,7 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
     };
     let mut out = Map::new();
     let mut put = |key: String, value: Option<f64>, count: Option<u64>, target: f64, at_most: bool| {
-        if let (Some(v), Some(n)) = (value.filter(|v| v.is_finite()), count) {
-            let judged = n >= MIN_JUDGED_SAMPLES;
-            let met = judged.then_some(if at_most { v <= target } else { v >= target });
-            out.insert(
-                key,
-                json!({"value": v, "target": target, "at_most": at_most, "count": n, "judged": judged, "met": met}),
-            );
-        }
+        put_target(&mut out, key, value.zip(count), target, at_most)
     };
     for m in ["periodic", "paper", "predictive"] {
         let n = fewest(n_mode(m), n_floor(Transport::Event));
@@ -545,6 +538,19 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
         put(format!("best_kairos_{q}_over_uds"), r, n, 1.0, true);
     }
     Value::Object(out)
+}
+
+/// Record target `key`: a finite ratio from `count` samples against `target` (an upper bound
+/// when `at_most`); below [`MIN_JUDGED_SAMPLES`] it is recorded but not judged.
+fn put_target(out: &mut Map<String, Value>, key: String, value: Option<(f64, u64)>, target: f64, at_most: bool) {
+    if let Some((v, n)) = value.filter(|(v, _)| v.is_finite()) {
+        let judged = n >= MIN_JUDGED_SAMPLES;
+        let met = judged.then_some(if at_most { v <= target } else { v >= target });
+        out.insert(
+            key,
+            json!({"value": v, "target": target, "at_most": at_most, "count": n, "judged": judged, "met": met}),
+        );
+    }
 }
 
 /// A target's verdict as printed: met, MISSED, or not judged with its count.
