@@ -437,14 +437,7 @@ fn world_of(cfg: &RunConfig, model: &Plant) -> Result<Option<Plant>, ConfigError
     let Some(spec) = cfg.world.as_deref().filter(|w| *w != cfg.plant) else {
         return Ok(None);
     };
-    let mut w = Plant::load_as(spec, "--world").map_err(|e| match e {
-        ConfigError::UnknownPlant(p) => ConfigError::invalid(
-            "--world",
-            format!("unknown plant '{p}' (presets: pendulum, crane; or a path to a .toml plant file)"),
-        ),
-        ConfigError::Io { path, reason } => ConfigError::invalid("--world", format!("cannot read '{path}': {reason}")),
-        other => other,
-    })?;
+    let mut w = Plant::load_as(spec, "--world")?;
     if (w.n, w.m) != (model.n, model.m) {
         return Err(ConfigError::invalid(
             "--world",

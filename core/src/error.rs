@@ -15,11 +15,18 @@ pub enum ConfigError {
         reason: String,
     },
     /// The plant name is neither a preset nor a readable file.
-    #[error("--plant: unknown plant '{0}' (presets: pendulum, crane; or a path to a .toml plant file)")]
-    UnknownPlant(String),
+    #[error("{flag}: unknown plant '{name}' (presets: pendulum, crane; or a path to a .toml plant file)")]
+    UnknownPlant {
+        /// The flag that named it (`--plant`, `--world`).
+        flag: String,
+        /// The name given.
+        name: String,
+    },
     /// The plant file could not be read.
-    #[error("--plant: cannot read '{path}': {reason}")]
+    #[error("{flag}: cannot read '{path}': {reason}")]
     Io {
+        /// The flag that named it (`--plant`, `--world`).
+        flag: String,
         /// The path given.
         path: String,
         /// The OS error.

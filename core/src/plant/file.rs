@@ -103,6 +103,7 @@ pub fn from_file(path: &Path) -> Result<Plant, ConfigError> {
 pub fn from_file_with(path: &Path, overrides: &Overrides, flag: &str) -> Result<Plant, ConfigError> {
     let shown = printable(&path.display().to_string());
     let io = |reason: String| ConfigError::Io {
+        flag: flag.to_string(),
         path: shown.clone(),
         reason,
     };

@@ -167,6 +167,7 @@ impl Plant {
 
     fn load_plain(name_or_path: &str, overrides: &params::Overrides, flag: &str) -> Result<Plant, ConfigError> {
         let io = |reason: &str| ConfigError::Io {
+            flag: flag.to_string(),
             path: printable(name_or_path),
             reason: reason.into(),
         };
@@ -190,7 +191,10 @@ impl Plant {
                 std::io::ErrorKind::NotFound => "no such file".to_string(),
                 _ => e.to_string(),
             })),
-            Err(_) => Err(ConfigError::UnknownPlant(printable(name_or_path))),
+            Err(_) => Err(ConfigError::UnknownPlant {
+                flag: flag.to_string(),
+                name: printable(name_or_path),
+            }),
         }
     }
 
