@@ -9,7 +9,6 @@ use serde::Serialize;
 use crate::controller::{Controller, Refusal};
 use crate::hash::TrajectoryHash;
 pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
-use crate::plant::MAX_N;
 use crate::watch::Watch;
 use crate::world::{PushReport, PushTrain, Reactions, World};
 
@@ -183,13 +182,6 @@ struct SensorSide<'w> {
     looks: u64,
 }
 
-impl SensorSide<'_> {
-    /// The state the sensor reads at the integrator's step.
-    fn read(&self, integ: &Integrator) -> [f64; MAX_N] {
-        self.world.noise.read(integ.step(), integ.x())
-    }
-}
-
 /// Hold u from the current step until `next` (or, with a sensor check, until it fires).
 /// False when the state diverged.
 fn hold(
@@ -288,7 +280,7 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
 
     while integ.step() < end {
         let step = integ.step();
-        let x_k = side.read(&integ);
+        let x_k = world.noise.read(step, integ.x());
         side.reactions.on_sample(step);
         let d = controller.on_sample(step as f64 * dt, &x_k[..n]);
         log.record(step, &x_k[..n], &d.u[..m]);

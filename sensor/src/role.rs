@@ -4,6 +4,7 @@
 
 use std::sync::Arc;
 
+use kairos_core::trigger::Reference;
 use kairos_core::watch::Watch;
 use kairos_core::world::{Noise, PushReport, Reactions};
 use kairos_core::{Setup, MAX_N};
@@ -95,7 +96,6 @@ pub struct Sensor {
     /// The sensor's own check (event, guarded).
     watch: Option<Watch>,
     noise: Noise,
-    guarded: bool,
     guard_wakeups: u64,
     reactions: Reactions,
     /// The next sample's k.
@@ -122,6 +122,11 @@ impl Sensor {
     /// actuator counts as silent. `resume` carries a dead sensor's checkpoint on.
     pub fn new(setup: &Setup, margin_s: f64, resume: Option<Checkpoint>) -> Sensor {
         let dt = setup.sim.dt_s;
+        // A resumed sensor carries the reactions on; a new one starts them from the pushes.
+        let reactions = match &resume {
+            Some(c) => c.reactions.clone(),
+            None => Reactions::new(&setup.world.pushes, dt),
+        };
         let base = resume.unwrap_or_default();
         let mut jitter = DurationHistogram::default();
         for &(v, k) in &base.jitter_buckets {
@@ -140,12 +145,8 @@ impl Sensor {
                 .sensor_check()
                 .map(|c| Watch::new(c, Arc::clone(&setup.plant), dt)),
             noise: setup.world.noise,
-            guarded: setup.trigger.kind == kairos_core::trigger::TriggerKind::Guarded,
             guard_wakeups: base.guard_wakeups,
-            reactions: match base.reactions == Reactions::default() {
-                true => Reactions::new(&setup.world.pushes, dt),
-                false => base.reactions.clone(),
-            },
+            reactions,
             seq: base.next_seq,
             step: 0,
             x_k: [0.0; MAX_N],
@@ -243,7 +244,7 @@ impl Sensor {
         let transmit = match (self.watching, self.watch.as_mut()) {
             (true, Some(_)) if step >= self.scheduled => true,
             (true, Some(w)) => {
-                self.guard_wakeups += self.guarded as u64;
+                self.guard_wakeups += (w.check().reference == Reference::Prediction) as u64;
                 let x = self.noise.read(step, &p.x[..self.n]);
                 w.violated(step, &x[..self.n])
             }
@@ -276,7 +277,11 @@ impl Sensor {
 
     /// Looks of the guarded sensor between samples (None for the other rules).
     pub fn guard_wakeups(&self) -> Option<u64> {
-        self.guarded.then_some(self.guard_wakeups)
+        let guarded = self
+            .watch
+            .as_ref()
+            .is_some_and(|w| w.check().reference == Reference::Prediction);
+        guarded.then_some(self.guard_wakeups)
     }
 
     /// The pushes with their reactions.
