@@ -83,30 +83,40 @@ pub fn run(run: &RunArgs, args: &RobustArgs, json: bool, out: Option<PathBuf>) -
     check_args(run, args)?;
     let m = args.mismatch;
     let cases = cases(run, args)?;
-    // Every setup is built (and so checked) before anything runs.
+    // Every setup, the periodic references' too, is built (and so checked) before anything
+    // runs; one periodic reference per world and critic.
     let mut plan = Vec::new();
+    let mut bases: HashMap<(String, String), Setup> = HashMap::new();
     for case in &cases {
         for &t in &args.triggers {
-            plan.push((case.clone(), t, setup(run, case, t)?));
+            let s = setup(run, case, t)?;
+            let key = (
+                format!("{}|{}|{:?}", case.world, case.noise, case.pushes),
+                s.critic.name().to_string(),
+            );
+            if !bases.contains_key(&key) {
+                bases.insert(
+                    key.clone(),
+                    setup_with(run, case, TriggerKind::Periodic, Some(s.critic))?,
+                );
+            }
+            plan.push((case.clone(), t, s, key));
         }
     }
     let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
-    let bar = progress(Some(plan.len() as u64), "robust", json);
+    let bar = progress(Some((plan.len() + bases.len()) as u64), "robust", json);
     let mut periodic: HashMap<(String, String), SimReport> = HashMap::new();
-    let mut runs = Vec::new();
-    for (case, t, s) in plan {
-        bar.set_message(format!("robust: {} on {}", t.name(), case.world));
-        let key = (
-            format!("{}|{}|{:?}", case.world, case.noise, case.pushes),
-            s.critic.name().to_string(),
+    for (key, base) in &bases {
+        bar.set_message(format!("robust: periodic on {}", key.0));
+        periodic.insert(
+            key.clone(),
+            simulate_world(&mut base.controller.clone(), base.sim, &base.world),
         );
-        if !periodic.contains_key(&key) {
-            let base = setup_with(run, &case, TriggerKind::Periodic, Some(s.critic))?;
-            periodic.insert(
-                key.clone(),
-                simulate_world(&mut base.controller.clone(), base.sim, &base.world),
-            );
-        }
+        bar.inc(1);
+    }
+    let mut runs = Vec::new();
+    for (case, t, s, key) in plan {
+        bar.set_message(format!("robust: {} on {}", t.name(), case.world));
         let r = simulate_world(&mut s.controller.clone(), s.sim, &s.world);
         runs.push((case, t, s, r, key));
         bar.inc(1);

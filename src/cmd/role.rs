@@ -60,7 +60,8 @@ pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_
     // The world's file too, when it is one (with or without parameter changes).
     let mut w = kairos_core::hash::TrajectoryHash::default();
     if let Some(spec) = &cfg.world {
-        let base = spec.rsplit_once(':').map_or(spec.as_str(), |(b, _)| b);
+        let split = kairos_core::plant::params::split_spec(spec).ok().flatten();
+        let base = split.map_or(spec.as_str(), |(b, _)| b);
         if let Ok(bytes) = std::fs::read(spec).or_else(|_| std::fs::read(base)) {
             bytes.iter().for_each(|b| w.word(u64::from(*b)));
         }
