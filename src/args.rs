@@ -148,6 +148,10 @@ pub struct RunArgs {
     /// How often the guarded sensor compares the plant with the prediction, in s.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.05)]
     pub guard_period: f64,
+    /// Online nested/faithful critic: also descend the HJB error at fixed points of the
+    /// training box Ω (Bellman-error extrapolation; `irl` replays its intervals instead).
+    #[arg(long)]
+    pub extrapolate: bool,
 }
 
 impl RunArgs {
@@ -177,6 +181,7 @@ impl RunArgs {
         c.seed = self.seed;
         c.pushes = self.push.clone();
         c.guard_period_s = self.guard_period;
+        c.extrapolate = self.extrapolate;
         c
     }
 }

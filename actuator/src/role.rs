@@ -5,6 +5,8 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
+use kairos_core::critic::CriticLaw;
+use kairos_core::integrate::MAX_MOMENTS;
 use kairos_core::sim::IntegratorState;
 use kairos_core::world::PushTrain;
 use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
@@ -12,6 +14,16 @@ use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
 use kairos_link::stats::DurationHistogram;
 use kairos_link::SafeMode;
 use serde::{Deserialize, Serialize};
+
+/// The plant keeps its moments ∫x dt, ∫x xᵀ dt when the controller learns by `irl`
+/// (core/src/irl.rs): integrators of the plant the sensor reads with x.
+fn metered(integ: Integrator, setup: &Setup) -> Integrator {
+    if setup.critic == CriticLaw::Irl {
+        integ.with_moments()
+    } else {
+        integ
+    }
+}
 
 /// One stay in the safe state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -98,7 +110,7 @@ impl Actuator {
     pub fn new(setup: &Setup, safe_mode: SafeMode, resume: Option<Checkpoint>) -> Actuator {
         let dt = setup.sim.dt_s;
         let mut a = Actuator {
-            integ: Integrator::new(Arc::clone(&setup.world.plant), dt)
+            integ: metered(Integrator::new(Arc::clone(&setup.world.plant), dt), setup)
                 .with_pushes(PushTrain::new(&setup.world.pushes, dt)),
             n: setup.plant.n,
             m: setup.plant.m,
@@ -291,6 +303,9 @@ impl Actuator {
     pub fn plant_state(&self, sent: u64, epoch_ns: u64) -> PlantState {
         let mut x = [0.0; MAX_N];
         x[..self.n].copy_from_slice(self.integ.x());
+        let mut moments = [0.0; MAX_MOMENTS];
+        let mo = self.integ.moments();
+        moments[..mo.len()].copy_from_slice(mo);
         PlantState {
             seq: self.base.plant_sent + sent,
             step: self.integ.step(),
@@ -300,6 +315,7 @@ impl Actuator {
             cost: self.integ.cost(),
             epoch_ns,
             t_pub_ns: 0,
+            moments,
         }
     }
 

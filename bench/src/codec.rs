@@ -85,6 +85,9 @@ pub fn decode_sample(buf: &[u8; SAMPLE_LEN]) -> Sample {
         flags: r.u32(),
         t_wake_ns: r.u64(),
         t_pub_ns: r.u64(),
+        // The socket baseline carries the loop's fields, not `irl`'s plant integrators.
+        cost: 0.0,
+        moments: [0.0; kairos_core::integrate::MAX_MOMENTS],
     }
 }
 

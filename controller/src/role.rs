@@ -2,6 +2,9 @@
 //! clock: the driver ([`crate::driver`]) hands it each sample and sends what it answers.
 
 use kairos_core::controller::Refusal;
+use kairos_core::critic::CriticLaw;
+use kairos_core::integrate::moments_len;
+use kairos_core::irl::Reading;
 use kairos_core::sim::SampleLog;
 use kairos_core::{Setup, MAX_M};
 use kairos_link::payload::{Command, Sample, Schedule};
@@ -125,7 +128,12 @@ impl Controller {
     /// The step at a sample: learn on the interval just ended, u_k = û(x_k), t_{k+1}.
     pub fn on_sample(&mut self, s: &Sample) -> Answer {
         let (n, m) = (self.n, self.m);
-        let d = self.ctl.on_sample(s.t_s, &s.x[..n]);
+        // `irl` learns from the plant's integrators read with x (core/src/irl.rs).
+        let reading = (self.ctl.critic().law() == CriticLaw::Irl).then(|| Reading {
+            cost: s.cost,
+            moments: s.moments[..moments_len(n)].to_vec(),
+        });
+        let d = self.ctl.on_reading(s.t_s, &s.x[..n], reading.as_ref());
         self.log.record(s.step, &s.x[..n], &d.u[..m]);
         if let (None, Some(r)) = (&self.refused, d.refusal) {
             self.refused = Some((s.t_s, r.describe().to_string()));

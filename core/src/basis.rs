@@ -126,6 +126,21 @@ impl Basis {
         p
     }
 
+    /// The coefficients c with Σ_p W_p c_p = tr(P(W) D) for any square D (P(W) = [`Basis::p_of`]):
+    /// D_ii on x_i², (D_ij + D_ji)/2 on x_i x_j.
+    pub fn trace_coeffs(&self, d: &DMatrix<f64>) -> Vec<f64> {
+        self.pairs
+            .iter()
+            .map(|&(i, j)| {
+                if i == j {
+                    d[(i, i)]
+                } else {
+                    0.5 * (d[(i, j)] + d[(j, i)])
+                }
+            })
+            .collect()
+    }
+
     /// Map weights of another basis over the same states into this one (missing terms 0).
     pub fn embed(&self, other: &Basis, w: &[f64]) -> Vec<f64> {
         self.pairs

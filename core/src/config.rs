@@ -9,6 +9,7 @@ use crate::basis::Basis;
 use crate::controller::Controller;
 use crate::critic::{Critic, CriticGains, CriticLaw};
 use crate::error::ConfigError;
+use crate::extrapolate::{Extrapolation, DEFAULT_POINTS, EXTRAPOLATION_GAIN};
 use crate::plant::{Plant, PlantDefaults, MAX_STATE};
 use crate::sim::SimOptions;
 use crate::train::{policy_iteration, training_states, InitPolicy, TrainOptions, TrainReport};
@@ -68,6 +69,8 @@ pub struct RunConfig {
     pub pushes: Vec<Push>,
     /// Guard period of `guarded`, s (default 0.05).
     pub guard_period_s: f64,
+    /// Bellman-error extrapolation over points of Ω for the online model-based laws.
+    pub extrapolate: bool,
 }
 
 /// The default `--seed`.
@@ -101,6 +104,7 @@ impl RunConfig {
             seed: DEFAULT_SEED,
             pushes: Vec::new(),
             guard_period_s: 0.05,
+            extrapolate: false,
         }
     }
 }
@@ -395,7 +399,8 @@ impl Setup {
         };
         let plant = Arc::new(plant);
         let world = world.map_or_else(|| Arc::clone(&plant), Arc::new);
-        let critic = Critic::new(basis.clone(), law, gains, w_start);
+        let critic =
+            Critic::new(basis.clone(), law, gains, w_start).with_extrapolation(extrapolation_of(cfg, law, &region)?);
         let trigger = Trigger {
             config: tcfg.clone(),
             constants,
@@ -430,6 +435,24 @@ impl Setup {
     pub fn world_is_model(&self) -> bool {
         Arc::ptr_eq(&self.world.plant, &self.plant)
     }
+}
+
+/// The extrapolation points of `--extrapolate`: [`DEFAULT_POINTS`] of the box Ω, at
+/// [`EXTRAPOLATION_GAIN`]. Refused for the laws that do not learn online from the model.
+fn extrapolation_of(cfg: &RunConfig, law: CriticLaw, region: &[f64]) -> Result<Option<Extrapolation>, ConfigError> {
+    if !cfg.extrapolate {
+        return Ok(None);
+    }
+    if !matches!(law, CriticLaw::Nested | CriticLaw::Faithful) {
+        return Err(ConfigError::invalid(
+            "--extrapolate",
+            format!(
+                "applies to the online model-based critics (nested, faithful), not --critic {}",
+                law.name()
+            ),
+        ));
+    }
+    Ok(Some(Extrapolation::new(region, DEFAULT_POINTS, 1, EXTRAPOLATION_GAIN)))
 }
 
 /// The world of `cfg` for the model `model`: None for the model itself, or the plant `--world` names, of the model's dimensions, with the model's Q and R.

@@ -6,8 +6,9 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use crate::critic::{Critic, Learned};
+use crate::critic::{Critic, CriticLaw, Learned};
 pub use crate::integrate::EXPLODE_FACTOR;
+use crate::irl::Reading;
 use crate::linalg::vnorm;
 use crate::plant::{Plant, MAX_M, MAX_N};
 use crate::trigger::Trigger;
@@ -64,6 +65,8 @@ pub struct Controller {
     u_max: Option<f64>,
     explode_norm: f64,
     last: Option<(f64, [f64; MAX_N], [f64; MAX_M])>,
+    /// The plant's integrators read with the last sample (`irl` learns from their increments).
+    last_reading: Option<Reading>,
     /// The critic update for the interval ending at the time kept with it ([`Controller::prepare`]).
     staged: Option<(f64, Option<Learned>)>,
     prepared_used: u64,
@@ -80,6 +83,7 @@ impl Controller {
             u_max,
             explode_norm,
             last: None,
+            last_reading: None,
             staged: None,
             prepared_used: 0,
         }
@@ -107,10 +111,7 @@ impl Controller {
 
     /// Resume from saved weights (a restarted controller process).
     pub fn set_weights(&mut self, w: &[f64]) {
-        let law = self.critic.law();
-        let basis = self.critic.basis.clone();
-        let gains = self.critic_gains();
-        self.critic = Critic::new(basis, law, gains, w.to_vec());
+        self.critic.reset_weights(w);
         self.staged = None;
     }
 
@@ -138,10 +139,6 @@ impl Controller {
             us[..m].copy_from_slice(&u[..m]);
             (t, xs, us)
         });
-    }
-
-    fn critic_gains(&self) -> crate::critic::CriticGains {
-        self.critic.gains()
     }
 
     /// Compute, ahead of the sample, the critic's update over the interval that ends at
@@ -184,6 +181,12 @@ impl Controller {
 
     /// The step: at t_k with x_k, learn on the interval just ended, compute u_k, predict t_{k+1}.
     pub fn on_sample(&mut self, t_k_s: f64, x_k: &[f64]) -> Decision {
+        self.on_reading(t_k_s, x_k, None)
+    }
+
+    /// [`Controller::on_sample`] with what the plant's integrators read at t_k (what `irl`
+    /// learns from; None where the plant does not measure them, and then `irl` does not learn).
+    pub fn on_reading(&mut self, t_k_s: f64, x_k: &[f64], reading: Option<&Reading>) -> Decision {
         let plant = Arc::clone(&self.plant);
         let (n, m) = (plant.n, plant.m);
         let mut d = Decision {
@@ -203,6 +206,15 @@ impl Controller {
         if d.refusal.is_none() {
             if let Some((t_prev, x_prev, u_prev)) = self.last {
                 let ok = match self.staged.take() {
+                    _ if self.critic.law() == CriticLaw::Irl => {
+                        match reading
+                            .zip(self.last_reading.as_ref())
+                            .and_then(|(r, r0)| r.moments_since(r0, n))
+                        {
+                            Some(dm) => self.critic.learn_interval(&plant, &x_prev[..n], x_k, &u_prev[..m], &dm),
+                            None => !self.critic.diverged(),
+                        }
+                    }
                     Some((t, r)) if t.to_bits() == t_k_s.to_bits() => {
                         self.prepared_used += 1;
                         self.critic.commit(r)
@@ -236,6 +248,7 @@ impl Controller {
             xs[..n].copy_from_slice(x_k);
         }
         self.last = Some((t_k_s, xs, d.u));
+        self.last_reading = reading.cloned();
         self.staged = None;
         d
     }

@@ -1,9 +1,12 @@
-//! The critic V̂(x) = Ŵᵀσ(x) and its update laws (paper eqs. 16–17), plus fixed weights
-//! from policy iteration (Algorithm 1).
+//! The critic V̂(x) = Ŵᵀσ(x) and its update laws (paper eqs. 16–17, optionally with
+//! Bellman-error extrapolation), integral reinforcement learning (crate::irl), plus fixed
+//! weights from policy iteration (Algorithm 1).
 
 use serde::{Deserialize, Serialize};
 
 use crate::basis::{Basis, MAX_L};
+use crate::extrapolate::Extrapolation;
+use crate::irl::Replay;
 use crate::plant::{Plant, MAX_M, MAX_N};
 
 crate::names::named_enum! {
@@ -19,6 +22,9 @@ crate::names::named_enum! {
         Pi = "pi",
         /// W0 held fixed: no learning (isolates the trigger).
         Fixed = "fixed",
+        /// Integral reinforcement learning from the measured intervals, replayed (crate::irl):
+        /// needs g, not f.
+        Irl = "irl",
     }
 }
 
@@ -55,6 +61,12 @@ pub struct Critic {
     w: Vec<f64>,
     eps_m: f64,
     diverged: bool,
+    /// Bellman-error extrapolation of the model-based laws (`--extrapolate`).
+    extrapolation: Option<Extrapolation>,
+    /// The recorded intervals of `irl`.
+    replay: Replay,
+    /// Updates that changed the weights.
+    updates: u64,
 }
 
 impl Critic {
@@ -67,12 +79,64 @@ impl Critic {
             w: w0,
             eps_m: 0.0,
             diverged: false,
+            extrapolation: None,
+            replay: Replay::default(),
+            updates: 0,
         }
+    }
+
+    /// The same critic with Bellman-error extrapolation over `e`'s points (the online
+    /// model-based laws only; `irl` replays its intervals instead).
+    pub fn with_extrapolation(mut self, e: Option<Extrapolation>) -> Critic {
+        self.extrapolation = e;
+        self
+    }
+
+    /// The extrapolation, if any.
+    pub fn extrapolation(&self) -> Option<&Extrapolation> {
+        self.extrapolation.as_ref()
+    }
+
+    /// Updates that changed the weights so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// `irl`'s intervals recorded so far.
+    pub fn intervals_recorded(&self) -> u64 {
+        self.replay.recorded
+    }
+
+    /// `irl`: record the interval from `x_k` to `x_next` under the held `u` (`dmom`: the
+    /// plant's moments over it) and run policy iteration over every interval held. False
+    /// (weights kept) when the result diverged.
+    pub fn learn_interval(&mut self, plant: &Plant, x_k: &[f64], x_next: &[f64], u: &[f64], dmom: &[f64]) -> bool {
+        if self.law != CriticLaw::Irl || self.diverged {
+            return !self.diverged;
+        }
+        self.replay.record(x_k, x_next, u, dmom);
+        let Some(w) = self.replay.improve(plant, &self.basis, &self.w) else {
+            return true;
+        };
+        let mut r = Learned {
+            w: [0.0; MAX_L],
+            eps_m: self.eps_m,
+        };
+        r.w[..w.len()].copy_from_slice(&w);
+        self.commit(Some(r))
     }
 
     /// The current (last good) weights.
     pub fn weights(&self) -> &[f64] {
         &self.w
+    }
+
+    /// Restart from weights `w` (ε̂_M 0, not diverged), keeping the law, gains, extrapolation
+    /// and replay.
+    pub fn reset_weights(&mut self, w: &[f64]) {
+        self.w = w.to_vec();
+        self.eps_m = 0.0;
+        self.diverged = false;
     }
 
     /// The robust term's estimate ε̂_M (a restarted controller reloads it with the weights).
@@ -122,7 +186,7 @@ impl Critic {
     /// controller that knows t_{k+1} can compute it before the sample arrives. `None`: this law
     /// does not learn (or learning is frozen).
     pub fn learned(&self, plant: &Plant, x: &[f64], u: &[f64], duration_s: f64) -> Option<Learned> {
-        if matches!(self.law, CriticLaw::Pi | CriticLaw::Fixed) || self.diverged || duration_s <= 0.0 {
+        if matches!(self.law, CriticLaw::Pi | CriticLaw::Fixed | CriticLaw::Irl) || self.diverged || duration_s <= 0.0 {
             return None;
         }
         let l = self.basis.len();
@@ -153,8 +217,15 @@ impl Critic {
                 0.0
             };
             let gain = -self.gains.l_c * (e_c - eps_m + self.gains.gamma * sgn) * norm;
-            for (wp, tp) in w[..l].iter_mut().zip(theta) {
-                *wp += h * gain * tp;
+            let mut dw = [0.0; MAX_L];
+            for (d, tp) in dw[..l].iter_mut().zip(theta) {
+                *d = gain * tp;
+            }
+            if let Some(e) = &self.extrapolation {
+                e.add_descent(plant, &self.basis, &w[..l], &mut dw[..l]);
+            }
+            for (wp, d) in w[..l].iter_mut().zip(&dw[..l]) {
+                *wp += h * d;
             }
             eps_m += -h * self.gains.l_eps * wt;
         }
@@ -175,6 +246,7 @@ impl Critic {
         }
         self.w.copy_from_slice(&r.w[..l]);
         self.eps_m = r.eps_m;
+        self.updates += 1;
         true
     }
 }

@@ -22,8 +22,47 @@ pub struct Rk4Scratch {
     tmp: [f64; MAX_N],
 }
 
+/// Most moments a plant carries (n = MAX_N).
+pub const MAX_MOMENTS: usize = MAX_N + crate::basis::MAX_L;
+
+/// Length of the plant's moments for n states: ∫x (n) then ∫x_i x_j, i ≤ j (the quadratic
+/// basis's order), n + n(n+1)/2.
+pub fn moments_len(n: usize) -> usize {
+    n + n * (n + 1) / 2
+}
+
+/// Add w·(x, x_i x_j) to `mom` ([`moments_len`] entries).
+#[inline(always)]
+fn add_moments(x: &[f64], w: f64, mom: &mut [f64]) {
+    let n = x.len();
+    for (m, xi) in mom[..n].iter_mut().zip(x) {
+        *m += w * xi;
+    }
+    let mut p = n;
+    for i in 0..n {
+        for j in i..n {
+            mom[p] += w * x[i] * x[j];
+            p += 1;
+        }
+    }
+}
+
 #[inline(always)]
 fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) -> f64 {
+    rk4_with::<COST, false>(plant, x, u, dt, s, &mut [])
+}
+
+/// The RK4 step; with `MOM`, also ∫x and ∫x xᵀ over the step into `mom` (the stages
+/// weighted as the cost is).
+#[inline(always)]
+fn rk4_with<const COST: bool, const MOM: bool>(
+    plant: &Plant,
+    x: &mut [f64],
+    u: &[f64],
+    dt: f64,
+    s: &mut Rk4Scratch,
+    mom: &mut [f64],
+) -> f64 {
     let n = plant.n;
     let mut cost = 0.0;
     let weights = [1.0, 2.0, 2.0, 1.0];
@@ -42,6 +81,9 @@ fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &m
         if COST {
             cost += weights[stage] * plant.running_cost(&tmp[..n], u);
         }
+        if MOM {
+            add_moments(&tmp[..n], weights[stage] * dt / 6.0, mom);
+        }
     }
     for (i, xi) in x[..n].iter_mut().enumerate() {
         *xi += dt / 6.0 * (s.k[0][i] + 2.0 * s.k[1][i] + 2.0 * s.k[2][i] + s.k[3][i]);
@@ -53,6 +95,13 @@ fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &m
 #[inline]
 pub fn rk4_step(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) {
     rk4::<false>(plant, x, u, dt, s);
+}
+
+/// One RK4 step with u held, returning the running cost ∫ xᵀQx + uᵀRu over it (Simpson's
+/// weights on the stages, as the [`Integrator`] accumulates it).
+#[inline]
+pub fn rk4_step_cost(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) -> f64 {
+    rk4::<true>(plant, x, u, dt, s)
 }
 
 /// A resumable snapshot of an [`Integrator`].
@@ -68,6 +117,9 @@ pub struct IntegratorState {
     pub last_outside: Option<u64>,
     /// Step of divergence.
     pub diverged_at: Option<u64>,
+    /// The moments so far (empty when not kept).
+    #[serde(default)]
+    pub moments: Vec<f64>,
 }
 
 /// The plant: state, accumulated cost, settling and divergence bookkeeping.
@@ -84,6 +136,8 @@ pub struct Integrator {
     last_outside: Option<u64>,
     diverged_at: Option<u64>,
     pushes: PushTrain,
+    /// ∫x and ∫x xᵀ since t = 0 ([`moments_len`]), when kept ([`Integrator::with_moments`]).
+    moments: Vec<f64>,
 }
 
 impl Integrator {
@@ -105,6 +159,7 @@ impl Integrator {
             last_outside: None,
             diverged_at: None,
             pushes: PushTrain::default(),
+            moments: Vec::new(),
         };
         it.observe();
         it
@@ -117,6 +172,18 @@ impl Integrator {
         self
     }
 
+    /// The same plant, keeping the moments ∫x dt and ∫x xᵀ dt: the integrators a plant
+    /// measures for `irl` beside its cost (crate::irl).
+    pub fn with_moments(mut self) -> Integrator {
+        self.moments = vec![0.0; moments_len(self.plant.n)];
+        self
+    }
+
+    /// ∫x dt then ∫x_i x_j dt (i ≤ j) since t = 0; empty unless kept.
+    pub fn moments(&self) -> &[f64] {
+        &self.moments
+    }
+
     /// Everything needed to resume this plant elsewhere (a restarted actuator).
     pub fn snapshot(&self) -> IntegratorState {
         IntegratorState {
@@ -125,6 +192,7 @@ impl Integrator {
             cost: self.cost,
             last_outside: self.last_outside,
             diverged_at: self.diverged_at,
+            moments: self.moments.clone(),
         }
     }
 
@@ -136,6 +204,9 @@ impl Integrator {
         self.cost = s.cost;
         self.last_outside = s.last_outside;
         self.diverged_at = s.diverged_at;
+        if s.moments.len() == self.moments.len() {
+            self.moments.copy_from_slice(&s.moments);
+        }
         self.pushes.skip_to(s.step);
     }
 
@@ -159,7 +230,18 @@ impl Integrator {
             if self.diverged_at.is_some() {
                 return false;
             }
-            self.cost += rk4::<true>(&self.plant, &mut self.x[..n], u, self.dt_s, &mut self.scratch);
+            self.cost += if self.moments.is_empty() {
+                rk4::<true>(&self.plant, &mut self.x[..n], u, self.dt_s, &mut self.scratch)
+            } else {
+                rk4_with::<true, true>(
+                    &self.plant,
+                    &mut self.x[..n],
+                    u,
+                    self.dt_s,
+                    &mut self.scratch,
+                    &mut self.moments,
+                )
+            };
             self.step += 1;
             self.pushes.due(self.step, &mut self.x[..n]);
             self.observe();

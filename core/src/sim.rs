@@ -7,8 +7,10 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use crate::controller::{Controller, Refusal};
+use crate::critic::CriticLaw;
 use crate::hash::TrajectoryHash;
 pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
+use crate::irl::Reading;
 use crate::watch::Watch;
 use crate::world::{PushReport, PushTrain, Reactions, World};
 
@@ -263,6 +265,11 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
     let dt = opts.dt_s;
     let end = (opts.t_end_s / dt).round() as u64;
     let mut integ = Integrator::new(Arc::clone(&world.plant), dt).with_pushes(PushTrain::new(&world.pushes, dt));
+    // The plant's integrators, read with each sample, are what `irl` learns from.
+    let metered = controller.critic().law() == CriticLaw::Irl;
+    if metered {
+        integ = integ.with_moments();
+    }
     let mut side = SensorSide {
         watch: controller
             .trigger()
@@ -282,7 +289,11 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
         let step = integ.step();
         let x_k = world.noise.read(step, integ.x());
         side.reactions.on_sample(step);
-        let d = controller.on_sample(step as f64 * dt, &x_k[..n]);
+        let reading = metered.then(|| Reading {
+            cost: integ.cost(),
+            moments: integ.moments().to_vec(),
+        });
+        let d = controller.on_reading(step as f64 * dt, &x_k[..n], reading.as_ref());
         log.record(step, &x_k[..n], &d.u[..m]);
         if let Some(tr) = traces.as_mut() {
             tr.samples.push(SampleRow {

@@ -93,13 +93,13 @@ pub struct TrainReport {
     pub history: Vec<Vec<f64>>,
 }
 
-enum Policy {
+pub(crate) enum Policy {
     Linear(DMatrix<f64>),
     Critic(Vec<f64>),
 }
 
 impl Policy {
-    fn eval(&self, plant: &Plant, basis: &Basis, x: &[f64], u: &mut [f64]) {
+    pub(crate) fn eval(&self, plant: &Plant, basis: &Basis, x: &[f64], u: &mut [f64]) {
         match self {
             Policy::Linear(k) => {
                 for (i, ui) in u.iter_mut().enumerate().take(plant.m) {
@@ -119,7 +119,7 @@ pub fn lqr_gain(plant: &Plant) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
     Some((k, p))
 }
 
-fn initial_policy(plant: &Plant, opts: &TrainOptions) -> Result<(Policy, &'static str), TrainError> {
+pub(crate) fn initial_policy(plant: &Plant, opts: &TrainOptions) -> Result<(Policy, &'static str), TrainError> {
     let (a, b) = plant.linearize();
     let zero_ok = || is_hurwitz(&a);
     match opts.init {
@@ -163,6 +163,23 @@ pub fn hjb_residual(plant: &Plant, basis: &Basis, w: &[f64], states: &[Vec<f64>]
     (num / den).sqrt()
 }
 
+/// Least squares for the weights of one policy evaluation, refused when the rows leave a
+/// basis term undetermined or the solution is not finite.
+pub(crate) fn solve_rows(a: DMatrix<f64>, rhs: &DVector<f64>, l: usize, it: usize) -> Result<Vec<f64>, TrainError> {
+    let svd = a.svd(true, true);
+    let smax = svd.singular_values.max();
+    let rank = svd.singular_values.iter().filter(|&&s| s > 1e-10 * smax).count();
+    if rank < l {
+        return Err(TrainError::RankDeficient { rank, terms: l });
+    }
+    let w = svd.solve(rhs, 1e-12 * smax).map_err(|_| TrainError::Diverged(it))?;
+    let w: Vec<f64> = w.iter().cloned().collect();
+    if !w.iter().all(|v| v.is_finite()) {
+        return Err(TrainError::Diverged(it));
+    }
+    Ok(w)
+}
+
 /// Draw the training states of `opts`.
 pub fn training_states(opts: &TrainOptions) -> Vec<Vec<f64>> {
     SplitMix64::new(opts.seed).box_states(&opts.half, opts.states)
@@ -196,17 +213,7 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
         if !(a.iter().all(|v| v.is_finite()) && rhs.iter().all(|v| v.is_finite())) {
             return Err(TrainError::NonFinite(it));
         }
-        let svd = a.svd(true, true);
-        let smax = svd.singular_values.max();
-        let rank = svd.singular_values.iter().filter(|&&s| s > 1e-10 * smax).count();
-        if rank < l {
-            return Err(TrainError::RankDeficient { rank, terms: l });
-        }
-        let w = svd.solve(&rhs, 1e-12 * smax).map_err(|_| TrainError::Diverged(it))?;
-        let w: Vec<f64> = w.iter().cloned().collect();
-        if !w.iter().all(|v| v.is_finite()) {
-            return Err(TrainError::Diverged(it));
-        }
+        let w = solve_rows(a, &rhs, l, it)?;
         history.push(w.clone());
         let done = w_prev
             .as_ref()

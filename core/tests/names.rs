@@ -22,7 +22,7 @@ fn names_round_trip_and_errors_list_the_choices() {
     );
     assert_eq!(
         "clever".parse::<CriticLaw>().unwrap_err(),
-        "unknown critic 'clever' (nested, faithful, pi, fixed)"
+        "unknown critic 'clever' (nested, faithful, pi, fixed, irl)"
     );
     assert_eq!(
         "best".parse::<InitPolicy>().unwrap_err(),

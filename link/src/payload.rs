@@ -4,6 +4,7 @@
 //! open the service (iceoryx2 reports incompatible types) instead of misreading bytes.
 
 use iceoryx2::prelude::*;
+use kairos_core::integrate::MAX_MOMENTS;
 use kairos_core::{MAX_M, MAX_N};
 
 /// Sentinel for "none" in u64 fields.
@@ -12,7 +13,7 @@ pub const NONE_U64: u64 = u64::MAX;
 /// sensor → controller: the state x_k read at t_k.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.sample.v1")]
+#[type_name("kairos.sample.v2")]
 pub struct Sample {
     /// k, from 0.
     pub seq: u64,
@@ -30,6 +31,11 @@ pub struct Sample {
     pub t_wake_ns: u64,
     /// When the sensor published it, ns.
     pub t_pub_ns: u64,
+    /// The plant's cost integral ∫U dt at the reading (the plant state's).
+    pub cost: f64,
+    /// The plant's moments ∫x dt, ∫x_i x_j dt at the reading (`irl` only; zero otherwise;
+    /// kairos_core::integrate::moments_len entries).
+    pub moments: [f64; MAX_MOMENTS],
 }
 
 /// controller → actuator: u_k, to hold until the next command.
@@ -82,7 +88,7 @@ pub struct Schedule {
 /// actuator → sensor (latest value): the physical plant's state.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.plant.v1")]
+#[type_name("kairos.plant.v2")]
 pub struct PlantState {
     /// Updates written.
     pub seq: u64,
@@ -100,6 +106,8 @@ pub struct PlantState {
     pub epoch_ns: u64,
     /// When it was written, ns.
     pub t_pub_ns: u64,
+    /// ∫x dt, ∫x_i x_j dt so far (kept for `irl` only; zero otherwise).
+    pub moments: [f64; MAX_MOMENTS],
 }
 
 /// sensor → actuator, virtual clock only: advance the plant to `to_step` and report.
@@ -127,6 +135,8 @@ impl Sample {
             flags: 0,
             t_wake_ns: 0,
             t_pub_ns: 0,
+            cost: 0.0,
+            moments: [0.0; MAX_MOMENTS],
         }
     }
 }

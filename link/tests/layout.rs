@@ -58,6 +58,8 @@ fn sample_layout() {
         field!(Sample, flags),
         field!(Sample, t_wake_ns),
         field!(Sample, t_pub_ns),
+        field!(Sample, cost),
+        field!(Sample, moments),
     ];
     let want = [
         ("seq", 0, 8),
@@ -68,10 +70,12 @@ fn sample_layout() {
         ("flags", 92, 4),
         ("t_wake_ns", 96, 8),
         ("t_pub_ns", 104, 8),
+        ("cost", 112, 8),
+        ("moments", 120, 352),
     ];
     check("Sample", &f, &want, size_of::<Sample>(), align_of::<Sample>());
-    assert_eq!(size_of::<Sample>(), 112);
-    assert_eq!(type_name::<Sample>(), "kairos.sample.v1");
+    assert_eq!(size_of::<Sample>(), 472);
+    assert_eq!(type_name::<Sample>(), "kairos.sample.v2");
 }
 
 #[test]
@@ -140,6 +144,7 @@ fn plant_state_layout() {
         field!(PlantState, cost),
         field!(PlantState, epoch_ns),
         field!(PlantState, t_pub_ns),
+        field!(PlantState, moments),
     ];
     let want = [
         ("seq", 0, 8),
@@ -150,6 +155,7 @@ fn plant_state_layout() {
         ("cost", 88, 8),
         ("epoch_ns", 96, 8),
         ("t_pub_ns", 104, 8),
+        ("moments", 112, 352),
     ];
     check(
         "PlantState",
@@ -158,8 +164,8 @@ fn plant_state_layout() {
         size_of::<PlantState>(),
         align_of::<PlantState>(),
     );
-    assert_eq!(size_of::<PlantState>(), 112);
-    assert_eq!(type_name::<PlantState>(), "kairos.plant.v1");
+    assert_eq!(size_of::<PlantState>(), 464);
+    assert_eq!(type_name::<PlantState>(), "kairos.plant.v2");
 }
 
 #[test]

@@ -14,6 +14,8 @@ use serde::{Deserialize, Serialize};
 
 /// What the sensor does next.
 #[derive(Debug, Clone, Copy)]
+// A 472-byte Sample moved once per wake-up costs less than a heap allocation in the hot path.
+#[allow(clippy::large_enum_variant)]
 pub enum Next {
     /// Transmit this sample (the driver stamps the wake and publish times).
     Publish(Sample),
@@ -168,14 +170,18 @@ impl Sensor {
         self.step = if resumed { first.step } else { 0 };
         self.wakeups += 1;
         self.jitter.record_ns(1);
-        self.transmit(&first.x)
+        self.transmit(first)
     }
 
-    /// Read `x` (the plant at the current step) as the sensor measures it, and transmit it.
-    fn transmit(&mut self, x: &[f64; MAX_N]) -> Next {
-        self.x_k = self.noise.read(self.step, &x[..self.n]);
+    /// Read the plant at the current step as the sensor measures it (x with its noise, the
+    /// plant's integrators as they are), and transmit it.
+    fn transmit(&mut self, p: &PlantState) -> Next {
+        self.x_k = self.noise.read(self.step, &p.x[..self.n]);
         self.reactions.on_sample(self.step);
-        Next::Publish(self.sample())
+        let mut s = self.sample();
+        s.cost = p.cost;
+        s.moments = p.moments;
+        Next::Publish(s)
     }
 
     /// The k of the sample whose schedule the sensor awaits.
@@ -251,7 +257,7 @@ impl Sensor {
             _ => true,
         };
         if transmit {
-            self.transmit(&p.x)
+            self.transmit(p)
         } else {
             self.next_wake(NONE_U64)
         }
@@ -318,6 +324,7 @@ mod tests {
             cost: 0.0,
             epoch_ns: 0,
             t_pub_ns: 0,
+            moments: [0.0; kairos_core::integrate::MAX_MOMENTS],
         };
         p.x[..x.len()].copy_from_slice(x);
         p

@@ -1,73 +1,175 @@
 //! `kairos train`: policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ, beside the
-//! Riccati weights of the linearisation.
+//! Riccati weights of the linearisation; with `--critic irl`, integral reinforcement learning
+//! on the world (core/src/irl.rs), beside the world's and the model's Riccati weights.
 
 use std::process::ExitCode;
 
 use anyhow::Result;
+use kairos_core::basis::Basis;
 use kairos_core::critic::CriticLaw;
-use kairos_core::plant::MIN_REGION_FRACTION;
+use kairos_core::irl::{irl_train, IrlOptions};
+use kairos_core::plant::{Plant, MIN_REGION_FRACTION};
+use kairos_core::train::{policy_iteration, TrainOptions, TrainReport};
 use kairos_core::Setup;
-use serde_json::json;
+use serde_json::{json, Value};
 
 use super::fmt_vec;
 use super::progress::progress;
 use crate::args::RunArgs;
 use crate::error::user;
 
+/// Relative distance ‖a − b‖/‖b‖.
+pub fn rel_dist(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
+}
+
+/// The CARE weights of `plant`'s linearisation, if it is stabilisable.
+fn care_weights(plant: &Plant, basis: &Basis) -> Option<Vec<f64>> {
+    kairos_core::train::lqr_gain(plant).map(|(_, p)| basis.weights_of(&p))
+}
+
+/// The training options `kairos train` uses (the same as the `pi` critic's, core/src/config.rs).
+fn train_options(setup: &Setup, states: usize, run: &RunArgs) -> TrainOptions {
+    TrainOptions {
+        half: setup.region.clone(),
+        states,
+        max_iterations: 50,
+        tolerance: 1e-9,
+        seed: 1,
+        init: run.init,
+        w0: setup.controller.weights().to_vec(),
+    }
+}
+
+/// IRL on the world, and the references it is judged against.
+fn irl(run: &RunArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Value)> {
+    let opts = IrlOptions {
+        train: train_options(setup, states, run),
+        interval_s: setup.plant.defaults.period_s,
+        dt_s: setup.sim.dt_s,
+    };
+    let (world, model) = (&setup.world.plant, &setup.plant);
+    let tr = irl_train(world, model, &setup.basis, &opts)
+        .map_err(|e| user(kairos_core::ConfigError::invalid("--critic irl", e.to_string())))?;
+    // What model-based policy iteration reaches on the world itself (f known), and on the model.
+    let world_pi = policy_iteration(world, &setup.basis, &opts.train)
+        .ok()
+        .map(|t| t.weights);
+    let model_pi = policy_iteration(model, &setup.basis, &opts.train)
+        .ok()
+        .map(|t| t.weights);
+    let world_care = care_weights(world, &setup.basis);
+    let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| rel_dist(&tr.weights, r));
+    let extra = json!({
+        "world": world.name,
+        "world_riccati_weights": world_care,
+        "world_pi_weights": world_pi,
+        "model_pi_weights": model_pi,
+        "error_vs_world_care": dist(&world_care),
+        "error_vs_world_pi": dist(&world_pi),
+        "error_vs_model_care": dist(&care_weights(model, &setup.basis)),
+        "interval_s": opts.interval_s,
+    });
+    Ok((tr, extra))
+}
+
 /// `kairos train [--json]`.
 pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
     let mut cfg = run.to_config();
-    cfg.critic = Some(CriticLaw::Pi);
-    let msg = format!("train: policy iteration over {} states", cfg.states);
+    let law = match cfg.critic {
+        Some(CriticLaw::Irl) => CriticLaw::Irl,
+        None | Some(CriticLaw::Pi) => CriticLaw::Pi,
+        Some(other) => {
+            return Err(user(kairos_core::ConfigError::invalid(
+                "--critic",
+                format!(
+                    "train runs pi (policy iteration on the model) or irl (on the world), not {}",
+                    other.name()
+                ),
+            )))
+        }
+    };
+    cfg.critic = Some(law);
+    let what = if law == CriticLaw::Irl {
+        "integral RL on the world"
+    } else {
+        "policy iteration"
+    };
+    let msg = format!("train: {what} over {} states", cfg.states);
     let bar = progress(None, &msg, json);
     let setup = Setup::build(&cfg).map_err(user);
+    let (tr, extra) = match (&setup, law) {
+        (Ok(s), CriticLaw::Irl) => irl(run, s, cfg.states).map(|(t, e)| (Some(t), e)),
+        _ => Ok((None, json!({}))),
+    }
+    .inspect_err(|_| bar.finish_and_clear())?;
     bar.finish_and_clear();
     let setup = setup?;
-    let tr = setup.train.as_ref().expect("pi trains");
-    let riccati = kairos_core::train::lqr_gain(&setup.plant).map(|(_, p)| setup.basis.weights_of(&p));
+    let tr = tr.as_ref().or(setup.train.as_ref()).expect("pi trains, irl was run");
+    let riccati = care_weights(&setup.plant, &setup.basis);
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&json!({
-                "plant": setup.plant.name,
-                "weights": tr.weights,
-                "iterations": tr.iterations,
-                "converged": tr.converged,
-                "hjb_residual": tr.hjb_residual,
-                "positive_definite": tr.positive_definite,
-                "init": tr.init,
-                "region": setup.region,
-                "states": cfg.states,
-                "basis": setup.basis.names(),
-                "riccati_weights": riccati,
-                "history": tr.history,
-            }))?
-        );
-    } else {
-        // Where the box came from (docs/method.md, "Policy iteration").
-        let source = match (cfg.region, setup.plant.defaults.train_region) {
-            (Some(_), _) => "--region".to_string(),
-            (None, Some(_)) => format!("the {} default", setup.plant.name),
-            (None, None) => format!("default: the box spanned by |x0|, every axis ≥ {MIN_REGION_FRACTION}·‖x0‖"),
-        };
-        println!(
-            "kairos train: plant {}, {} states in Ω = ±{} ({source}), initial policy {}",
-            setup.plant.name,
-            cfg.states,
-            fmt_vec(&setup.region),
-            tr.init
-        );
-        println!("  basis        {}", setup.basis.names().join(" "));
-        println!("  weights      {}", fmt_vec(&tr.weights));
-        if let Some(w) = &riccati {
-            println!("  CARE (lin.)  {}", fmt_vec(w));
+        let mut obj = json!({
+            "plant": setup.plant.name,
+            "critic": law.name(),
+            "weights": tr.weights,
+            "iterations": tr.iterations,
+            "converged": tr.converged,
+            "hjb_residual": tr.hjb_residual,
+            "positive_definite": tr.positive_definite,
+            "init": tr.init,
+            "region": setup.region,
+            "states": cfg.states,
+            "basis": setup.basis.names(),
+            "riccati_weights": riccati,
+            "history": tr.history,
+        });
+        if let (Some(o), Some(e)) = (obj.as_object_mut(), extra.as_object()) {
+            o.extend(e.clone());
         }
+        println!("{}", serde_json::to_string(&obj)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    // Where the box came from (docs/method.md, "Policy iteration").
+    let source = match (cfg.region, setup.plant.defaults.train_region) {
+        (Some(_), _) => "--region".to_string(),
+        (None, Some(_)) => format!("the {} default", setup.plant.name),
+        (None, None) => format!("default: the box spanned by |x0|, every axis ≥ {MIN_REGION_FRACTION}·‖x0‖"),
+    };
+    let on = if law == CriticLaw::Irl {
+        format!(
+            "IRL on world {} (model {}, g of the model)",
+            setup.world.plant.name, setup.plant.name
+        )
+    } else {
+        format!("plant {}", setup.plant.name)
+    };
+    println!(
+        "kairos train: {on}, {} states in Ω = ±{} ({source}), initial policy {}",
+        cfg.states,
+        fmt_vec(&setup.region),
+        tr.init
+    );
+    println!("  basis        {}", setup.basis.names().join(" "));
+    println!("  weights      {}", fmt_vec(&tr.weights));
+    if let Some(w) = &riccati {
+        println!("  CARE (lin.)  {}  (model)", fmt_vec(w));
+    }
+    if let Some(w) = extra["world_riccati_weights"].as_array() {
+        let w: Vec<f64> = w.iter().filter_map(Value::as_f64).collect();
         println!(
-            "  iterations {}{}   hjb_residual {:.3e}",
-            tr.iterations,
-            if tr.converged { "" } else { " (not converged)" },
-            tr.hjb_residual
+            "  CARE (lin.)  {}  (world; weights {:.2} % off it, the model's CARE {:.2} % off)",
+            fmt_vec(&w),
+            100.0 * rel_dist(&tr.weights, &w),
+            riccati.as_ref().map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
         );
     }
+    println!(
+        "  iterations {}{}   hjb_residual {:.3e}{}",
+        tr.iterations,
+        if tr.converged { "" } else { " (not converged)" },
+        tr.hjb_residual,
+        if law == CriticLaw::Irl { " (on the world)" } else { "" }
+    );
     Ok(ExitCode::SUCCESS)
 }
