@@ -12,7 +12,12 @@ use serde_json::{json, Value};
 
 /// The HJB residual of `w` over the run's region (2000 states, fixed seed).
 pub fn residual_of(setup: &Setup, w: &[f64]) -> f64 {
-    let states = training_states(&TrainOptions {
+    hjb_residual(&setup.plant, &setup.basis, w, &region_states(setup))
+}
+
+/// 2000 states of the run's region (fixed seed): where residuals are measured.
+fn region_states(setup: &Setup) -> Vec<Vec<f64>> {
+    training_states(&TrainOptions {
         half: setup.region.clone(),
         states: 2000,
         max_iterations: 0,
@@ -20,8 +25,28 @@ pub fn residual_of(setup: &Setup, w: &[f64]) -> f64 {
         seed: 7,
         init: kairos_core::train::InitPolicy::Auto,
         w0: Vec::new(),
-    });
-    hjb_residual(&setup.plant, &setup.basis, w, &states)
+    })
+}
+
+/// Where weights `w` stand against the Riccati solutions of the model's and the world's
+/// linearisations (relative distances ‖w − w*‖/‖w*‖), and the HJB residual on the world: the
+/// diagnostics of a learning critic (docs/learning.md).
+pub fn learning(setup: &Setup, w: &[f64]) -> Value {
+    let care = |p: &kairos_core::Plant| kairos_core::train::lqr_gain(p).map(|(_, p)| setup.basis.weights_of(&p));
+    let (model, world) = (care(&setup.plant), care(&setup.world.plant));
+    let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| kairos_core::linalg::rel_dist(w, r));
+    let residual_world = {
+        let states = region_states(setup);
+        hjb_residual(&setup.world.plant, &setup.basis, w, &states)
+    };
+    json!({
+        "riccati_weights": model,
+        "world_riccati_weights": world,
+        "error_vs_model_care": dist(&model),
+        "error_vs_world_care": dist(&world),
+        "hjb_residual_world": residual_world,
+        "extrapolate": setup.controller.critic().extrapolation().map(|e| e.len()),
+    })
 }
 
 /// The `sim` JSON object (its keys: docs/traces.md).
@@ -58,6 +83,7 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     obj.insert("band_min_s".into(), json!(lo));
     obj.insert("band_max_s".into(), json!(hi));
     obj.insert("hjb_residual".into(), json!(residual_of(setup, &r.weights)));
+    obj.insert("learning".into(), learning(setup, &r.weights));
     if let Some(tr) = &setup.train {
         obj.insert(
             "train".into(),

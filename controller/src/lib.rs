@@ -61,6 +61,9 @@ pub struct ControllerReport {
     pub resumed: bool,
     /// Samples whose critic update was computed before they arrived (t_{k+1} known).
     pub prepared_used: u64,
+    /// Critic updates that changed the weights (this process's).
+    #[serde(default)]
+    pub critic_updates: u64,
     /// Pre-wake statistics (with --prewake).
     pub prewake: Option<PrewakeStats>,
     /// The first checkpoint that could not be written, if any (checkpoints on).
@@ -155,6 +158,7 @@ fn report<S: Transport>(
         refusal: ctl.refused().map(|r| r.1.clone()),
         step_us: driver.step_hist.percentiles(),
         prepared_used: ctl.core().prepared_used(),
+        critic_updates: ctl.core().critic().updates(),
         sensor_silent_at_s: ctl.sensor_silent_at_s().to_vec(),
         resumed: false,
         prewake: driver.prewake_stats(),

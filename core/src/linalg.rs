@@ -60,3 +60,9 @@ pub fn norm2(a: &DMatrix<f64>) -> f64 {
 pub fn vnorm(x: &[f64]) -> f64 {
     x.iter().map(|v| v * v).sum::<f64>().sqrt()
 }
+
+/// Relative distance ‖a − b‖/‖b‖ (of weight vectors: how far a is from the reference b).
+pub fn rel_dist(a: &[f64], b: &[f64]) -> f64 {
+    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    d / vnorm(b)
+}

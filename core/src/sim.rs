@@ -104,6 +104,8 @@ pub struct SimReport {
     pub guard_wakeups: Option<u64>,
     /// The world's pushes, each with its reaction.
     pub pushes: Vec<PushReport>,
+    /// Critic updates that changed the weights.
+    pub critic_updates: u64,
     /// Traces (not serialised into the JSON report).
     #[serde(skip)]
     pub traces: Option<Traces>,
@@ -246,6 +248,7 @@ fn report(
         settled: divergence.is_none() && integ.settling_time_s().is_some(),
         guard_wakeups: guarded.then_some(side.looks),
         pushes: side.reactions.report(),
+        critic_updates: controller.critic().updates(),
         traces,
     }
 }

@@ -8,6 +8,7 @@ use anyhow::Result;
 use kairos_core::basis::Basis;
 use kairos_core::critic::CriticLaw;
 use kairos_core::irl::{irl_train, IrlOptions};
+use kairos_core::linalg::rel_dist;
 use kairos_core::plant::{Plant, MIN_REGION_FRACTION};
 use kairos_core::train::{policy_iteration, TrainOptions, TrainReport};
 use kairos_core::Setup;
@@ -17,12 +18,6 @@ use super::fmt_vec;
 use super::progress::progress;
 use crate::args::RunArgs;
 use crate::error::user;
-
-/// Relative distance ‖a − b‖/‖b‖.
-pub fn rel_dist(a: &[f64], b: &[f64]) -> f64 {
-    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
-    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
-}
 
 /// The CARE weights of `plant`'s linearisation, if it is stabilisable.
 fn care_weights(plant: &Plant, basis: &Basis) -> Option<Vec<f64>> {
@@ -109,27 +104,53 @@ pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
     let tr = tr.as_ref().or(setup.train.as_ref()).expect("pi trains, irl was run");
     let riccati = care_weights(&setup.plant, &setup.basis);
     if json {
-        let mut obj = json!({
-            "plant": setup.plant.name,
-            "critic": law.name(),
-            "weights": tr.weights,
-            "iterations": tr.iterations,
-            "converged": tr.converged,
-            "hjb_residual": tr.hjb_residual,
-            "positive_definite": tr.positive_definite,
-            "init": tr.init,
-            "region": setup.region,
-            "states": cfg.states,
-            "basis": setup.basis.names(),
-            "riccati_weights": riccati,
-            "history": tr.history,
-        });
-        if let (Some(o), Some(e)) = (obj.as_object_mut(), extra.as_object()) {
-            o.extend(e.clone());
-        }
-        println!("{}", serde_json::to_string(&obj)?);
-        return Ok(ExitCode::SUCCESS);
+        print_json(&setup, law, cfg.states, tr, &riccati, &extra)?;
+    } else {
+        print_text(&setup, law, &cfg, tr, &riccati, &extra);
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The `--json` object.
+fn print_json(
+    setup: &Setup,
+    law: CriticLaw,
+    states: usize,
+    tr: &TrainReport,
+    riccati: &Option<Vec<f64>>,
+    extra: &Value,
+) -> Result<()> {
+    let mut obj = json!({
+        "plant": setup.plant.name,
+        "critic": law.name(),
+        "weights": tr.weights,
+        "iterations": tr.iterations,
+        "converged": tr.converged,
+        "hjb_residual": tr.hjb_residual,
+        "positive_definite": tr.positive_definite,
+        "init": tr.init,
+        "region": setup.region,
+        "states": states,
+        "basis": setup.basis.names(),
+        "riccati_weights": riccati,
+        "history": tr.history,
+    });
+    if let (Some(o), Some(e)) = (obj.as_object_mut(), extra.as_object()) {
+        o.extend(e.clone());
+    }
+    println!("{}", serde_json::to_string(&obj)?);
+    Ok(())
+}
+
+/// The text report.
+fn print_text(
+    setup: &Setup,
+    law: CriticLaw,
+    cfg: &kairos_core::RunConfig,
+    tr: &TrainReport,
+    riccati: &Option<Vec<f64>>,
+    extra: &Value,
+) {
     // Where the box came from (docs/method.md, "Policy iteration").
     let source = match (cfg.region, setup.plant.defaults.train_region) {
         (Some(_), _) => "--region".to_string(),
@@ -171,5 +192,4 @@ pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
         tr.hjb_residual,
         if law == CriticLaw::Irl { " (on the world)" } else { "" }
     );
-    Ok(ExitCode::SUCCESS)
 }

@@ -52,6 +52,7 @@ pub fn controller(c: kairos_controller::Checkpoint) -> ControllerReport {
         sensor_silent_at_s: c.sensor_silent_at_s,
         resumed: false,
         prepared_used: 0,
+        critic_updates: 0,
         prewake: None,
         checkpoint_error: None,
         cpu_s: None,

@@ -191,6 +191,10 @@ pub struct RunReport {
     pub wake_jitter_us: Option<Percentiles>,
     pub controller_step_us: Option<Percentiles>,
     pub critic_prepared: Option<u64>,
+    /// Critic updates that changed the weights (the last controller process's).
+    pub critic_updates: Option<u64>,
+    /// How far the learned weights are from the Riccati solutions (crate::report::learning).
+    pub learning: serde_json::Value,
     /// Per role, with `--prewake`; None without it.
     pub prewake: Option<PerRole<Option<PrewakeStats>>>,
     pub cpu_s: PerRole<Option<f64>>,
@@ -282,6 +286,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
     let a = r.actuator.as_ref().map(|p| &p.report);
     let messages = messages(r);
     let weights = c.map(|c| c.weights.clone()).unwrap_or_default();
+    let learning = crate::report::learning(setup, &weights);
     let diverged_at = a.and_then(|a| a.diverged_at_s).or(c.and_then(|c| c.refused_at_s));
     let sim = simulate_world(&mut setup.controller.clone(), setup.sim, &setup.world);
     let hash = c.map(|c| c.trajectory_hash.clone());
@@ -324,6 +329,8 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         wake_jitter_us: s.filter(|_| !virt).map(|s| s.wake_jitter_us),
         controller_step_us: c.map(|c| c.step_us),
         critic_prepared: c.map(|c| c.prepared_used),
+        critic_updates: c.map(|c| c.critic_updates),
+        learning,
         prewake: sp.opts.prewake.then(|| PerRole {
             sensor: s.and_then(|s| s.prewake),
             controller: c.and_then(|c| c.prewake),

@@ -111,17 +111,39 @@ fn weights(v: &View) -> Figure {
     let Some(wr) = riccati else {
         return Figure::single("weights", p);
     };
-    care_lines(&mut p, &wr, v.t_view);
+    // A world apart from the model has a CARE of its own: what `irl` learns (docs/learning.md).
+    let world: Option<Vec<f64>> = serde_json::from_value(run.report["learning"]["world_riccati_weights"].clone())
+        .ok()
+        .filter(|w: &Vec<f64>| w.len() == wr.len() && w != &wr);
+    care_lines(&mut p, &wr, v.t_view, (1, "dashed: CARE of the model's linearisation"));
+    if let Some(ww) = &world {
+        care_lines(
+            &mut p,
+            ww,
+            v.t_view,
+            (3, "thick dashed: CARE of the world's linearisation"),
+        );
+    }
     let finals: Vec<f64> = run.w.iter().map(|w| w.last().copied().unwrap_or(f64::NAN)).collect();
     let terms: Vec<String> = (0..wr.len())
         .map(|j| names.get(j).map_or(format!("{}", j + 1), |s| pretty_term(s)))
         .collect();
-    Figure::column("weights", vec![p, care_panel(&finals, &wr, terms)])
+    let mut panel = care_panel(&finals, &wr, terms);
+    if let Some(ww) = world {
+        let at: Vec<(f64, f64)> = ww.iter().enumerate().map(|(j, &w)| ((j + 1) as f64, w)).collect();
+        panel.series.push(Series::new(
+            "CARE of the world's linearisation",
+            at,
+            color(2),
+            Style::Markers,
+        ));
+    }
+    Figure::column("weights", vec![p, panel])
 }
 
 /// The CARE weights `wr` as dashed lines to `t_view`, when every one lies near the learned
 /// weights (else none: a line off the axis says nothing, and the CARE panel has them all).
-fn care_lines(p: &mut Panel, wr: &[f64], t_view: f64) {
+fn care_lines(p: &mut Panel, wr: &[f64], t_view: f64, (width, label): (u32, &str)) {
     let learned = extent(p.series.iter().flat_map(|s| s.pts.iter().map(|q| q.1))).unwrap_or((-1.0, 1.0));
     let span = (learned.1 - learned.0).max(0.1);
     let near = |v: f64| v >= learned.0 - 1.5 * span && v <= learned.1 + 1.5 * span;
@@ -130,10 +152,10 @@ fn care_lines(p: &mut Panel, wr: &[f64], t_view: f64) {
     }
     for (j, &v) in wr.iter().enumerate() {
         p.series
-            .push(Series::new("", vec![(0.0, v), (t_view, v)], color(j), Style::Dashed).width(1));
+            .push(Series::new("", vec![(0.0, v), (t_view, v)], color(j), Style::Dashed).width(width));
     }
     p.series
-        .push(Series::new("dashed: CARE of the linearisation", Vec::new(), GREY, Style::Dashed).width(1));
+        .push(Series::new(label, Vec::new(), GREY, Style::Dashed).width(width));
 }
 
 /// The final weights beside the CARE weights, one position per basis term (named `terms`).
