@@ -11,7 +11,7 @@ use common::{demo, json, kairos};
 use serde_json::Value;
 
 const T: Duration = Duration::from_secs(120);
-/// A world whose f differs from the model's by 20 % (g, what IRL is given, is the same).
+/// A world whose f differs from the model's by 20 % (g, which online IRL is given, is the same).
 const HEAVIER_GRAVITY: &str = "pendulum:gravity*1.2";
 
 fn run(args: &[&str]) -> Value {
@@ -43,7 +43,14 @@ fn rel(a: &Value, b: &Value) -> f64 {
 
 #[test]
 fn offline_irl_reaches_the_worlds_care_where_model_based_pi_reaches_the_models() {
-    for world in [HEAVIER_GRAVITY, "pendulum:friction*2"] {
+    // f only (gravity, friction), and g too (mass, length: g = 1/(m l²)) — offline IRL needs
+    // neither.
+    for world in [
+        HEAVIER_GRAVITY,
+        "pendulum:friction*2",
+        "pendulum:mass*1.2",
+        "pendulum:length*0.8",
+    ] {
         let irl = run(&[
             "train", "--json", "--critic", "irl", "--world", world, "--region", "0.05",
         ]);

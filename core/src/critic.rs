@@ -115,7 +115,7 @@ impl Critic {
             return !self.diverged;
         }
         self.replay.record(x_k, x_next, u, dmom);
-        let Some(w) = self.replay.improve(plant, &self.basis, &self.w) else {
+        let Some(w) = self.replay.improve_given_b(plant, &self.basis, &self.w) else {
             return true;
         };
         let mut r = Learned {

@@ -97,11 +97,11 @@ pub fn rk4_step(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scr
     rk4::<false>(plant, x, u, dt, s);
 }
 
-/// One RK4 step with u held, returning the running cost ∫ xᵀQx + uᵀRu over it (Simpson's
-/// weights on the stages, as the [`Integrator`] accumulates it).
+/// One RK4 step with u held, adding ∫x and ∫x xᵀ over it to `mom` ([`moments_len`] entries);
+/// returns the running cost over it.
 #[inline]
-pub fn rk4_step_cost(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch) -> f64 {
-    rk4::<true>(plant, x, u, dt, s)
+pub fn rk4_step_moments(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &mut Rk4Scratch, mom: &mut [f64]) -> f64 {
+    rk4_with::<true, true>(plant, x, u, dt, s, mom)
 }
 
 /// A resumable snapshot of an [`Integrator`].

@@ -17,12 +17,11 @@ use std::collections::VecDeque;
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::basis::{Basis, MAX_L};
-use crate::integrate::{rk4_step_cost, Rk4Scratch};
+use crate::basis::Basis;
+use crate::integrate::{moments_len, rk4_step_moments, Rk4Scratch};
 use crate::plant::{Plant, MAX_M, MAX_N};
-use crate::train::{
-    hjb_residual, initial_policy, solve_rows, training_states, Policy, TrainError, TrainOptions, TrainReport,
-};
+use crate::rng::SplitMix64;
+use crate::train::{hjb_residual, initial_policy, training_states, Policy, TrainError, TrainOptions, TrainReport};
 
 /// Options of [`irl_train`] beyond policy iteration's.
 #[derive(Debug, Clone)]
@@ -36,70 +35,75 @@ pub struct IrlOptions {
     pub dt_s: f64,
 }
 
-/// One episode: from `x0`, apply `policy` (evaluated at every step) on `world` for `steps`;
-/// the state at the end and the cost paid. None when the state leaves every bound.
-fn episode(
-    world: &Plant,
-    model: &Plant,
-    basis: &Basis,
-    policy: &Policy,
-    x0: &[f64],
-    steps: usize,
-    dt: f64,
-) -> Option<([f64; MAX_N], f64)> {
+/// One episode: from `x0`, hold `u` on `world` for `steps`; the state at the end and the
+/// moments over the episode. None when the state leaves every bound.
+fn episode(world: &Plant, x0: &[f64], u: &[f64], steps: usize, dt: f64) -> Option<([f64; MAX_N], Vec<f64>)> {
     let n = world.n;
     let mut x = [0.0; MAX_N];
     x[..n].copy_from_slice(x0);
-    let mut u = [0.0; MAX_M];
     let mut s = Rk4Scratch::default();
-    let mut cost = 0.0;
+    let mut mom = vec![0.0; moments_len(n)];
     for _ in 0..steps {
-        policy.eval(model, basis, &x[..n], &mut u[..model.m]);
-        cost += rk4_step_cost(world, &mut x[..n], &u[..model.m], dt, &mut s);
+        rk4_step_moments(world, &mut x[..n], u, dt, &mut s, &mut mom);
     }
-    (x[..n].iter().all(|v| v.is_finite()) && cost.is_finite()).then_some((x, cost))
+    (x[..n].iter().all(|v| v.is_finite()) && mom.iter().all(|v| v.is_finite())).then_some((x, mom))
 }
 
-/// Offline IRL on `world`: policy iteration whose evaluation solves the integral Bellman
-/// equation over one reinforcement interval from each initial state of the box (least
-/// squares, rows scaled by 1/‖x‖² as in [`crate::train::policy_iteration`]), and whose
-/// improvement uses the `model`'s g. f is never evaluated; the world is only integrated.
-/// The HJB residual is reported on the world (a diagnostic the learner cannot compute).
-pub fn irl_train(world: &Plant, model: &Plant, basis: &Basis, opts: &IrlOptions) -> Result<TrainReport, TrainError> {
-    let l = basis.len();
+/// Offline IRL on `world`, off-policy and model-free: one episode from each initial state of
+/// the box, holding the initial policy's input plus a probing term (uniform in ±‖u‖, what
+/// identifies the gain), gives one interval each; policy iteration then runs over all of
+/// them — each sweep solves for the value and the improved gain together — from the initial
+/// policy (the model's LQR by default). Neither f nor g is evaluated, the world is only
+/// integrated. The HJB residual is reported on the world (a diagnostic the learner cannot
+/// compute). Returns the report and the learned gain K (μ = −Kx).
+pub fn irl_train(
+    world: &Plant,
+    model: &Plant,
+    basis: &Basis,
+    opts: &IrlOptions,
+) -> Result<(TrainReport, DMatrix<f64>), TrainError> {
+    let (n, m) = (model.n, model.m);
     let states = training_states(&opts.train);
-    let (mut policy, init) = initial_policy(model, &opts.train)?;
+    let (policy, init) = initial_policy(model, &opts.train)?;
     let steps = ((opts.interval_s / opts.dt_s).round() as usize).max(1);
+    let mut replay = Replay::with_cap(states.len());
+    let mut rng = SplitMix64::new(opts.train.seed.wrapping_add(0x5eed));
+    let mut u = [0.0; MAX_M];
+    for x in &states {
+        policy.eval(model, basis, x, &mut u[..m]);
+        let a = crate::linalg::vnorm(&u[..m]).max(1e-3 * crate::linalg::vnorm(x));
+        for ui in &mut u[..m] {
+            *ui += rng.uniform(-a, a);
+        }
+        let (x1, mom) = episode(world, x, &u[..m], steps, opts.dt_s).ok_or(TrainError::NonFinite(0))?;
+        replay.record(x, &x1[..n], &u[..m], &mom);
+    }
+    let mut k = match &policy {
+        Policy::Linear(k) => k.clone(),
+        Policy::Critic(w) => gain_of(model, basis, w),
+    };
     let mut history: Vec<Vec<f64>> = Vec::new();
     let mut converged = false;
-    let (mut s0, mut s1) = ([0.0; MAX_L], [0.0; MAX_L]);
     for it in 1..=opts.train.max_iterations {
-        let mut a = DMatrix::<f64>::zeros(states.len(), l);
-        let mut rhs = DVector::<f64>::zeros(states.len());
-        for (i, x) in states.iter().enumerate() {
-            let (x1, cost) =
-                episode(world, model, basis, &policy, x, steps, opts.dt_s).ok_or(TrainError::NonFinite(it))?;
-            basis.sigma(x, &mut s0[..l]);
-            basis.sigma(&x1[..world.n], &mut s1[..l]);
-            let sc = 1.0 / x.iter().map(|v| v * v).sum::<f64>().max(1e-300);
-            for p in 0..l {
-                a[(i, p)] = (s0[p] - s1[p]) * sc;
-            }
-            rhs[i] = cost * sc;
-        }
-        let w = solve_rows(a, &rhs, l, it)?;
+        let (w, k_next) = replay.evaluate(model, basis, &k).ok_or(TrainError::RankDeficient {
+            rank: 0,
+            terms: basis.len() + m * n,
+        })?;
         let done = history.last().is_some_and(|p: &Vec<f64>| {
             p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() <= opts.train.tolerance
         });
-        history.push(w.clone());
-        policy = Policy::Critic(w);
+        history.push(w);
+        k = k_next;
         if done {
             converged = true;
             break;
         }
+        if it == opts.train.max_iterations {
+            break;
+        }
     }
     let w = history.last().cloned().unwrap_or_default();
-    Ok(TrainReport {
+    let report = TrainReport {
         positive_definite: crate::linalg::is_spd(&basis.p_of(&w)),
         hjb_residual: hjb_residual(world, basis, &w, &states),
         weights: w,
@@ -107,7 +111,8 @@ pub fn irl_train(world: &Plant, model: &Plant, basis: &Basis, opts: &IrlOptions)
         converged,
         init: init.into(),
         history,
-    })
+    };
+    Ok((report, k))
 }
 
 /// Most intervals the online critic keeps for replay (the oldest go first).
@@ -168,26 +173,36 @@ struct Interval {
     m: DMatrix<f64>,
 }
 
-/// The online IRL critic's memory and its off-policy evaluation.
+/// The online IRL critic's memory and its off-policy evaluation (Jiang and Jiang 2012, in the
+/// integral form of Vrabie and Lewis).
 ///
-/// With V = xᵀPx and the input u_k held, d/dt xᵀPx = 2xᵀP(f + Bμ) + 2xᵀPB(u_k − μ), and the
-/// first term is −xᵀQx − μᵀRμ for the value P of the policy μ = −Kx. Over an interval:
+/// With V = xᵀPx, policy μ = −Kx and the input u_k held, d/dt xᵀPx = 2xᵀP(f − BKx) +
+/// 2(u_k + Kx)ᵀBᵀPx; the first term is −xᵀ(Q + KᵀRK)x for the value P of μ, and BᵀP = RK⁺ is the
+/// improved gain. Over an interval, with s = ∫x dt and M = ∫x xᵀ dt measured:
 ///
-///   tr(P D) = −tr((Q + KᵀRK) M),  D = x₁x₁ᵀ − x₀x₀ᵀ − (B u_k sᵀ + s u_kᵀBᵀ) − (BKM + MKᵀBᵀ),
+///   x₁ᵀPx₁ − x₀ᵀPx₀ − 2 tr(R K⁺ (s u_kᵀ + M Kᵀ)) = −tr((Q + KᵀRK) M),
 ///
-/// with s = ∫x dt and M = ∫x xᵀ dt measured: it holds for every policy K whatever input was
-/// applied, so every recorded interval is evidence about every policy, and the critic replays
-/// all of them at every sample (concurrent learning) — it keeps improving after the state has
-/// settled and the new intervals excite nothing. B = g(0) of the model, f is never used; the
-/// equation is exact for a linear world and a least-squares fit of the quadratic basis
-/// otherwise (docs/learning.md).
-#[derive(Debug, Clone, Default)]
+/// linear in (P, K⁺), and neither f nor B appears. It holds for every policy K whatever input
+/// was held, so every recorded interval is evidence about every policy: the critic replays all
+/// of them at every sample (concurrent learning), and keeps improving after the state has
+/// settled and new intervals excite nothing. The held input's difference from each policy is
+/// what identifies K⁺ (a loop that applied μ exactly and continuously could not). Exact for a
+/// linear world; a least-squares fit of the quadratic basis and a linear policy otherwise
+/// (docs/learning.md).
+#[derive(Debug, Clone)]
 pub struct Replay {
     held: VecDeque<Interval>,
+    cap: usize,
     /// Intervals recorded.
     pub recorded: u64,
     /// Policy-iteration sweeps done over the replayed intervals.
     pub sweeps: u64,
+}
+
+impl Default for Replay {
+    fn default() -> Replay {
+        Replay::with_cap(REPLAY_CAP)
+    }
 }
 
 fn dvec(x: &[f64]) -> DVector<f64> {
@@ -195,6 +210,16 @@ fn dvec(x: &[f64]) -> DVector<f64> {
 }
 
 impl Replay {
+    /// An empty memory of at most `cap` intervals.
+    pub fn with_cap(cap: usize) -> Replay {
+        Replay {
+            held: VecDeque::new(),
+            cap: cap.max(1),
+            recorded: 0,
+            sweeps: 0,
+        }
+    }
+
     /// Record the interval from `x0` to `x1` under the held `u`, with `dmom` the increment of
     /// the plant's moments over it. Intervals starting at the origin or not finite are skipped.
     pub fn record(&mut self, x0: &[f64], x1: &[f64], u: &[f64], dmom: &[f64]) {
@@ -213,7 +238,7 @@ impl Replay {
                 p += 1;
             }
         }
-        if self.held.len() == REPLAY_CAP {
+        if self.held.len() == self.cap {
             self.held.pop_front();
         }
         self.held.push_back(Interval {
@@ -236,9 +261,9 @@ impl Replay {
         self.held.is_empty()
     }
 
-    /// Evaluate policy K (μ = −Kx) over every held interval: the least-squares weights, None
-    /// while the intervals do not determine them all.
-    fn evaluate(&self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, k: &DMatrix<f64>) -> Option<Vec<f64>> {
+    /// Evaluate policy K (μ = −Kx) over every held interval with the input map `b` known: the
+    /// least-squares weights, None while the intervals do not determine them all.
+    fn evaluate_given_b(&self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, k: &DMatrix<f64>) -> Option<Vec<f64>> {
         let l = basis.len();
         let qk = &plant.q + k.transpose() * &plant.r * k;
         let mut ata = DMatrix::<f64>::zeros(l, l);
@@ -264,11 +289,11 @@ impl Replay {
         w.iter().all(|v| v.is_finite()).then(|| w.iter().cloned().collect())
     }
 
-    /// Policy iteration over the held intervals from the policy of weights `w`: evaluate,
-    /// improve (K = R⁻¹BᵀP), until the weights move by less than 10⁻⁹ of their norm or
+    /// The online critic's policy iteration over the held intervals from the policy of weights
+    /// `w`, with B = g(0) of the model: evaluate, improve (K = R⁻¹BᵀP), until the weights move by less than 10⁻⁹ of their norm or
     /// [`SWEEPS`]. Each evaluation must be positive definite (the value of a stabilising
     /// policy is); the last one that is, is returned. None while nothing is determined.
-    pub fn improve(&mut self, plant: &Plant, basis: &Basis, w: &[f64]) -> Option<Vec<f64>> {
+    pub fn improve_given_b(&mut self, plant: &Plant, basis: &Basis, w: &[f64]) -> Option<Vec<f64>> {
         let n = plant.n;
         let mut g = [0.0; MAX_N * MAX_M];
         plant.g(&vec![0.0; n], &mut g);
@@ -277,7 +302,7 @@ impl Replay {
         let mut cur: Option<Vec<f64>> = None;
         let mut k = gain(w);
         for _ in 0..SWEEPS {
-            let Some(next) = self.evaluate(plant, basis, &b, &k) else {
+            let Some(next) = self.evaluate_given_b(plant, basis, &b, &k) else {
                 break;
             };
             if !crate::linalg::is_spd(&basis.p_of(&next)) {
@@ -296,6 +321,55 @@ impl Replay {
         }
         cur
     }
+
+    /// Evaluate policy K (μ = −Kx) over every held interval and improve it in the same solve:
+    /// the least-squares (W, K⁺) of the off-policy equation, None while the intervals do not
+    /// determine them all.
+    pub(crate) fn evaluate(&self, plant: &Plant, basis: &Basis, k: &DMatrix<f64>) -> Option<(Vec<f64>, DMatrix<f64>)> {
+        let (n, m, l) = (plant.n, plant.m, basis.len());
+        let q = l + m * n;
+        let qk = &plant.q + k.transpose() * &plant.r * k;
+        let mut ata = DMatrix::<f64>::zeros(q, q);
+        let mut atb = DVector::<f64>::zeros(q);
+        let mut row = DVector::<f64>::zeros(q);
+        for iv in &self.held {
+            let d = &iv.x1 * iv.x1.transpose() - &iv.x0 * iv.x0.transpose();
+            let nr = (&iv.s * iv.u.transpose() + &iv.m * k.transpose()) * &plant.r;
+            let sc = 1.0 / iv.x0.norm_squared();
+            for (p, c) in basis.trace_coeffs(&d).into_iter().enumerate() {
+                row[p] = c * sc;
+            }
+            for a in 0..m {
+                for b in 0..n {
+                    row[l + a * n + b] = -2.0 * nr[(b, a)] * sc;
+                }
+            }
+            let rhs = -(&qk * &iv.m).trace() * sc;
+            ata += &row * row.transpose();
+            atb += &row * rhs;
+        }
+        let eig = ata.clone().symmetric_eigenvalues();
+        if !(eig.max() > 0.0 && eig.min() >= MIN_EXCITATION * eig.max()) {
+            return None;
+        }
+        let th = ata.cholesky()?.solve(&atb);
+        if !th.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let w = th.rows(0, l).iter().cloned().collect();
+        let k_next = DMatrix::from_row_slice(m, n, th.rows(l, m * n).as_slice());
+        Some((w, k_next))
+    }
+}
+
+/// The linear gain of û = −½R⁻¹g(0)ᵀ∇σᵀW at the origin (μ(x) ≈ −Kx): the policy of weights `w`
+/// where the model's g is taken at x = 0.
+pub fn gain_of(plant: &Plant, basis: &Basis, w: &[f64]) -> DMatrix<f64> {
+    let n = plant.n;
+    let mut g = [0.0; MAX_N * MAX_M];
+    plant.g(&vec![0.0; n], &mut g);
+    let b = DMatrix::from_row_slice(n, plant.m, &g[..n * plant.m]);
+    &plant.r_inv * b.transpose() * basis.p_of(w)
 }
 
 #[cfg(test)]
@@ -320,13 +394,14 @@ mod tests {
     }
 
     #[test]
-    fn irl_on_the_model_is_policy_iteration() {
-        // On the model itself IRL evaluates the same policies from measured intervals instead
-        // of f: both must land on the same weights.
+    fn offline_irl_on_the_model_is_policy_iteration_without_f_or_g() {
+        // On the model itself IRL evaluates and improves from measured intervals instead of f
+        // and g: it must land on the weights policy iteration finds with them, and near the
+        // origin (linear to 10⁻⁵) on the LQR gain.
         let p = Plant::load("pendulum").unwrap();
         let b = Basis::quadratic(2);
         let o = opts(0.5);
-        let irl = irl_train(&p, &p, &b, &o).unwrap();
+        let (irl, _) = irl_train(&p, &p, &b, &o).unwrap();
         let pi = crate::train::policy_iteration(&p, &b, &o.train).unwrap();
         assert!(irl.converged);
         let rel = crate::linalg::vnorm(
@@ -337,6 +412,9 @@ mod tests {
                 .collect::<Vec<_>>(),
         ) / crate::linalg::vnorm(&pi.weights);
         assert!(rel < 1e-3, "irl {:?} pi {:?} ({rel:.2e})", irl.weights, pi.weights);
+        let (_, k) = irl_train(&p, &p, &b, &opts(0.01)).unwrap();
+        let (k_lqr, _) = crate::train::lqr_gain(&p).unwrap();
+        assert!((&k - &k_lqr).norm() < 1e-3 * k_lqr.norm(), "{k} vs {k_lqr}");
     }
 
     #[test]
@@ -367,7 +445,15 @@ mod tests {
             let dm: Vec<f64> = integ.moments().iter().zip(&m0).map(|(a, b)| a - b).collect();
             r.record(&x0, integ.x(), &u, &dm);
         }
-        let w = r.improve(&p, &basis, &[0.502, -0.489, 0.012]).unwrap();
+        let w = r.improve_given_b(&p, &basis, &[0.502, -0.489, 0.012]).unwrap();
+        // The same intervals, model-free: the value and the gain of the CARE, without B.
+        let (w_free, k) = r.evaluate(&p, &basis, &gain_of(&p, &basis, &w)).unwrap();
+        let k_care = &p.r_inv * bm.transpose() * &care;
+        assert!((&k - &k_care).norm() < 1e-4 * k_care.norm(), "{k} vs {k_care}");
+        assert!(
+            crate::linalg::rel_dist(&w_free, &basis.weights_of(&care)) < 1e-4,
+            "{w_free:?}"
+        );
         let target = basis.weights_of(&care);
         let rel = crate::linalg::vnorm(&w.iter().zip(&target).map(|(a, b)| a - b).collect::<Vec<_>>())
             / crate::linalg::vnorm(&target);

@@ -66,3 +66,8 @@ pub fn rel_dist(a: &[f64], b: &[f64]) -> f64 {
     let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
     d / vnorm(b)
 }
+
+/// The entries of `a` row by row.
+pub fn row_major(a: &DMatrix<f64>) -> Vec<f64> {
+    a.transpose().iter().cloned().collect()
+}

@@ -8,7 +8,7 @@ use anyhow::Result;
 use kairos_core::basis::Basis;
 use kairos_core::critic::CriticLaw;
 use kairos_core::irl::{irl_train, IrlOptions};
-use kairos_core::linalg::rel_dist;
+use kairos_core::linalg::{rel_dist, row_major};
 use kairos_core::plant::{Plant, MIN_REGION_FRACTION};
 use kairos_core::train::{policy_iteration, TrainOptions, TrainReport};
 use kairos_core::Setup;
@@ -45,8 +45,10 @@ fn irl(run: &RunArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Valu
         dt_s: setup.sim.dt_s,
     };
     let (world, model) = (&setup.world.plant, &setup.plant);
-    let tr = irl_train(world, model, &setup.basis, &opts)
+    let (tr, gain) = irl_train(world, model, &setup.basis, &opts)
         .map_err(|e| user(kairos_core::ConfigError::invalid("--critic irl", e.to_string())))?;
+    // Gains row-major (m × n): μ = −Kx.
+    let world_k = kairos_core::train::lqr_gain(world).map(|(k, _)| row_major(&k));
     // What model-based policy iteration reaches on the world itself (f known), and on the model.
     let world_pi = policy_iteration(world, &setup.basis, &opts.train)
         .ok()
@@ -65,6 +67,9 @@ fn irl(run: &RunArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Valu
         "error_vs_world_pi": dist(&world_pi),
         "error_vs_model_care": dist(&care_weights(model, &setup.basis)),
         "interval_s": opts.interval_s,
+        // K learned without f or g, and the world's LQR gain.
+        "gain": row_major(&gain),
+        "world_lqr_gain": world_k,
     });
     Ok((tr, extra))
 }
