@@ -3,6 +3,11 @@
 //! `ctypes.Structure`, a C header) reads the same bytes only while all of this holds, so a
 //! change here must be deliberate: bump the payload's `type_name` version and update this
 //! table and the mirror together.
+//!
+//! The Python mirror is `python/kairos_tap.py` (its `ctypes.Structure`s): every field it
+//! declares is pinned here, and [`the_python_mirror_declares_these_fields`] reads its
+//! `_fields_` and type names and compares them with this table, so neither side can drift
+//! alone.
 
 use std::mem::{align_of, offset_of, size_of};
 
@@ -42,6 +47,60 @@ fn check(what: &str, fields: &[(&str, usize, usize)], want: &[(&str, usize, usiz
     assert_eq!(align, 8, "{what}: alignment");
 }
 
+/// The `_fields_` of `class <name>(ctypes.Structure)` in python/kairos_tap.py as (name,
+/// size), and the name its `type_name()` returns.
+fn python_fields(class: &str) -> (Vec<(String, usize)>, Option<String>) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../python/kairos_tap.py");
+    let text = std::fs::read_to_string(path).expect("python/kairos_tap.py");
+    let head = format!("class {class}(ctypes.Structure):");
+    let body = text.split(&head).nth(1).expect("the class in python/kairos_tap.py");
+    let body = body.split("\nclass ").next().unwrap_or(body);
+    let mut fields = Vec::new();
+    for line in body.lines().map(str::trim).filter(|l| l.starts_with("(\"")) {
+        let name = line[2..].split('"').next().unwrap_or_default().to_string();
+        let ty = line.split("ctypes.").nth(1).unwrap_or_default();
+        let base = match ty.split([' ', ')']).next().unwrap_or_default() {
+            "c_uint64" | "c_double" => 8,
+            "c_uint32" => 4,
+            other => panic!("{class}.{name}: ctypes.{other} is not a type of the wire"),
+        };
+        let count = match ty.split(" * ").nth(1).map(|c| c.trim_end_matches([')', ','])) {
+            None => 1,
+            Some("MAX_N") => MAX_N,
+            Some("MAX_M") => MAX_M,
+            Some(other) => panic!("{class}.{name}: array length {other}"),
+        };
+        fields.push((name, base * count));
+    }
+    let type_name = body
+        .split("return \"")
+        .nth(1)
+        .and_then(|t| t.split('"').next())
+        .map(str::to_string);
+    (fields, type_name)
+}
+
+/// The Python mirror of `class` declares exactly `want`'s fields (names, sizes, in order; the
+/// offsets follow, since neither side has padding) and the same type name.
+fn python_mirror(class: &str, want: &[(&str, usize, usize)], name: &str) {
+    let (fields, type_name) = python_fields(class);
+    let want: Vec<(String, usize)> = want.iter().map(|(n, _, s)| (n.to_string(), *s)).collect();
+    assert_eq!(fields, want, "python/kairos_tap.py {class}: fields (name, size)");
+    assert_eq!(type_name.as_deref(), Some(name), "python/kairos_tap.py {class}: type_name()");
+}
+
+#[test]
+fn the_python_mirror_declares_these_fields() {
+    // The mirror's own bounds are the Rust ones.
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../python/kairos_tap.py");
+    let text = std::fs::read_to_string(path).expect("python/kairos_tap.py");
+    assert!(text.contains(&format!("\nMAX_N = {MAX_N}\n")), "python/kairos_tap.py MAX_N");
+    assert!(text.contains(&format!("\nMAX_M = {MAX_M}\n")), "python/kairos_tap.py MAX_M");
+    // Each struct's fields are compared in its own test below (python_mirror); the tick
+    // (virtual clock only) is not mirrored.
+    assert!(!text.contains("class Tick("), "a Tick mirror would need its check here");
+}
+
 #[test]
 fn the_array_bounds_the_payloads_are_built_on() {
     assert_eq!((MAX_N, MAX_M), (8, 4));
@@ -70,6 +129,7 @@ fn sample_layout() {
         ("t_pub_ns", 104, 8),
     ];
     check("Sample", &f, &want, size_of::<Sample>(), align_of::<Sample>());
+    python_mirror("Sample", &want, type_name::<Sample>());
     assert_eq!(size_of::<Sample>(), 112);
     assert_eq!(type_name::<Sample>(), "kairos.sample.v1");
 }
@@ -99,6 +159,7 @@ fn command_layout() {
         ("t_pub_ns", 80, 8),
     ];
     check("Command", &f, &want, size_of::<Command>(), align_of::<Command>());
+    python_mirror("Command", &want, type_name::<Command>());
     assert_eq!(size_of::<Command>(), 88);
     assert_eq!(type_name::<Command>(), "kairos.command.v1");
 }
@@ -125,6 +186,7 @@ fn schedule_layout() {
         ("t_pub_ns", u_end + 8, 8),
     ];
     check("Schedule", &f, &want, size_of::<Schedule>(), align_of::<Schedule>());
+    python_mirror("Schedule", &want, type_name::<Schedule>());
     assert_eq!(size_of::<Schedule>(), 72);
     assert_eq!(type_name::<Schedule>(), "kairos.schedule.v2");
 }
@@ -158,6 +220,7 @@ fn plant_state_layout() {
         size_of::<PlantState>(),
         align_of::<PlantState>(),
     );
+    python_mirror("PlantState", &want, type_name::<PlantState>());
     assert_eq!(size_of::<PlantState>(), 112);
     assert_eq!(type_name::<PlantState>(), "kairos.plant.v1");
 }

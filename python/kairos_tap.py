@@ -1,0 +1,399 @@
+"""Tap a running kairos loop from Python: its samples (x_k at t_k) and commands (u_k, t_{k+1}),
+as NumPy arrays, read zero-copy from the loop's own iceoryx2 services.
+
+    import kairos_tap
+    with kairos_tap.Tap("demo123-st", wait_s=10) as tap:   # the run id, as the roles got it
+        for kind, rec in tap.follow():                      # until the run ends
+            if kind == "sample":
+                print(rec["seq"], rec["t_s"], rec["x"][: rec["n"]])
+        x = tap.states()      # (N, n) float64: every x_k seen, in order
+        u = tap.inputs()      # (N, m) float64: every u_k seen
+
+It needs the upstream binding (`pip install iceoryx2==0.10.0 numpy`) — the same wire version as
+the Rust crate kairos is built on. Nothing of kairos is imported: the payloads are mirrored
+below with ctypes, byte for byte as `link/src/payload.rs` lays them out, and the test
+`link/tests/layout.rs` pins those sizes and offsets (and reads this file's `_fields_`), so the
+two cannot drift apart silently.
+
+The tap is a passive extra subscriber, as `kairos watch` is (src/cmd/watch.rs): it publishes
+nothing, opens no event service, claims no role, and joins a service only when joining cannot
+make a role see a peer that is not there (see `_may_join`). One thing it cannot change: the
+loop's publishers wait for a full subscriber queue (iceoryx2's default backpressure), so a tap
+that stops reading for more than 256 messages of one service stalls the loop. `follow()` and
+`poll()` read everything pending; call one of them at least every few seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import fcntl
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Iterator, Optional
+
+import numpy as np
+
+# kairos_core::{MAX_N, MAX_M} (core/src/plant/mod.rs): the payloads' fixed array bounds.
+MAX_N = 8
+MAX_M = 4
+
+# link/src/lib.rs, `names`.
+SAMPLE = "kairos/sample"
+COMMAND = "kairos/command"
+SCHEDULE = "kairos/schedule"
+PLANT = "kairos/plant"
+
+ROLES = ("sensor", "controller", "actuator")
+
+# link/src/scope.rs: MAX_RUN_ID; link/src/channel.rs: Qos::QUEUE's buffer.
+MAX_RUN_ID = 24
+QUEUE_DEPTH = 256
+
+
+class Sample(ctypes.Structure):
+    """sensor -> controller: the state x_k read at t_k (link/src/payload.rs, `Sample`)."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("step", ctypes.c_uint64),
+        ("t_s", ctypes.c_double),
+        ("x", ctypes.c_double * MAX_N),
+        ("n", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("t_wake_ns", ctypes.c_uint64),
+        ("t_pub_ns", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "kairos.sample.v1"
+
+
+class Command(ctypes.Structure):
+    """controller -> actuator: u_k and t_{k+1} (link/src/payload.rs, `Command`)."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("step", ctypes.c_uint64),
+        ("interval_steps", ctypes.c_uint64),
+        ("next_t_s", ctypes.c_double),
+        ("u", ctypes.c_double * MAX_M),
+        ("m", ctypes.c_uint32),
+        ("refusal", ctypes.c_uint32),
+        ("t_sample_pub_ns", ctypes.c_uint64),
+        ("t_pub_ns", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "kairos.command.v1"
+
+
+class Schedule(ctypes.Structure):
+    """controller -> sensor: t_{k+1} and u_k (link/src/payload.rs, `Schedule`)."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("next_step", ctypes.c_uint64),
+        ("next_t_s", ctypes.c_double),
+        ("u", ctypes.c_double * MAX_M),
+        ("m", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("t_pub_ns", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "kairos.schedule.v2"
+
+
+class PlantState(ctypes.Structure):
+    """actuator -> sensor, latest value: the plant (link/src/payload.rs, `PlantState`)."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("step", ctypes.c_uint64),
+        ("x", ctypes.c_double * MAX_N),
+        ("n", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("cost", ctypes.c_double),
+        ("epoch_ns", ctypes.c_uint64),
+        ("t_pub_ns", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "kairos.plant.v1"
+
+
+def dtype_of(t: type) -> np.dtype:
+    """The NumPy structured dtype with exactly the ctypes struct's offsets and size."""
+    names, formats, offsets = [], [], []
+    for name, ct in t._fields_:
+        names.append(name)
+        offsets.append(getattr(t, name).offset)
+        if issubclass(ct, ctypes.Array):
+            base = "<f8" if ct._type_ is ctypes.c_double else "<u8"
+            formats.append((base, ct._length_))
+        else:
+            formats.append({ctypes.c_uint64: "<u8", ctypes.c_uint32: "<u4", ctypes.c_double: "<f8"}[ct])
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": ctypes.sizeof(t)})
+
+
+SAMPLE_DTYPE = dtype_of(Sample)
+COMMAND_DTYPE = dtype_of(Command)
+SCHEDULE_DTYPE = dtype_of(Schedule)
+PLANT_DTYPE = dtype_of(PlantState)
+
+
+class TapError(Exception):
+    """The run cannot be tapped (bad id or root, no such run, the binding refused)."""
+
+
+def default_root() -> Path:
+    """The roles' default root (src/options.rs, `default_root`): <tmp>/kairos-<uid>."""
+    return Path(os.environ.get("TMPDIR", "/tmp")) / f"kairos-{os.geteuid()}"
+
+
+def check_run_id(run_id: str) -> None:
+    """As link/src/scope.rs `check_run_id`: 1-24 of [A-Za-z0-9_-], not starting with '-'."""
+    ok = (
+        0 < len(run_id) <= MAX_RUN_ID
+        and not run_id.startswith("-")
+        and all(c.isascii() and (c.isalnum() or c in "_-") for c in run_id)
+    )
+    if not ok:
+        raise TapError(f"run id '{run_id}': 1-{MAX_RUN_ID} of [A-Za-z0-9_-], not starting with '-'")
+
+
+def run_dir_name(run_id: str) -> str:
+    """link/src/root.rs `dir_name`: kairos- and 6 hex digits of the id's FNV-1a hash."""
+    h = 0xCBF29CE484222325
+    for b in run_id.encode():
+        h ^= b
+        h = (h * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return f"kairos-{h & 0xFFFFFF:06x}"
+
+
+def _held(path: Path) -> bool:
+    """Whether a live process holds the lock file `path` (link/src/membership.rs claims)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+
+
+class Tap:
+    """A passive view of the run `run_id` under `root` (the roles' --run-id and --root).
+
+    Waits up to `wait_s` for the run to appear; raises TapError when it does not.
+    """
+
+    def __init__(self, run_id: str, root: Optional[os.PathLike] = None, wait_s: float = 5.0):
+        import iceoryx2 as iox2  # imported here: `--help` works without the binding
+
+        self._iox2 = iox2
+        check_run_id(run_id)
+        root = Path(root) if root is not None else default_root()
+        if not root.is_absolute():
+            raise TapError(f"root '{root}' must be an absolute path")
+        self.run_id = run_id
+        self.prefix = f"kairos_{run_id}."
+        self.dir = root / run_dir_name(run_id)
+        self._node = None
+        self._ports: dict = {}
+        self._joined: list = []
+        self.samples_seen: list = []
+        self.commands_seen: list = []
+        self.schedules_seen: list = []
+        self.plant_last: Optional[np.void] = None
+        self._saw_roles = False
+        deadline = time.monotonic() + wait_s
+        while not self.live_roles():
+            if time.monotonic() > deadline:
+                raise TapError(f"no run '{run_id}' under {root} (waited {wait_s:g} s)")
+            time.sleep(0.001)
+        self._saw_roles = True
+        iox2.set_log_level(iox2.LogLevel.Fatal)
+        cfg = iox2.config.default()
+        cfg.global_cfg.prefix = iox2.FileName.new(self.prefix)
+        cfg.global_cfg.root_path = iox2.Path.new(str(self.dir) + "/")
+        self._node = (
+            iox2.NodeBuilder.new()
+            .name(iox2.NodeName.new(f"tap{os.getpid()}"))
+            .config(cfg)
+            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+            .create(iox2.ServiceType.Ipc)
+        )
+        self._join()
+
+    # -- the run ----------------------------------------------------------------------------
+
+    def live_roles(self) -> list:
+        """The roles of the run whose process is alive (they hold their claim's lock)."""
+        return [r for r in ROLES if _held(self.dir / f"{self.prefix}{r}.lock")]
+
+    def ended(self) -> bool:
+        """Whether the run is over: every role that was there has left."""
+        return self._saw_roles and not self.live_roles()
+
+    # -- joining ----------------------------------------------------------------------------
+
+    @staticmethod
+    def _may_join(name: str, subscribers: int) -> bool:
+        """Whether subscribing to `name` now leaves every role's start-up wait unchanged.
+
+        Each role waits until its services have their peers (sensor/src/driver.rs
+        `connected`, controller and actuator `await_peers`) by counting subscribers. The
+        sample service is safe at once: the sensor also waits for the controller's schedule
+        publisher, which the controller opens after its sample subscriber. The others only
+        once their own consumer is there (the actuator on commands, the sensor on schedules
+        and the plant): before that, an extra subscriber would count as that role.
+        """
+        return name == SAMPLE or subscribers >= 1
+
+    def _join(self) -> None:
+        """Subscribe to every service it may join now (call again until all are joined)."""
+        iox2 = self._iox2
+        for name, t in ((SAMPLE, Sample), (COMMAND, Command), (SCHEDULE, Schedule), (PLANT, PlantState)):
+            if name in self._ports:
+                continue
+            try:
+                svc = self._node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(t).open()
+            except Exception:
+                continue  # not created yet
+            if not self._may_join(name, svc.dynamic_config.number_of_subscribers):
+                continue
+            depth = 1 if name == PLANT else QUEUE_DEPTH
+            try:
+                sub = svc.subscriber_builder().buffer_size(depth).create()
+            except Exception:
+                continue  # the service's subscriber slots are full
+            self._ports[name] = (svc, sub, dtype_of(t), ctypes.sizeof(t))
+            self._joined.append(name)
+
+    def joined(self) -> list:
+        """The services it subscribed to."""
+        return sorted(self._joined)
+
+    # -- reading ----------------------------------------------------------------------------
+
+    def _take(self, name: str) -> np.ndarray:
+        """Every pending message of `name`, oldest first, copied out as a structured array."""
+        if name not in self._ports:
+            return np.empty(0, dtype=dtype_of({SAMPLE: Sample, COMMAND: Command, SCHEDULE: Schedule, PLANT: PlantState}[name]))
+        _, sub, dt, size = self._ports[name]
+        rows = []
+        while True:
+            s = sub.receive()
+            if s is None:
+                break
+            rows.append(ctypes.string_at(s.payload_ptr, size))
+            s.delete()
+        return np.frombuffer(b"".join(rows), dtype=dt)
+
+    def poll(self) -> tuple:
+        """(samples, commands) that came since the last call, as structured arrays (dtypes
+        SAMPLE_DTYPE, COMMAND_DTYPE); also keeps them (see `states`, `inputs`)."""
+        if len(self._ports) < 4:
+            self._join()
+        s, c = self._take(SAMPLE), self._take(COMMAND)
+        self.samples_seen.extend(s)
+        self.commands_seen.extend(c)
+        self.schedules_seen.extend(self._take(SCHEDULE))
+        p = self._take(PLANT)
+        if len(p):
+            self.plant_last = p[-1]
+        return s, c
+
+    def follow(self, period_s: float = 0.002, timeout_s: Optional[float] = None) -> Iterator[tuple]:
+        """Yield ("sample", rec) and ("command", rec) as they come, until the run ends (or
+        `timeout_s` passes). `rec` is a NumPy record: rec["x"][: rec["n"]] is x_k."""
+        t0 = time.monotonic()
+        while True:
+            done = self.ended()  # looked at before the last read: nothing is left behind
+            s, c = self.poll()
+            for rec in s:
+                yield "sample", rec
+            for rec in c:
+                yield "command", rec
+            if done or (timeout_s is not None and time.monotonic() - t0 > timeout_s):
+                return
+            time.sleep(period_s)
+
+    def states(self) -> np.ndarray:
+        """Every x_k seen, (N, n)."""
+        return _rows(self.samples_seen, "x", "n")
+
+    def inputs(self) -> np.ndarray:
+        """Every u_k seen, (N, m)."""
+        return _rows(self.commands_seen, "u", "m")
+
+    def close(self) -> None:
+        """Drop the subscribers and the node (nothing of the run is removed)."""
+        self._ports.clear()
+        self._node = None
+
+    def __enter__(self) -> "Tap":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _rows(recs: list, field: str, dim: str) -> np.ndarray:
+    if not recs:
+        return np.empty((0, 0))
+    a = np.array(recs)
+    return a[field][:, : int(a[dim].max())].copy()
+
+
+def trajectory_hash(samples: np.ndarray, commands: np.ndarray) -> str:
+    """FNV-1a over (step, x_k, u_k) of every sample, as the controller's `trajectory_hash`
+    (core/src/hash.rs): the bit patterns of the numbers, little endian."""
+    by_k = {int(c["seq"]): c for c in commands}
+    h = 0xCBF29CE484222325
+    for s in samples:
+        c = by_k.get(int(s["seq"]))
+        words = [np.uint64(s["step"]).tobytes()]
+        words.append(np.ascontiguousarray(s["x"][: int(s["n"])], dtype="<f8").tobytes())
+        if c is not None:
+            words.append(np.ascontiguousarray(c["u"][: int(c["m"])], dtype="<f8").tobytes())
+        for b in b"".join(words):
+            h ^= b
+            h = (h * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return f"{h:016x}"
+
+
+def main(argv: Optional[list] = None) -> int:
+    ap = argparse.ArgumentParser(description="Print the samples of a running kairos loop, a line each.")
+    ap.add_argument("run_id", help="the run id (a demo's runs are <id>-st and <id>-pe)")
+    ap.add_argument("--root", help="the roles' --root (default /tmp/kairos-<uid>)")
+    ap.add_argument("--wait", type=float, default=5.0, help="seconds to wait for the run")
+    a = ap.parse_args(argv)
+    try:
+        tap = Tap(a.run_id, a.root, a.wait)
+    except TapError as e:
+        print(f"kairos_tap: {e}", file=sys.stderr)
+        return 2
+    with tap:
+        for kind, rec in tap.follow():
+            if kind == "sample":
+                x = " ".join(f"{v:.6g}" for v in rec["x"][: rec["n"]])
+                print(f"k {rec['seq']} t {rec['t_s']:.3f} x {x}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
