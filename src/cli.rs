@@ -126,6 +126,24 @@ pub enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Attach to a running loop as a passive extra subscriber and show, once a second, the
+    /// messages per service, latency, x_k, u_k, the cost so far, safe-state events and the next
+    /// t_k: a live view on a terminal, a line per second off one, JSON lines with --json. Exits
+    /// 0 when the run ends, 2 when no such run appears within --wait.
+    Watch {
+        /// The run id: a demo's (--run-id of `kairos demo`; its runs <ID>-st and <ID>-pe are
+        /// followed in turn) or a run's (the roles' --run-id, or <ID>-st / <ID>-pe alone).
+        run_id: String,
+        /// Root path the run was started with (default /tmp/kairos-<uid>).
+        #[arg(long)]
+        root: Option<PathBuf>,
+        /// Seconds to wait for the run to appear before giving up (exit 2).
+        #[arg(long, allow_negative_numbers = true, default_value_t = 5.0)]
+        wait: f64,
+        /// One JSON object per line: each second's, and one per run when it ends (docs/watch.md).
+        #[arg(long)]
+        json: bool,
+    },
     /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
     Train {
         #[command(flatten)]

@@ -39,12 +39,7 @@ fn main() -> ExitCode {
                 let _ = e.print();
                 return ExitCode::SUCCESS;
             }
-            let text = e.to_string();
-            let line = text
-                .lines()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("invalid arguments");
-            eprintln!("kairos: {}", line.trim_start_matches("error: "));
+            eprintln!("kairos: {}", one_line(&e.to_string()));
             return ExitCode::from(2);
         }
     };
@@ -59,6 +54,20 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         }
+    }
+}
+
+/// clap's message as one line: its first, and the next when the first only introduces it
+/// ("the following required arguments were not provided:" names them below).
+fn one_line(text: &str) -> String {
+    let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
+    let first = lines
+        .next()
+        .unwrap_or("invalid arguments")
+        .trim_start_matches("error: ");
+    match (first.ends_with(':'), lines.next()) {
+        (true, Some(next)) if !next.starts_with("Usage:") => format!("{first} {next}"),
+        _ => first.to_string(),
     }
 }
 
@@ -90,5 +99,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Controller { run, lp } => cmd::role::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => cmd::role::cmd_role(Role::Actuator, &run, &lp),
         Cmd::Bench(args) => cmd::bench::run(args),
+        Cmd::Watch {
+            run_id,
+            root,
+            wait,
+            json,
+        } => cmd::watch::run(&run_id, root.as_deref(), wait, json),
     }
 }

@@ -21,6 +21,7 @@ const SUBCOMMANDS: &[&str] = &[
     "bench",
     "plot",
     "robust",
+    "watch",
 ];
 
 const FLAGS: &[&str] = &[
@@ -69,6 +70,8 @@ const FLAGS: &[&str] = &[
     "--json",
     "--no-baseline",
     "--t-max",
+    "--root",
+    "--wait",
 ];
 
 const VALUES: &[&str] = &[
@@ -174,6 +177,10 @@ fn check(cmd: &Cmd) {
         Cmd::Robust { run, robust, .. } => {
             let _ = crate::cmd::robust::check_args(run, robust);
             build(run);
+        }
+        Cmd::Watch { run_id, root, wait, .. } => {
+            // The flags' checks only: watching waits for a run, which is not a check.
+            let _ = crate::cmd::watch::check_flags(run_id, root.as_deref(), *wait);
         }
         Cmd::Plot { .. } | Cmd::Bench(_) => {}
     }

@@ -296,7 +296,11 @@ impl Actuator {
             step: self.integ.step(),
             x,
             n: self.n as u32,
-            flags: 0,
+            flags: if self.is_safe() {
+                kairos_link::payload::PLANT_SAFE
+            } else {
+                0
+            },
             cost: self.integ.cost(),
             epoch_ns,
             t_pub_ns: 0,

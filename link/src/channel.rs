@@ -447,3 +447,72 @@ pub fn wait_once(ws: &WaitSet<crate::Ipc>, timeout: Duration) -> Result<bool, Li
         Err(e) => Err(LinkError::ipc("wait", e)),
     }
 }
+
+/// A passive receiving end for an observer of a run (`kairos watch`): it opens the service
+/// (never creates it), subscribes, and copies out what comes. It opens no event service, so
+/// no notifier or listener count of the run changes, and it publishes nothing.
+pub struct Observer<T: Payload> {
+    service: PubSub<crate::Ipc, T>,
+    subscriber: Subscriber<crate::Ipc, T, ()>,
+}
+
+/// Why an [`Observer`] is not there yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NotYet {
+    /// The service does not exist (yet), or is being created.
+    NoService,
+    /// The service has no subscriber of its own yet (see [`Observer::join`]'s `needs_consumer`).
+    NoConsumer,
+    /// Every subscriber slot of the service is taken.
+    Full,
+}
+
+impl<T: Payload> Observer<T> {
+    /// Subscribe to `name` on `node` with a queue of `qos.buffer`. With `needs_consumer`, only
+    /// once the service has a subscriber of its own: the roles count subscribers to see their
+    /// peers (sensor/src/driver.rs `connected`, the controller's and actuator's `await_peers`),
+    /// and an observer that came first would count as the missing peer. A type that differs
+    /// from the run's is [`LinkError::Incompatible`].
+    pub fn join(
+        node: &Node<crate::Ipc>,
+        name: &str,
+        qos: Qos,
+        needs_consumer: bool,
+    ) -> Result<Result<Self, NotYet>, LinkError> {
+        let sname = ServiceName::new(name).map_err(|e| LinkError::ipc("service name", e))?;
+        let service = match node.service_builder(&sname).publish_subscribe::<T>().open() {
+            Ok(s) => s,
+            Err(PublishSubscribeOpenError::IncompatibleTypes) => {
+                return Err(LinkError::Incompatible { service: name.into() })
+            }
+            Err(_) => return Ok(Err(NotYet::NoService)),
+        };
+        if needs_consumer && service.dynamic_config().number_of_subscribers() == 0 {
+            return Ok(Err(NotYet::NoConsumer));
+        }
+        match service.subscriber_builder().buffer_size(qos.buffer).create() {
+            Ok(subscriber) => Ok(Ok(Observer { service, subscriber })),
+            Err(_) => Ok(Err(NotYet::Full)),
+        }
+    }
+
+    /// Every pending message, oldest first.
+    pub fn take(&self, mut f: impl FnMut(&T)) -> Result<usize, LinkError> {
+        let mut k = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(s)) => {
+                    k += 1;
+                    f(s.payload());
+                }
+                Ok(None) => return Ok(k),
+                Err(e) => return Err(LinkError::ipc("receive (observer)", e)),
+            }
+        }
+    }
+
+    /// Publishers connected now.
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+}

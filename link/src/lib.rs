@@ -38,6 +38,9 @@ pub type Ipc = iceoryx2::service::ipc::Service;
 /// The iceoryx2 service type inside one process (threads; the roles' tests).
 pub type Local = iceoryx2::service::local::Service;
 
+/// A node between processes.
+pub type IpcNode = iceoryx2::node::Node<Ipc>;
+
 /// The sending end of a channel between processes.
 pub type Outbox<T> = Tx<Ipc, T>;
 /// The receiving end of a channel between processes.

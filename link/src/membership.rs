@@ -116,6 +116,31 @@ pub fn claim_run_id(root: &Path, run_id: &str) -> Result<Claim, LinkError> {
     claim_file(path, format!("run id '{run_id}'"), Value::Null, true)
 }
 
+/// Whether a live process holds the claim `path` (a brief shared-lock probe, as
+/// [`RunScope::leave_last`] makes; nothing is created or written).
+fn held(path: &Path) -> bool {
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path);
+    match f {
+        Ok(f) => {
+            let free = try_flock(&f, libc::LOCK_SH);
+            if free {
+                // SAFETY: a valid open descriptor; dropping the shared lock just taken.
+                unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_UN) };
+            }
+            !free
+        }
+        Err(_) => false,
+    }
+}
+
+/// Whether a supervisor (`kairos demo`) holds the run id `run_id` under `root` now.
+pub fn run_id_held(root: &Path, run_id: &str) -> bool {
+    held(&root.join(format!("kairos_{run_id}.lock")))
+}
+
 /// The top-level fields in which two fingerprints differ.
 fn differing(a: &Value, b: &Value) -> Vec<String> {
     match (a.as_object(), b.as_object()) {
@@ -146,6 +171,18 @@ impl RunScope {
     pub fn claim(&self, role: &str, fingerprint: &Value) -> Result<Claim, LinkError> {
         let what = format!("the {role} of run '{}'", self.run_id());
         claim_file(self.lock_path(role), what, fingerprint.clone(), false)
+    }
+
+    /// The roles of this run whose process is alive now (holds its claim).
+    pub fn live_roles(&self) -> Vec<&'static str> {
+        ROLES.into_iter().filter(|r| held(&self.lock_path(r))).collect()
+    }
+
+    /// The configuration `role` claimed the run with (its fingerprint, src/cmd/role.rs), if
+    /// its claim is written (one look, no waiting).
+    pub fn claimed_config(&self, role: &str) -> Option<Value> {
+        let s = std::fs::read_to_string(self.lock_path(role)).ok()?;
+        serde_json::from_str::<Value>(&s).ok().map(|v| v["config"].clone())
     }
 
     /// Leave the run (after dropping this process's claim): the last process to leave —

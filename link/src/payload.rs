@@ -9,6 +9,10 @@ use kairos_core::{MAX_M, MAX_N};
 /// Sentinel for "none" in u64 fields.
 pub const NONE_U64: u64 = u64::MAX;
 
+/// [`PlantState::flags`] bit: the actuator is in its safe state (an observer such as
+/// `kairos watch` sees safe-state events from it).
+pub const PLANT_SAFE: u32 = 1;
+
 /// sensor → controller: the state x_k read at t_k.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
@@ -92,7 +96,7 @@ pub struct PlantState {
     pub x: [f64; MAX_N],
     /// State dimension.
     pub n: u32,
-    /// Reserved (0).
+    /// Bit 0 ([`PLANT_SAFE`]): the actuator applies its safe input. Other bits 0.
     pub flags: u32,
     /// ∫ xᵀQx + uᵀRu so far.
     pub cost: f64,

@@ -32,21 +32,33 @@ impl RunScope {
     /// directory `<root>/<run_id>/` (see [`crate::root`]).
     pub fn new(run_id: &str, root: &Path) -> Result<RunScope, LinkError> {
         check_run_id(run_id)?;
+        check_root_path(root)?;
+        check_socket_room(root, run_id)?;
+        let dir = crate::root::prepare(root, run_id)?;
+        RunScope::at(run_id, dir)
+    }
+
+    /// The scope of a run that is already there, for an observer (`kairos watch`): the same
+    /// checks as [`RunScope::new`], but nothing is created — `None` while the run's directory
+    /// does not exist.
+    pub fn existing(run_id: &str, root: &Path) -> Result<Option<RunScope>, LinkError> {
+        check_run_id(run_id)?;
+        check_root_path(root)?;
+        check_socket_room(root, run_id)?;
+        let dir = root.join(crate::root::dir_name(run_id));
+        match std::fs::symlink_metadata(&dir) {
+            Ok(md) if md.is_dir() => RunScope::at(run_id, dir).map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// The scope of run `run_id` whose directory is `dir`.
+    fn at(run_id: &str, dir: PathBuf) -> Result<RunScope, LinkError> {
         // Ends in '.', which run ids cannot contain: `kairos_lab.` is not a prefix of the files
         // of run `lab_2` (`kairos_lab_2.`), so one run's cleanup never touches another's.
         let prefix = format!("kairos_{run_id}.");
         let mut config = Config::default();
         config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ipc_err("prefix", e))?;
-        let root_s = root
-            .to_str()
-            .ok_or_else(|| LinkError::BadRoot("not UTF-8".into()))?
-            .trim_end_matches('/')
-            .to_string();
-        if !root.is_absolute() {
-            return Err(LinkError::BadRoot(format!("'{root_s}' must be an absolute path")));
-        }
-        check_socket_room(root, run_id)?;
-        let dir = crate::root::prepare(root, run_id)?;
         let dir_s = format!("{}/", dir.to_str().unwrap_or_default());
         let path = iceoryx2::prelude::Path::new(dir_s.as_bytes()).map_err(|e| LinkError::BadRoot(format!("{e:?}")))?;
         config.global.set_root_path(&path);
@@ -88,15 +100,27 @@ impl RunScope {
     /// between the threads of one process, as the roles' in-process tests use).
     pub fn node_of<S: Service>(&self, name: &str) -> Result<Node<S>, LinkError> {
         iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-        let node_name = NodeName::new(name).map_err(|e| ipc_err("node name", e))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&self.config)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<S>()
-            .map_err(|e| ipc_err(format!("create node {name}"), e))?;
+        let node = self.build_node::<S>(name, SignalHandlingMode::HandleTerminationRequests)?;
         self.tighten_permissions();
         Ok(node)
+    }
+
+    /// A node for an observer of the run (`kairos watch`): it leaves the process's signals to
+    /// the caller, and iceoryx2 is silent (the run may remove the observer's files under it
+    /// when it ends, which iceoryx2 would log as errors). Nothing of the run is changed.
+    pub fn observer_node(&self, name: &str) -> Result<Node<crate::Ipc>, LinkError> {
+        iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Fatal);
+        self.build_node(name, SignalHandlingMode::Disabled)
+    }
+
+    fn build_node<S: Service>(&self, name: &str, signals: SignalHandlingMode) -> Result<Node<S>, LinkError> {
+        let node_name = NodeName::new(name).map_err(|e| ipc_err("node name", e))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(signals)
+            .create::<S>()
+            .map_err(|e| ipc_err(format!("create node {name}"), e))
     }
 
     /// Make every file of the run in /dev/shm owner-only (0600). iceoryx2 creates its data
@@ -181,6 +205,18 @@ impl RunScope {
         prune(&self.root);
         files.len()
     }
+}
+
+/// A root must be an absolute UTF-8 path.
+fn check_root_path(root: &Path) -> Result<(), LinkError> {
+    let root_s = root.to_str().ok_or_else(|| LinkError::BadRoot("not UTF-8".into()))?;
+    if !root.is_absolute() {
+        return Err(LinkError::BadRoot(format!(
+            "'{}' must be an absolute path",
+            root_s.trim_end_matches('/')
+        )));
+    }
+    Ok(())
 }
 
 /// iceoryx2's event sockets live at `<run dir>/<prefix><30 digits>.event`, and a Unix socket

@@ -86,7 +86,11 @@ fn python_mirror(class: &str, want: &[(&str, usize, usize)], name: &str) {
     let (fields, type_name) = python_fields(class);
     let want: Vec<(String, usize)> = want.iter().map(|(n, _, s)| (n.to_string(), *s)).collect();
     assert_eq!(fields, want, "python/kairos_tap.py {class}: fields (name, size)");
-    assert_eq!(type_name.as_deref(), Some(name), "python/kairos_tap.py {class}: type_name()");
+    assert_eq!(
+        type_name.as_deref(),
+        Some(name),
+        "python/kairos_tap.py {class}: type_name()"
+    );
 }
 
 #[test]
@@ -94,8 +98,14 @@ fn the_python_mirror_declares_these_fields() {
     // The mirror's own bounds are the Rust ones.
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../python/kairos_tap.py");
     let text = std::fs::read_to_string(path).expect("python/kairos_tap.py");
-    assert!(text.contains(&format!("\nMAX_N = {MAX_N}\n")), "python/kairos_tap.py MAX_N");
-    assert!(text.contains(&format!("\nMAX_M = {MAX_M}\n")), "python/kairos_tap.py MAX_M");
+    assert!(
+        text.contains(&format!("\nMAX_N = {MAX_N}\n")),
+        "python/kairos_tap.py MAX_N"
+    );
+    assert!(
+        text.contains(&format!("\nMAX_M = {MAX_M}\n")),
+        "python/kairos_tap.py MAX_M"
+    );
     // Each struct's fields are compared in its own test below (python_mirror); the tick
     // (virtual clock only) is not mirrored.
     assert!(!text.contains("class Tick("), "a Tick mirror would need its check here");

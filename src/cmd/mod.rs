@@ -9,6 +9,7 @@ pub mod role;
 pub mod sim;
 pub mod sweep;
 pub mod train;
+pub mod watch;
 
 mod progress;
 

@@ -1,0 +1,227 @@
+//! `kairos watch`: a passive extra subscriber of a running loop (src/cmd/watch/mod.rs). Each
+//! test has its own run id and root path, a hard timeout that kills the process groups it
+//! started, and reaps them.
+
+mod common;
+
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{kairos, leftovers, root, run_id};
+use serde_json::Value;
+
+/// A kairos child in its own process group, killed (group and all) if it outlives `timeout`
+/// or the test.
+struct Group {
+    child: Option<Child>,
+    pgid: i32,
+    what: String,
+}
+
+impl Group {
+    fn spawn(args: &[&str]) -> Group {
+        let child = Command::new(env!("CARGO_BIN_EXE_kairos"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .expect("spawn kairos");
+        Group {
+            pgid: child.id() as i32,
+            child: Some(child),
+            what: format!("kairos {args:?}"),
+        }
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.pgid, sig) };
+    }
+
+    /// Wait for it (at most `timeout`, then kill it and fail) and collect its output.
+    fn wait(mut self, timeout: Duration) -> Output {
+        let mut child = self.child.take().expect("waited once");
+        let t0 = Instant::now();
+        while child.try_wait().expect("try_wait").is_none() {
+            if t0.elapsed() > timeout {
+                // SAFETY: our own child's process group.
+                unsafe { libc::kill(-self.pgid, libc::SIGKILL) };
+                let _ = child.wait();
+                panic!("{} exceeded its {timeout:?} timeout and was killed", self.what);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let out = child.wait_with_output().expect("output");
+        // SAFETY: probing the group with signal 0.
+        let alive = unsafe { libc::kill(-self.pgid, 0) } == 0;
+        assert!(!alive, "processes of {} outlived it", self.what);
+        out
+    }
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // SAFETY: our own child's process group (a test that failed before waiting).
+            unsafe { libc::kill(-self.pgid, libc::SIGKILL) };
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The JSON lines watch printed.
+fn lines(out: &Output) -> Vec<Value> {
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not a JSON line ({e}): {l}")))
+        .collect()
+}
+
+/// The lines of one run.
+fn of_run<'a>(lines: &'a [Value], run: &str) -> Vec<&'a Value> {
+    lines.iter().filter(|l| l["run_id"] == run).collect()
+}
+
+/// A virtual demo under run id `id` and root `root` (the helper's own, common::demo).
+fn virtual_demo(tag: &str) -> Value {
+    common::demo(tag, &["--clock", "virtual"], Duration::from_secs(180))
+}
+
+/// (a) the demo's message counts are those of the same run unwatched; (b) watch saw every
+/// sample of both of the demo's runs, each counted in one line; (c) it exits 0 after the demo.
+#[test]
+fn a_watched_virtual_demo_reports_the_counts_of_an_unwatched_one_and_watch_sees_every_sample() {
+    let id = run_id("wvirt");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    // Watch first: it waits for the demo to appear, and joins its sample service before the
+    // first sample (src/cmd/watch/mod.rs says why that is harmless).
+    let watch = Group::spawn(&["watch", &id, "--root", &root_s, "--wait", "60", "--json"]);
+    std::thread::sleep(Duration::from_millis(200));
+    let watched = virtual_demo("wvirt");
+    let out = watch.wait(Duration::from_secs(60));
+    assert!(
+        out.status.success(),
+        "watch exited {:?}: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let unwatched = virtual_demo("wplain");
+    let all = lines(&out);
+    for (tag, w, u) in [
+        ("st", &watched, &unwatched),
+        ("pe", &watched["baseline"], &unwatched["baseline"]),
+    ] {
+        assert_eq!(w["messages"], u["messages"], "{tag}: counts with watch != without");
+        assert_eq!(w["samples"], u["samples"], "{tag}");
+        assert_eq!(w["trajectory_hash"], u["trajectory_hash"], "{tag}");
+        let run = of_run(&all, &format!("{id}-{tag}"));
+        let end = run
+            .last()
+            .unwrap_or_else(|| panic!("{tag}: no line of this run: {all:?}"));
+        assert_eq!(
+            (&end["kind"], &end["reason"]),
+            (&"end".into(), &"ended".into()),
+            "{tag}"
+        );
+        let sent = &w["messages"]["sample"]["sent"];
+        assert_eq!(&end["samples"]["total"], sent, "{tag}: samples watch saw");
+        let sum: u64 = run.iter().map(|l| l["samples"]["last_s"].as_u64().unwrap_or(0)).sum();
+        assert_eq!(
+            Some(sum),
+            sent.as_u64(),
+            "{tag}: the lines' samples add up to the total"
+        );
+        assert_eq!(
+            end["services"]["command"]["total"], w["messages"]["command"]["sent"],
+            "{tag}"
+        );
+        assert_eq!(
+            end["k"].as_u64(),
+            sent.as_u64().map(|n| n - 1),
+            "{tag}: the last sample's k"
+        );
+        assert_eq!(
+            end["cost"], w["cost"],
+            "{tag}: the plant's cost at the end is the demo's"
+        );
+        assert_eq!(end["safe"]["entered"], 0, "{tag}");
+    }
+    let left = leftovers(&id, &root);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// SIGINT ends watch with 130 after a last "end" line; the run goes on untouched.
+#[test]
+fn watch_leaves_on_sigint_and_the_run_goes_on() {
+    let id = run_id("wsig");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let demo_args = ["demo", "--json", "--no-baseline", "--run-id", &id, "--root", &root_s];
+    let demo = Group::spawn(&[&demo_args[..], &["--t-end", "20", "--speed", "5"]].concat());
+    let watch = Group::spawn(&["watch", &id, "--root", &root_s, "--wait", "30", "--json"]);
+    std::thread::sleep(Duration::from_millis(2500));
+    watch.signal(libc::SIGINT);
+    let out = watch.wait(Duration::from_secs(20));
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
+    let all = lines(&out);
+    let last = all.last().expect("at least the end line");
+    assert_eq!((&last["kind"], &last["reason"]), (&"end".into(), &"interrupted".into()));
+    assert!(last["samples"]["total"].as_u64() > Some(0), "{last}");
+    let d = demo.wait(Duration::from_secs(120));
+    assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
+    let r: Value = serde_json::from_slice(&d.stdout).expect("the demo's report");
+    assert_eq!(r["lost"], false, "{r}");
+    assert!(r["errors"].as_array().is_some_and(|e| e.is_empty()), "{}", r["errors"]);
+    assert_eq!(r["messages"]["sample"]["sent"], r["samples"]);
+    let left = leftovers(&id, &root);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+fn refused(args: &[&str]) -> String {
+    let out = kairos(args, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: one line: {err}");
+    assert!(out.stdout.is_empty(), "{args:?}");
+    err
+}
+
+/// (d) no such run, and every flag's bad value: exit 2, one line naming it, nothing created.
+#[test]
+fn no_such_run_and_bad_flags_exit_2_naming_the_field() {
+    let id = run_id("wnone");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let t0 = Instant::now();
+    let e = refused(&["watch", &id, "--root", &root_s, "--wait", "0.3"]);
+    assert!(e.contains(&format!("no run '{id}'")) && e.contains(&root_s), "{e}");
+    assert!(t0.elapsed() < Duration::from_secs(10), "the wait is bounded");
+    assert!(!Path::new(&root).exists(), "watch created its root");
+    let (long_id, long_root) = ("x".repeat(25), format!("/tmp/{}", "d".repeat(120)));
+    for (args, field) in [
+        (vec!["watch", "a/b"], "RUN_ID"),
+        (vec!["watch", ""], "RUN_ID"),
+        (vec!["watch", "-x"], "-x"),
+        (vec!["watch", &long_id], "RUN_ID"),
+        (vec!["watch", &id, "--root", "relative/dir"], "--root"),
+        (vec!["watch", &id, "--root", &long_root], "--root"),
+        (vec!["watch", &id, "--wait", "nan"], "--wait"),
+        (vec!["watch", &id, "--wait", "-1"], "--wait"),
+        (vec!["watch", &id, "--wait", "1e9"], "--wait"),
+        (vec!["watch", &id, "--wait", "soon"], "--wait"),
+        (vec!["watch", &id, "--wait"], "--wait"),
+        (vec!["watch", &id, "--json=yes"], "--json"),
+        (vec!["watch", &id, "--speed", "2"], "--speed"),
+        (vec!["watch"], "RUN_ID"),
+    ] {
+        let e = refused(&args);
+        assert!(e.contains(field), "{args:?}: the line names {field}: {e}");
+    }
+}
