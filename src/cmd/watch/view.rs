@@ -78,7 +78,7 @@ pub fn config_of(scope: &RunScope) -> String {
         "run {}  plant {}  trigger {}  clock {} ×{}",
         scope.run_id(),
         s("plant"),
-        c["trigger"].as_str().unwrap_or("default"),
+        c["trigger"].as_str().unwrap_or("the plant's default"),
         s("clock"),
         c["speed"].as_f64().map_or("-".into(), |v| format!("{v:.3}"))
     )
@@ -100,8 +100,14 @@ fn opt(v: Option<f64>, prec: usize) -> String {
     v.map_or("-".into(), |x| format!("{x:.prec$}"))
 }
 
+/// A vector with 4 significant digits (a settled state is 1e-30, not 0.0000).
 fn vec4(v: &Option<Vec<f64>>) -> String {
-    v.as_ref().map_or("-".into(), |v| super::super::fmt_vec(v))
+    let num = |x: &f64| match x.abs() {
+        a if a == 0.0 || (1e-3..1e5).contains(&a) => format!("{x:.4}"),
+        _ => format!("{x:.3e}"),
+    };
+    v.as_ref()
+        .map_or("-".into(), |v| format!("[{}]", v.iter().map(num).collect::<Vec<_>>().join(", ")))
 }
 
 fn rate(c: &Count) -> String {
