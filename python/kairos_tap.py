@@ -17,10 +17,10 @@ two cannot drift apart silently.
 
 The tap is a passive extra subscriber, as `kairos watch` is (src/cmd/watch.rs): it publishes
 nothing, opens no event service, claims no role, and joins a service only when joining cannot
-make a role see a peer that is not there (see `_may_join`). One thing it cannot change: the
-loop's publishers wait for a full subscriber queue (iceoryx2's default backpressure), so a tap
-that stops reading for more than 256 messages of one service stalls the loop. `follow()` and
-`poll()` read everything pending; call one of them at least every few seconds.
+make a role see a peer that is not there (see `_may_join`). A tap that stops reading does not
+hold the loop up (its publishers skip a full subscriber queue, link/src/channel.rs `Tx::open`):
+after 256 messages of one service it misses messages, which the `seq` gaps show. `follow()` and
+`poll()` read everything pending.
 """
 
 from __future__ import annotations

@@ -184,6 +184,38 @@ fn watch_leaves_on_sigint_and_the_run_goes_on() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// A watch stopped mid-run (SIGSTOP) does not hold the loop up: the demo ends while watch is
+/// still stopped (iceoryx2's default backpressure would have made the sensor wait for watch's
+/// full queue until it was continued), and the roles lost nothing.
+#[test]
+fn a_stopped_watch_does_not_hold_the_loop_up() {
+    let id = run_id("wstop");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    // 400 periodic samples in about 2 s of wall time: more than watch's queue of 256.
+    let demo_args = ["demo", "--json", "--no-baseline", "--run-id", &id, "--root", &root_s];
+    let run = ["--trigger", "periodic", "--t-end", "20", "--speed", "10"];
+    let demo = Group::spawn(&[&demo_args[..], &run[..]].concat());
+    let watch = Group::spawn(&["watch", &id, "--root", &root_s, "--wait", "30", "--json"]);
+    std::thread::sleep(Duration::from_millis(400));
+    watch.signal(libc::SIGSTOP);
+    let d = demo.wait(Duration::from_secs(60));
+    watch.signal(libc::SIGCONT);
+    assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
+    let r: Value = serde_json::from_slice(&d.stdout).expect("the demo's report");
+    assert_eq!(r["lost"], false, "{r}");
+    assert_eq!(r["messages"]["sample"]["sent"], r["samples"]);
+    let out = watch.wait(Duration::from_secs(30));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let all = lines(&out);
+    let end = all.last().expect("the end line");
+    assert_eq!(end["kind"], "end");
+    assert!(end["samples"]["total"].as_u64() <= r["samples"].as_u64(), "{end}");
+    let left = leftovers(&id, &root);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
 fn refused(args: &[&str]) -> String {
     let out = kairos(args, Duration::from_secs(30));
     let err = String::from_utf8_lossy(&out.stderr).to_string();

@@ -17,7 +17,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{
-    CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
+    BackpressureStrategy, CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder,
+    WaitSetGuard, ZeroCopySend,
 };
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
@@ -71,8 +72,9 @@ pub struct Qos {
 }
 
 impl Qos {
-    /// A lossless queue: a full buffer is a counted loss, never a silent overwrite. Deep
-    /// enough for the heartbeats of a peer stalled for seconds (one per margin + period).
+    /// A lossless queue: a full buffer is a counted loss (the sender goes on, see [`Tx::open`]),
+    /// never a silent overwrite. Deep enough for the heartbeats of a peer stalled for seconds
+    /// (one per margin + period).
     pub const QUEUE: Qos = Qos {
         buffer: 256,
         latest_value: false,
@@ -146,11 +148,17 @@ pub struct Tx<S: Service, T: Payload> {
 }
 
 impl<S: Service, T: Payload> Tx<S, T> {
-    /// Open (or create) the channel `name` for sending.
+    /// Open (or create) the channel `name` for sending. A receiver whose queue is full misses
+    /// the message (its count falls behind the sender's, a counted loss) instead of holding up
+    /// the sender: iceoryx2's default would make the publisher wait until that receiver reads,
+    /// so any stopped subscriber — a stalled role, or an observer such as `kairos watch` or the
+    /// Python tap that was stopped — would stall the loop. A live role never has more than a
+    /// few messages pending.
     pub fn open(node: &Node<S>, name: &'static str, qos: Qos) -> Result<Self, LinkError> {
         let (service, ev) = open_pubsub::<S, T>(node, name, qos)?;
         let publisher = service
             .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| LinkError::ipc(format!("publisher {name}"), e))?;
         let notifier = ev

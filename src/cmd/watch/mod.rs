@@ -16,10 +16,10 @@
 //! - the services allow 4 subscribers each (link/src/channel.rs) and the roles use one: a
 //!   watch (and a Python tap) fit beside them.
 //!
-//! What a passive reader cannot avoid: iceoryx2's publishers wait when a subscriber's queue
-//! (256) is full, so a watch that stopped reading (SIGSTOP) would in the end stall the loop.
-//! Watch reads every 2 ms on its own thread; the screen and stdout are another thread's, so a
-//! slow terminal or a full pipe never delays the reading.
+//! A watch that stops reading (SIGSTOP) does not hold the loop up either: the roles'
+//! publishers skip a receiver whose queue (256) is full (link/src/channel.rs `Tx::open`), so
+//! such a watch only misses messages. Watch reads every 2 ms; the screen and stdout are another
+//! thread's, so a slow terminal or a full pipe never delays the reading.
 //!
 //! The run's end: the roles signal it by leaving — each releases its claim when it exits —
 //! and a demo by releasing its run id. Watch exits 0 then; 2 (one line) when no such run
@@ -269,7 +269,7 @@ fn watch_run(id: &str, root: &Path, gone: &dyn Fn() -> bool, tx: &Sender<Msg>) -
         Stop::Ended => "ended",
         Stop::Left => "interrupted",
     };
-    let _ = tx.send(Msg::Show(st.roll("end", Some(reason), scope.live_roles())));
+    let _ = tx.send(Msg::Show(Box::new(st.roll("end", Some(reason), scope.live_roles()))));
     Ok(stop == Stop::Ended)
 }
 
@@ -310,7 +310,7 @@ fn follow(scope: &RunScope, st: &mut Stats, gone: &dyn Fn() -> bool, tx: &Sender
         }
         if shown.elapsed() >= SHOW_EVERY {
             shown += SHOW_EVERY;
-            let _ = tx.send(Msg::Show(st.roll("second", None, roles.clone())));
+            let _ = tx.send(Msg::Show(Box::new(st.roll("second", None, roles.clone()))));
         }
         let pause = if ports.all_joined() {
             READ_EVERY

@@ -29,7 +29,7 @@ pub enum Msg {
     /// The run's configuration, as its roles claimed it (one line).
     Config(String),
     /// A snapshot to show.
-    Show(Snapshot),
+    Show(Box<Snapshot>),
 }
 
 /// How to show.
@@ -106,8 +106,9 @@ fn vec4(v: &Option<Vec<f64>>) -> String {
         a if a == 0.0 || (1e-3..1e5).contains(&a) => format!("{x:.4}"),
         _ => format!("{x:.3e}"),
     };
-    v.as_ref()
-        .map_or("-".into(), |v| format!("[{}]", v.iter().map(num).collect::<Vec<_>>().join(", ")))
+    v.as_ref().map_or("-".into(), |v| {
+        format!("[{}]", v.iter().map(num).collect::<Vec<_>>().join(", "))
+    })
 }
 
 fn rate(c: &Count) -> String {
@@ -151,7 +152,7 @@ fn tui(rx: Receiver<Msg>) {
     loop {
         match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(Msg::Config(h)) => header = h,
-            Ok(Msg::Show(s)) => last = Some(s),
+            Ok(Msg::Show(s)) => last = Some(*s),
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
@@ -215,7 +216,7 @@ fn draw(f: &mut Frame, header: &str, s: Option<&Snapshot>) {
         .block(Block::bordered().title(format!(" messages — roles: {} ", s.roles.join(", "))));
     f.render_widget(table, mid);
     let lat = &s.latency_us;
-    let text = vec![
+    let text = [
         format!(
             "k {}   t_k {} s   next t_k {} s",
             s.k.map_or("-".into(), |k| k.to_string()),
