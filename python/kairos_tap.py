@@ -147,6 +147,7 @@ SAMPLE_DTYPE = dtype_of(Sample)
 COMMAND_DTYPE = dtype_of(Command)
 SCHEDULE_DTYPE = dtype_of(Schedule)
 PLANT_DTYPE = dtype_of(PlantState)
+DTYPES = {SAMPLE: SAMPLE_DTYPE, COMMAND: COMMAND_DTYPE, SCHEDULE: SCHEDULE_DTYPE, PLANT: PLANT_DTYPE}
 
 
 class TapError(Exception):
@@ -292,7 +293,7 @@ class Tap:
     def _take(self, name: str) -> np.ndarray:
         """Every pending message of `name`, oldest first, copied out as a structured array."""
         if name not in self._ports:
-            return np.empty(0, dtype=dtype_of({SAMPLE: Sample, COMMAND: Command, SCHEDULE: Schedule, PLANT: PlantState}[name]))
+            return np.empty(0, dtype=DTYPES[name])
         _, sub, dt, size = self._ports[name]
         rows = []
         while True:
@@ -360,16 +361,19 @@ def _rows(recs: list, field: str, dim: str) -> np.ndarray:
 
 
 def trajectory_hash(samples: np.ndarray, commands: np.ndarray) -> str:
-    """FNV-1a over (step, x_k, u_k) of every sample, as the controller's `trajectory_hash`
-    (core/src/hash.rs): the bit patterns of the numbers, little endian."""
+    """FNV-1a over (step, x_k, u_k) of every sample the controller answered, as its
+    `trajectory_hash` (core/src/hash.rs; controller/src/role.rs records each sample it
+    answers): the bit patterns of the numbers, little endian. A sample no command answers was
+    skipped by the controller (superseded by a newer one after a stall) and is not in its hash."""
     by_k = {int(c["seq"]): c for c in commands}
     h = 0xCBF29CE484222325
     for s in samples:
         c = by_k.get(int(s["seq"]))
+        if c is None:
+            continue
         words = [np.uint64(s["step"]).tobytes()]
         words.append(np.ascontiguousarray(s["x"][: int(s["n"])], dtype="<f8").tobytes())
-        if c is not None:
-            words.append(np.ascontiguousarray(c["u"][: int(c["m"])], dtype="<f8").tobytes())
+        words.append(np.ascontiguousarray(c["u"][: int(c["m"])], dtype="<f8").tobytes())
         for b in b"".join(words):
             h ^= b
             h = (h * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF

@@ -97,8 +97,11 @@ def compare(report: dict, tap: kairos_tap.Tap) -> list:
     samples = kairos_tap.np.array(tap.samples_seen, dtype=kairos_tap.SAMPLE_DTYPE)
     commands = kairos_tap.np.array(tap.commands_seen, dtype=kairos_tap.COMMAND_DTYPE)
     sent = report["messages"]["sample"]["sent"]
-    if report["messages"]["sample"]["skipped"] != 0:
-        bad.append(f"the controller skipped {report['messages']['sample']['skipped']} samples (a stall): its hash has fewer")
+    # A loaded host can stall the controller: it then answers the newest sample and skips the
+    # older (messages.sample.skipped). Those have no command, and are in neither hash.
+    answered = {int(c["seq"]) for c in commands}
+    if sum(int(s["seq"]) in answered for s in samples) != report["samples"]:
+        bad.append(f"{len(answered)} samples answered by a command the tap saw, the controller answered {report['samples']}")
     if len(samples) != sent:
         bad.append(f"the tap saw {len(samples)} samples, the sensor sent {sent}")
     ks = [int(k) for k in samples["seq"]]
@@ -134,9 +137,11 @@ def main() -> int:
     if bad:
         print("tap: FAILED " + "; ".join(bad))
         return 1
+    skipped = report["messages"]["sample"]["skipped"]
     print(
-        f"tap: ok, {len(tap.samples_seen)} samples and {len(tap.commands_seen)} commands seen, "
-        f"trajectory_hash {report['trajectory_hash']} equal to the demo's, services {','.join(tap.joined())}"
+        f"tap: ok, {len(tap.samples_seen)} samples and {len(tap.commands_seen)} commands seen "
+        f"({skipped} skipped by the controller), trajectory_hash {report['trajectory_hash']} equal to "
+        f"the demo's, services {','.join(tap.joined())}"
     )
     return 0
 

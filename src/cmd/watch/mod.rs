@@ -30,6 +30,7 @@ mod view;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::sync::mpsc::Sender;
 use std::time::{Duration, Instant};
 
@@ -39,7 +40,6 @@ use kairos_link::membership::run_id_held;
 use kairos_link::payload::{Command, PlantState, Sample, Schedule};
 use kairos_link::{names, LinkError, Qos, RunScope};
 
-use crate::demo::supervisor::{catch_signals, interrupted};
 use crate::error::user_msg;
 use crate::options::{default_root, link_err};
 use stats::Stats;
@@ -51,6 +51,31 @@ const READ_EVERY: Duration = Duration::from_millis(2);
 const LOOK_EVERY: Duration = Duration::from_millis(50);
 /// How often it shows what it saw.
 const SHOW_EVERY: Duration = Duration::from_secs(1);
+
+/// The termination signal watch received (0: none).
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    SIGNAL.store(sig, Ordering::SeqCst);
+}
+
+/// SIGINT, SIGTERM and SIGHUP end watch cleanly (its node is built without iceoryx2's own
+/// handler, link/src/scope.rs `observer_node`). SIGTSTP is not caught: a stopped watch only
+/// misses messages (see above).
+fn catch_signals() {
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+        // SAFETY: the handler only stores to an atomic.
+        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+    }
+}
+
+/// The signal received, if any.
+fn interrupted() -> Option<i32> {
+    match SIGNAL.load(Ordering::SeqCst) {
+        0 => None,
+        s => Some(s),
+    }
+}
 
 /// The flags of `kairos watch`, checked.
 struct Plan {
