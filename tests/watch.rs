@@ -156,32 +156,48 @@ fn a_watched_virtual_demo_reports_the_counts_of_an_unwatched_one_and_watch_sees_
     let _ = std::fs::remove_dir_all(&root);
 }
 
-/// SIGINT ends watch with 130 after a last "end" line; the run goes on untouched.
+/// SIGINT and SIGTERM end watch with 128 + the signal after a last "end" line; the run goes on
+/// untouched. SIGINT to a watch of a demo's id, SIGTERM to a watch of one run named in full.
 #[test]
-fn watch_leaves_on_sigint_and_the_run_goes_on() {
-    let id = run_id("wsig");
-    let root = root(&id);
-    let root_s = root.to_str().unwrap().to_string();
-    let demo_args = ["demo", "--json", "--no-baseline", "--run-id", &id, "--root", &root_s];
-    let demo = Group::spawn(&[&demo_args[..], &["--t-end", "20", "--speed", "5"]].concat());
-    let watch = Group::spawn(&["watch", &id, "--root", &root_s, "--wait", "30", "--json"]);
+fn watch_leaves_on_sigint_or_sigterm_and_the_run_goes_on() {
+    let mut runs = Vec::new();
+    for (tag, sig) in [("wint", libc::SIGINT), ("wterm", libc::SIGTERM)] {
+        let id = run_id(tag);
+        let root = root(&id);
+        let root_s = root.to_str().unwrap().to_string();
+        let demo_args = ["demo", "--json", "--no-baseline", "--run-id", &id, "--root", &root_s];
+        let demo = Group::spawn(&[&demo_args[..], &["--t-end", "20", "--speed", "5"]].concat());
+        let target = if sig == libc::SIGINT {
+            id.clone()
+        } else {
+            format!("{id}-st")
+        };
+        let watch = Group::spawn(&["watch", &target, "--root", &root_s, "--wait", "30", "--json"]);
+        runs.push((id, root, sig, demo, watch));
+    }
     std::thread::sleep(Duration::from_millis(2500));
-    watch.signal(libc::SIGINT);
-    let out = watch.wait(Duration::from_secs(20));
-    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
-    let all = lines(&out);
-    let last = all.last().expect("at least the end line");
-    assert_eq!((&last["kind"], &last["reason"]), (&"end".into(), &"interrupted".into()));
-    assert!(last["samples"]["total"].as_u64() > Some(0), "{last}");
-    let d = demo.wait(Duration::from_secs(120));
-    assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
-    let r: Value = serde_json::from_slice(&d.stdout).expect("the demo's report");
-    assert_eq!(r["lost"], false, "{r}");
-    assert!(r["errors"].as_array().is_some_and(|e| e.is_empty()), "{}", r["errors"]);
-    assert_eq!(r["messages"]["sample"]["sent"], r["samples"]);
-    let left = leftovers(&id, &root);
-    assert!(left.is_empty(), "files left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(&root);
+    for (_, _, sig, _, watch) in &runs {
+        watch.signal(*sig);
+    }
+    for (id, root, sig, demo, watch) in runs {
+        let out = watch.wait(Duration::from_secs(20));
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(out.status.code(), Some(128 + sig), "{id}: {err}");
+        let all = lines(&out);
+        let last = all.last().expect("at least the end line");
+        assert_eq!((&last["kind"], &last["reason"]), (&"end".into(), &"interrupted".into()));
+        assert_eq!(last["run_id"], format!("{id}-st"));
+        assert!(last["samples"]["total"].as_u64() > Some(0), "{last}");
+        let d = demo.wait(Duration::from_secs(120));
+        assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
+        let r: Value = serde_json::from_slice(&d.stdout).expect("the demo's report");
+        assert_eq!(r["lost"], false, "{r}");
+        assert!(r["errors"].as_array().is_some_and(|e| e.is_empty()), "{}", r["errors"]);
+        assert_eq!(r["messages"]["sample"]["sent"], r["samples"]);
+        let left = leftovers(&id, &root);
+        assert!(left.is_empty(), "files left behind: {left:?}");
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }
 
 /// A watch stopped mid-run (SIGSTOP) does not hold the loop up: the demo ends while watch is
