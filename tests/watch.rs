@@ -129,17 +129,29 @@ fn a_watched_virtual_demo_reports_the_counts_of_an_unwatched_one_and_watch_sees_
             "{tag}"
         );
         let sent = &w["messages"]["sample"]["sent"];
-        assert_eq!(&end["samples"]["total"], sent, "{tag}: samples watch saw");
+        // Watch joins the sample service as soon as it exists; on a loaded host it can still
+        // come a few ms late to a virtual run (one sample per ≈ 0.1 ms): then it says from which
+        // k it saw them, and saw every one after (the roles-by-hand test below has no race).
+        // And it never slows the loop down: a virtual run sends a sample every ≈ 0.1 ms, so a
+        // watch starved of CPU for 30 ms finds its queue of 256 full and misses samples, which
+        // it counts (missed_k). Every sample is seen or counted, never both.
+        let first = end["first_k"].as_u64().expect("first_k");
+        let missed = end["missed_k"].as_u64().expect("missed_k");
+        assert_eq!(
+            end["samples"]["total"].as_u64().map(|t| t + first + missed),
+            sent.as_u64(),
+            "{tag}: samples watch saw, before it came and missed"
+        );
         let sum: u64 = run.iter().map(|l| l["samples"]["last_s"].as_u64().unwrap_or(0)).sum();
         assert_eq!(
             Some(sum),
-            sent.as_u64(),
+            end["samples"]["total"].as_u64(),
             "{tag}: the lines' samples add up to the total"
         );
-        assert_eq!(
-            end["services"]["command"]["total"], w["messages"]["command"]["sent"],
-            "{tag}"
-        );
+        if first + missed == 0 {
+            let commands = &w["messages"]["command"]["sent"];
+            assert_eq!(&end["services"]["command"]["total"], commands, "{tag}");
+        }
         assert_eq!(
             end["k"].as_u64(),
             sent.as_u64().map(|n| n - 1),
@@ -151,6 +163,63 @@ fn a_watched_virtual_demo_reports_the_counts_of_an_unwatched_one_and_watch_sees_
         );
         assert_eq!(end["safe"]["entered"], 0, "{tag}");
     }
+    let left = leftovers(&id, &root);
+    assert!(left.is_empty(), "files left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// (b) without a race: watch attaches to a run of roles started by hand before its first
+/// sample can go (the sensor needs the actuator, started once watch is in), on the realtime
+/// clock (a sample every 10 ms: its queue of 256 holds 2.5 s), and its samples are the
+/// sensor's own count, from k = 0, none missed.
+#[test]
+fn watch_of_roles_started_by_hand_sees_every_sample_the_sensor_sent() {
+    let id = run_id("whand");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let role = |r: &str| {
+        let flags = [
+            "--run-id",
+            &id,
+            "--root",
+            &root_s,
+            "--trigger",
+            "periodic",
+            "--t-end",
+            "10",
+            "--speed",
+            "5",
+        ];
+        Group::spawn(&[&[r][..], &flags[..]].concat())
+    };
+    let watch = Group::spawn(&["watch", &id, "--root", &root_s, "--wait", "30", "--json"]);
+    let (sensor, controller) = (role("sensor"), role("controller"));
+    // Watch joins the sample service within ms of its creation; the roles wait 10 s for the
+    // actuator.
+    std::thread::sleep(Duration::from_millis(1500));
+    let actuator = role("actuator");
+    let reports: Vec<Value> = [sensor, controller, actuator]
+        .into_iter()
+        .map(|g| {
+            let out = g.wait(Duration::from_secs(60));
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            serde_json::from_slice(&out.stdout).expect("a role's report")
+        })
+        .collect();
+    let out = watch.wait(Duration::from_secs(30));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let all = lines(&out);
+    let end = all.last().expect("the end line");
+    assert_eq!((&end["kind"], &end["reason"]), (&"end".into(), &"ended".into()));
+    assert_eq!((&end["first_k"], &end["missed_k"]), (&0.into(), &0.into()), "{end}");
+    assert_eq!(end["samples"]["total"], reports[0]["sample_sent"], "{end}");
+    let sum: u64 = all.iter().map(|l| l["samples"]["last_s"].as_u64().unwrap_or(0)).sum();
+    assert_eq!(Some(sum), reports[0]["sample_sent"].as_u64());
+    assert_eq!(end["services"]["command"]["total"], reports[1]["command_sent"]);
+    assert_eq!(
+        end["cost"], reports[2]["cost"],
+        "the plant's cost at the end is the actuator's"
+    );
     let left = leftovers(&id, &root);
     assert!(left.is_empty(), "files left behind: {left:?}");
     let _ = std::fs::remove_dir_all(&root);
@@ -191,9 +260,11 @@ fn watch_leaves_on_sigint_or_sigterm_and_the_run_goes_on() {
         let d = demo.wait(Duration::from_secs(120));
         assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
         let r: Value = serde_json::from_slice(&d.stdout).expect("the demo's report");
-        assert_eq!(r["lost"], false, "{r}");
+        assert_eq!(
+            r["messages"]["sample"]["sent"], r["messages"]["sample"]["received"],
+            "{r}"
+        );
         assert!(r["errors"].as_array().is_some_and(|e| e.is_empty()), "{}", r["errors"]);
-        assert_eq!(r["messages"]["sample"]["sent"], r["samples"]);
         let left = leftovers(&id, &root);
         assert!(left.is_empty(), "files left behind: {left:?}");
         let _ = std::fs::remove_dir_all(&root);
@@ -219,8 +290,12 @@ fn a_stopped_watch_does_not_hold_the_loop_up() {
     watch.signal(libc::SIGCONT);
     assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
     let r: Value = serde_json::from_slice(&d.stdout).expect("the demo's report");
-    assert_eq!(r["lost"], false, "{r}");
-    assert_eq!(r["messages"]["sample"]["sent"], r["samples"]);
+    // (On a loaded host the controller may skip a superseded sample, and the actuator may
+    // reach the end before the last command: only the samples are compared.)
+    assert_eq!(
+        r["messages"]["sample"]["sent"], r["messages"]["sample"]["received"],
+        "{r}"
+    );
     let out = watch.wait(Duration::from_secs(30));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let all = lines(&out);

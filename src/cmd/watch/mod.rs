@@ -169,7 +169,7 @@ pub fn run(run_id: &str, root: Option<&Path>, wait_s: f64, json: bool) -> Result
     };
     let (tx, printer) = view::start(view::Mode::pick(json));
     let result = match target {
-        Target::Run => watch_run(&plan.run_id, &plan.root, &|| false, &tx).map(|_| ()),
+        Target::Run => watch_run(&plan.run_id, &plan.root, &Until::ALONE, &tx).map(|_| ()),
         Target::Demo => watch_demo(&plan, &tx),
     };
     drop(tx);
@@ -193,12 +193,45 @@ fn watch_demo(plan: &Plan, tx: &Sender<Msg>) -> Result<()> {
     // Attached during the baseline: the self-triggered run is over.
     let first = usize::from(live_run(&runs[1], &plan.root).is_some());
     let demo_gone = || !run_id_held(&plan.root, &plan.run_id);
-    for id in &runs[first..] {
-        if !watch_run(id, &plan.root, &demo_gone, tx)? {
+    for (i, id) in runs.iter().enumerate().skip(first) {
+        // The demo starts the baseline once the self-triggered run's roles have exited: its
+        // directory appearing ends the first run at once (the roles' claims are looked at
+        // only every LOOK_EVERY, and the baseline's first samples must not be missed).
+        let next = runs.get(i + 1).map(|n| plan.root.join(kairos_link::root::dir_name(n)));
+        let until = Until {
+            gone: &demo_gone,
+            next: next.filter(|d| !d.exists()),
+        };
+        if !watch_run(id, &plan.root, &until, tx)? {
             break;
         }
     }
     Ok(())
+}
+
+fn never() -> bool {
+    false
+}
+
+/// When a run is over besides its roles having left.
+struct Until<'a> {
+    /// Before the run started: it never will (a demo that ended).
+    gone: &'a dyn Fn() -> bool,
+    /// The directory of the run that follows it (a demo's baseline): once it exists, this
+    /// run is over.
+    next: Option<PathBuf>,
+}
+
+impl Until<'_> {
+    /// A run by itself: over when its roles have left.
+    const ALONE: Until<'static> = Until {
+        gone: &never,
+        next: None,
+    };
+
+    fn next_started(&self) -> bool {
+        self.next.as_ref().is_some_and(|d| d.exists())
+    }
 }
 
 /// The subscribers watch holds on a run.
@@ -272,15 +305,15 @@ enum Stop {
     Left,
 }
 
-/// Watch run `id` until it ends (its roles, once seen, are all gone; or `gone()` says so
-/// before it started). Returns whether to go on (false when watch was asked to leave).
-fn watch_run(id: &str, root: &Path, gone: &dyn Fn() -> bool, tx: &Sender<Msg>) -> Result<bool> {
+/// Watch run `id` until it ends (its roles, once seen, are all gone; or `until` says so).
+/// Returns whether to go on (false when watch was asked to leave).
+fn watch_run(id: &str, root: &Path, until: &Until, tx: &Sender<Msg>) -> Result<bool> {
     // The run's directory first (a demo's run may not have started yet).
     let scope = loop {
         if let Some(s) = RunScope::existing(id, root).map_err(link_err)? {
             break s;
         }
-        if gone() {
+        if (until.gone)() || until.next_started() {
             return Ok(true);
         }
         if interrupted().is_some() || quit_requested() {
@@ -289,7 +322,7 @@ fn watch_run(id: &str, root: &Path, gone: &dyn Fn() -> bool, tx: &Sender<Msg>) -
         std::thread::sleep(Duration::from_millis(1));
     };
     let mut st = Stats::new(id);
-    let stop = follow(&scope, &mut st, gone, tx)?;
+    let stop = follow(&scope, &mut st, until, tx)?;
     let reason = match stop {
         Stop::Ended => "ended",
         Stop::Left => "interrupted",
@@ -299,7 +332,7 @@ fn watch_run(id: &str, root: &Path, gone: &dyn Fn() -> bool, tx: &Sender<Msg>) -
 }
 
 /// The reading loop over one run.
-fn follow(scope: &RunScope, st: &mut Stats, gone: &dyn Fn() -> bool, tx: &Sender<Msg>) -> Result<Stop> {
+fn follow(scope: &RunScope, st: &mut Stats, until: &Until, tx: &Sender<Msg>) -> Result<Stop> {
     let node = match scope.observer_node(&format!("watch{}", std::process::id())) {
         Ok(n) => n,
         // The run ended (its directory went) between the look and the node.
@@ -324,10 +357,14 @@ fn follow(scope: &RunScope, st: &mut Stats, gone: &dyn Fn() -> bool, tx: &Sender
             // Looked at before the last read: what the roles sent before leaving is read.
             roles = scope.live_roles();
             seen |= !roles.is_empty();
-            if (seen && roles.is_empty()) || (!seen && gone()) {
+            if (seen && roles.is_empty()) || (!seen && (until.gone)()) {
                 ports.read(st).map_err(link_err)?;
                 return Ok(Stop::Ended);
             }
+        }
+        if until.next_started() {
+            ports.read(st).map_err(link_err)?;
+            return Ok(Stop::Ended);
         }
         ports.read(st).map_err(link_err)?;
         if interrupted().is_some() || quit_requested() {

@@ -100,6 +100,12 @@ pub struct Snapshot {
     /// Sample published → command published (hop 1 with the controller's step: the demo's
     /// `hop1_us`), over the window's commands.
     pub latency_us: Latency,
+    /// k of the first sample watch saw of this run: 0 when it was there from the start, more
+    /// when it attached to a run already going (the samples before it were not seen).
+    pub first_k: Option<u64>,
+    /// Samples between `first_k` and `k` that watch did not see (gaps in k): its queue was full
+    /// because it was stopped or starved of CPU, and the loop did not wait for it.
+    pub missed_k: u64,
     /// k of the latest sample.
     pub k: Option<u64>,
     /// t_k of the latest sample, plant s.
@@ -125,6 +131,8 @@ pub struct Stats {
     t0: Instant,
     svc: Services,
     latency_ns: Vec<u64>,
+    first_k: Option<u64>,
+    missed_k: u64,
     sample: Option<Sample>,
     command: Option<Command>,
     plant: Option<PlantState>,
@@ -139,6 +147,8 @@ impl Stats {
             t0: Instant::now(),
             svc: Services::default(),
             latency_ns: Vec::new(),
+            first_k: None,
+            missed_k: 0,
             sample: None,
             command: None,
             plant: None,
@@ -157,6 +167,10 @@ impl Stats {
     /// A sample came.
     pub fn on_sample(&mut self, s: &Sample) {
         self.svc.sample.add();
+        self.first_k.get_or_insert(s.seq);
+        if let Some(prev) = self.sample.map(|p| p.seq) {
+            self.missed_k += s.seq.saturating_sub(prev).saturating_sub(1);
+        }
         self.sample = Some(*s);
     }
 
@@ -207,6 +221,8 @@ impl Stats {
             samples: s.sample,
             messages,
             latency_us: percentiles(&mut self.latency_ns),
+            first_k: self.first_k,
+            missed_k: self.missed_k,
             k: self.sample.map(|s| s.seq),
             t_k_s: self.sample.map(|s| s.t_s),
             x: self.sample.map(|s| s.x[..(s.n as usize).min(MAX_N)].to_vec()),
@@ -271,6 +287,18 @@ mod tests {
         st.on_sample(&s);
         let b = st.roll("end", Some("ended"), vec![]);
         assert_eq!((a.samples.last_s, b.samples.last_s, b.samples.total), (2, 1, 3));
+    }
+
+    #[test]
+    fn gaps_in_k_are_counted_as_missed() {
+        let mut st = Stats::new("r");
+        for k in [3, 4, 7, 8, 12] {
+            let mut s = Sample::zeroed();
+            s.seq = k;
+            st.on_sample(&s);
+        }
+        let snap = st.roll("end", Some("ended"), vec![]);
+        assert_eq!((snap.first_k, snap.missed_k, snap.samples.total), (Some(3), 5, 5));
     }
 
     #[test]
