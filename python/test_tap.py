@@ -122,18 +122,31 @@ def compare(report: dict, tap: kairos_tap.Tap) -> list:
     return bad
 
 
+def late(tap: kairos_tap.Tap) -> bool:
+    """Whether the tap came after the run's first sample: it joins the sample service as soon
+    as it exists, but a loaded host can keep it off the CPU for longer than the roles take to
+    start. Nothing the test checks can be compared then; the test runs once more."""
+    return bool(tap.samples_seen) and int(tap.samples_seen[0]["seq"]) != 0
+
+
 def main() -> int:
     binary = kairos_bin()
     bad = check_layout()
-    work = Path(tempfile.mkdtemp(prefix="kairos-tap-"))
-    try:
-        report, tap = run(binary, work)
-        bad += compare(report, tap)
-    except Exception as e:  # one line whatever failed
-        bad.append(f"{type(e).__name__}: {e}")
-        report, tap = None, None
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+    note = ""
+    for attempt in (1, 2):
+        work = Path(tempfile.mkdtemp(prefix="kairos-tap-"))
+        try:
+            report, tap = run(binary, work)
+            if attempt == 1 and late(tap):
+                note = f" (second demo: the tap came at k = {int(tap.samples_seen[0]['seq'])} to the first)"
+                continue
+            bad += compare(report, tap)
+        except Exception as e:  # one line whatever failed
+            bad.append(f"{type(e).__name__}: {e}")
+            report, tap = None, None
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        break
     if bad:
         print("tap: FAILED " + "; ".join(bad))
         return 1
@@ -141,7 +154,7 @@ def main() -> int:
     print(
         f"tap: ok, {len(tap.samples_seen)} samples and {len(tap.commands_seen)} commands seen "
         f"({skipped} skipped by the controller), trajectory_hash {report['trajectory_hash']} equal to "
-        f"the demo's, services {','.join(tap.joined())}"
+        f"the demo's, services {','.join(tap.joined())}{note}"
     )
     return 0
 
