@@ -119,7 +119,7 @@ fn rate(c: &Count) -> String {
 pub fn text_line(s: &Snapshot) -> String {
     let lat = &s.latency_us;
     format!(
-        "{} {} t {:.0}s  samples {}  messages {}  latency p50 {} p99 {} µs ({})  k {} t_k {} x {}  u {}  next t_k {}  cost {}  safe {}{} refused {}",
+        "{} {} t {:.0}s  samples {}{}  messages {}  latency p50 {} p99 {} µs ({})  k {} t_k {} x {}  u {}  next t_k {}  cost {}  safe {}{} refused {}",
         s.run_id,
         match s.kind {
             "end" => s.reason.unwrap_or("end"),
@@ -127,6 +127,10 @@ pub fn text_line(s: &Snapshot) -> String {
         },
         s.t_s,
         rate(&s.samples),
+        match (s.first_k, s.missed_k) {
+            (None | Some(0), 0) => String::new(),
+            (k, m) => format!(" (from k {}, {m} missed)", k.unwrap_or(0)),
+        },
         rate(&s.messages),
         opt(lat.p50, 0),
         opt(lat.p99, 0),
@@ -218,10 +222,12 @@ fn draw(f: &mut Frame, header: &str, s: Option<&Snapshot>) {
     let lat = &s.latency_us;
     let text = [
         format!(
-            "k {}   t_k {} s   next t_k {} s",
+            "k {}   t_k {} s   next t_k {} s   (seen from k {}, {} missed)",
             s.k.map_or("-".into(), |k| k.to_string()),
             opt(s.t_k_s, 3),
-            opt(s.next_t_s, 3)
+            opt(s.next_t_s, 3),
+            s.first_k.map_or("-".into(), |k| k.to_string()),
+            s.missed_k
         ),
         format!("x_k  {}", vec4(&s.x)),
         format!("u_k  {}", vec4(&s.u)),
