@@ -17,7 +17,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{
-    CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder, WaitSetGuard, ZeroCopySend,
+    BackpressureStrategy, CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder,
+    WaitSetGuard, ZeroCopySend,
 };
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
@@ -71,8 +72,9 @@ pub struct Qos {
 }
 
 impl Qos {
-    /// A lossless queue: a full buffer is a counted loss, never a silent overwrite. Deep
-    /// enough for the heartbeats of a peer stalled for seconds (one per margin + period).
+    /// A lossless queue: a full buffer is a counted loss (the sender goes on, see [`Tx::open`]),
+    /// never a silent overwrite. Deep enough for the heartbeats of a peer stalled for seconds
+    /// (one per margin + period).
     pub const QUEUE: Qos = Qos {
         buffer: 256,
         latest_value: false,
@@ -146,11 +148,17 @@ pub struct Tx<S: Service, T: Payload> {
 }
 
 impl<S: Service, T: Payload> Tx<S, T> {
-    /// Open (or create) the channel `name` for sending.
+    /// Open (or create) the channel `name` for sending. A receiver whose queue is full misses
+    /// the message (its count falls behind the sender's, a counted loss) instead of holding up
+    /// the sender: iceoryx2's default would make the publisher wait until that receiver reads,
+    /// so any stopped subscriber — a stalled role, or an observer such as `kairos watch` or the
+    /// Python tap that was stopped — would stall the loop. A live role never has more than a
+    /// few messages pending.
     pub fn open(node: &Node<S>, name: &'static str, qos: Qos) -> Result<Self, LinkError> {
         let (service, ev) = open_pubsub::<S, T>(node, name, qos)?;
         let publisher = service
             .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| LinkError::ipc(format!("publisher {name}"), e))?;
         let notifier = ev
@@ -445,5 +453,74 @@ pub fn wait_once(ws: &WaitSet<crate::Ipc>, timeout: Duration) -> Result<bool, Li
         Ok(WaitSetRunResult::TerminationRequest) => Ok(false),
         Ok(_) => Ok(true),
         Err(e) => Err(LinkError::ipc("wait", e)),
+    }
+}
+
+/// A passive receiving end for an observer of a run (`kairos watch`): it opens the service
+/// (never creates it), subscribes, and copies out what comes. It opens no event service, so
+/// no notifier or listener count of the run changes, and it publishes nothing.
+pub struct Observer<T: Payload> {
+    service: PubSub<crate::Ipc, T>,
+    subscriber: Subscriber<crate::Ipc, T, ()>,
+}
+
+/// Why an [`Observer`] is not there yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NotYet {
+    /// The service does not exist (yet), or is being created.
+    NoService,
+    /// The service has no subscriber of its own yet (see [`Observer::join`]'s `needs_consumer`).
+    NoConsumer,
+    /// Every subscriber slot of the service is taken.
+    Full,
+}
+
+impl<T: Payload> Observer<T> {
+    /// Subscribe to `name` on `node` with a queue of `qos.buffer`. With `needs_consumer`, only
+    /// once the service has a subscriber of its own: the roles count subscribers to see their
+    /// peers (sensor/src/driver.rs `connected`, the controller's and actuator's `await_peers`),
+    /// and an observer that came first would count as the missing peer. A type that differs
+    /// from the run's is [`LinkError::Incompatible`].
+    pub fn join(
+        node: &Node<crate::Ipc>,
+        name: &str,
+        qos: Qos,
+        needs_consumer: bool,
+    ) -> Result<Result<Self, NotYet>, LinkError> {
+        let sname = ServiceName::new(name).map_err(|e| LinkError::ipc("service name", e))?;
+        let service = match node.service_builder(&sname).publish_subscribe::<T>().open() {
+            Ok(s) => s,
+            Err(PublishSubscribeOpenError::IncompatibleTypes) => {
+                return Err(LinkError::Incompatible { service: name.into() })
+            }
+            Err(_) => return Ok(Err(NotYet::NoService)),
+        };
+        if needs_consumer && service.dynamic_config().number_of_subscribers() == 0 {
+            return Ok(Err(NotYet::NoConsumer));
+        }
+        match service.subscriber_builder().buffer_size(qos.buffer).create() {
+            Ok(subscriber) => Ok(Ok(Observer { service, subscriber })),
+            Err(_) => Ok(Err(NotYet::Full)),
+        }
+    }
+
+    /// Every pending message, oldest first.
+    pub fn take(&self, mut f: impl FnMut(&T)) -> Result<usize, LinkError> {
+        let mut k = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(s)) => {
+                    k += 1;
+                    f(s.payload());
+                }
+                Ok(None) => return Ok(k),
+                Err(e) => return Err(LinkError::ipc("receive (observer)", e)),
+            }
+        }
+    }
+
+    /// Publishers connected now.
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
     }
 }
