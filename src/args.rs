@@ -99,7 +99,7 @@ pub struct RunArgs {
     /// How often the event-triggered sensor checks the state, in s.
     #[arg(long, allow_negative_numbers = true, default_value_t = 1e-3)]
     pub event_check: f64,
-    /// nested (normalised, default) | faithful (eqs. 16–17 as printed) | pi (policy iteration) | fixed (W0, no learning).
+    /// nested (normalised, default) | faithful (eqs. 16–17 as printed) | pi (policy iteration) | fixed (W0, no learning) | irl (integral RL from measured intervals: learns the plant, not the model; its default trigger is predictive).
     #[arg(long)]
     pub critic: Option<CriticLaw>,
     /// Run length in s (pendulum 50, crane 40).

@@ -112,6 +112,18 @@ fn online_irl_converges_from_w0_in_one_self_triggered_run_to_the_worlds_care() {
     assert!(em >= 0.08, "only {em:.4} off the model's: it did not learn the world");
     assert!(heavy["settled"].as_bool().unwrap());
     assert!(heavy["critic_updates"].as_u64().unwrap() >= 3);
+    // Its default trigger is predictive (the paper's is refused, see below), and a push or a
+    // little noise does not stop it learning.
+    let default = run(&["sim", "--json", "--critic", "irl"]);
+    assert_eq!(default["trigger"].as_str(), Some("predictive"));
+    for extra in [["--push", "3:1,-1"], ["--noise", "0.001"]] {
+        let mut a = vec!["sim", "--json", "--critic", "irl"];
+        a.extend_from_slice(&extra);
+        let v = run(&a);
+        let e = f(&v, &["learning", "error_vs_world_care"]);
+        assert!(e <= 0.06, "{extra:?}: {e:.4} off the CARE");
+        assert!(v["settled"].as_bool().unwrap(), "{extra:?}");
+    }
     // The crane, 10 weights, from its W0.
     let crane = run(&[
         "sim",
@@ -173,6 +185,13 @@ fn learning_flags_that_do_not_apply_are_refused_naming_them() {
         (vec!["sim", "--critic", "fixed", "--extrapolate"], "--extrapolate"),
         (vec!["train", "--critic", "nested"], "--critic"),
         (vec!["sim", "--critic", "irll"], "irl"),
+        (vec!["sim", "--critic", "irl", "--trigger", "paper"], "--critic irl"),
+        (
+            vec![
+                "train", "--critic", "irl", "--plant", "crane", "--basis", "paper", "--region", "0.1",
+            ],
+            "--region",
+        ),
         (
             vec!["demo", "--critic", "pi", "--extrapolate", "--run-id", "lbad"],
             "--extrapolate",

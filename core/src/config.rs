@@ -365,14 +365,7 @@ impl Setup {
             // The crane's full-basis W0 with x3² dropped gives the paper's 9-term W0.
             basis.embed(&Basis::quadratic(plant.n), &d.w0)
         };
-        let kind = cfg.trigger.unwrap_or(if plant.preset {
-            TriggerKind::Paper
-        } else {
-            TriggerKind::Predictive
-        });
-        let law = cfg
-            .critic
-            .unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi });
+        let (law, kind) = law_and_trigger(cfg, &plant)?;
         let region = match cfg.region.or(d.train_region) {
             Some(r) => vec![r; plant.n],
             None => plant.default_region(),
@@ -399,8 +392,9 @@ impl Setup {
         };
         let plant = Arc::new(plant);
         let world = world.map_or_else(|| Arc::clone(&plant), Arc::new);
-        let critic =
-            Critic::new(basis.clone(), law, gains, w_start).with_extrapolation(extrapolation_of(cfg, law, &region)?);
+        let critic = Critic::new(basis.clone(), law, gains, w_start)
+            .with_extrapolation(extrapolation_of(cfg, law, &region)?)
+            .with_sensor_noise(cfg.noise);
         let trigger = Trigger {
             config: tcfg.clone(),
             constants,
@@ -435,6 +429,29 @@ impl Setup {
     pub fn world_is_model(&self) -> bool {
         Arc::ptr_eq(&self.world.plant, &self.plant)
     }
+}
+
+/// The critic law and the trigger: the flags', else the plant's defaults (a preset's trigger is
+/// the paper's, but not for irl), refusing irl with the paper's trigger.
+fn law_and_trigger(cfg: &RunConfig, plant: &Plant) -> Result<(CriticLaw, TriggerKind), ConfigError> {
+    let law = cfg
+        .critic
+        .unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi });
+    // A preset's default trigger is the paper's, but not for irl (refused below).
+    let kind = cfg.trigger.unwrap_or(if plant.preset && law != CriticLaw::Irl {
+        TriggerKind::Paper
+    } else {
+        TriggerKind::Predictive
+    });
+    if law == CriticLaw::Irl && kind == TriggerKind::Paper {
+        // Eq. 35's intervals are sized for the paper's own critic: measured with irl's
+        // learned gain they hold u for 0.6 s and the pendulum diverges (docs/learning.md).
+        return Err(ConfigError::invalid(
+            "--critic irl",
+            "does not run with --trigger paper (eq. 35 sizes its intervals for the nested law, and with irl's learned gain they are long enough to lose the pendulum); use --trigger predictive, guarded, event or periodic",
+        ));
+    }
+    Ok((law, kind))
 }
 
 /// The extrapolation points of `--extrapolate`: [`DEFAULT_POINTS`] of the box Ω, at

@@ -92,6 +92,13 @@ impl Critic {
         self
     }
 
+    /// The same critic told the sensor's noise σ per component (`irl` weighs the intervals
+    /// that start within its noise floor less: crate::irl::Replay::with_noise).
+    pub fn with_sensor_noise(mut self, sigma: f64) -> Critic {
+        self.replay = Replay::default().with_noise(sigma, self.basis.n());
+        self
+    }
+
     /// The extrapolation, if any.
     pub fn extrapolation(&self) -> Option<&Extrapolation> {
         self.extrapolation.as_ref()

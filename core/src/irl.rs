@@ -85,10 +85,12 @@ pub fn irl_train(
     let mut history: Vec<Vec<f64>> = Vec::new();
     let mut converged = false;
     for it in 1..=opts.train.max_iterations {
-        let (w, k_next) = replay.evaluate(model, basis, &k).ok_or(TrainError::RankDeficient {
-            rank: 0,
-            terms: basis.len() + m * n,
-        })?;
+        let (w, k_next) = replay
+            .evaluate(model, basis, &k, MIN_EXCITATION_OFFLINE)
+            .map_err(|rank| TrainError::RankDeficient {
+                rank,
+                terms: basis.len() + m * n,
+            })?;
         let done = history.last().is_some_and(|p: &Vec<f64>| {
             p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() <= opts.train.tolerance
         });
@@ -121,6 +123,43 @@ pub const REPLAY_CAP: usize = 256;
 /// Smallest ratio of the least to the largest eigenvalue of ΦᵀΦ over the held intervals at
 /// which they are taken to determine every weight.
 pub const MIN_EXCITATION: f64 = 1e-6;
+
+/// κ/(σ√n): intervals starting within this many noise standard deviations of the origin weigh
+/// less than the rest in proportion to ‖x₀‖²/κ².
+pub const NOISE_FLOOR: f64 = 20.0;
+
+/// The online critic evaluates once it holds this many intervals per weight: with as many as
+/// weights, the first evaluation of a periodic run (three 0.05 s intervals) passed the
+/// excitation bound but overshot ([4.08, 0.53, 1.43]), and its cost was 4.92 against W0's 2.67;
+/// with twice as many, 2.12 (docs/learning.md).
+pub const MIN_INTERVALS_PER_TERM: usize = 2;
+
+/// An interval whose residual exceeds this many times the median is dropped from the replay
+/// (measured: 20 also dropped informative intervals of the crane, 4.7 % off its CARE instead of
+/// 1.6 %; 100 and 1000 give the same runs; docs/learning.md).
+pub const OUTLIER: f64 = 100.0;
+
+/// Smallest eigenvalue ratio of the offline trainer's normal matrix (its probed intervals are
+/// rich; the bound only catches a truly undetermined term, as policy iteration's SVD does).
+pub const MIN_EXCITATION_OFFLINE: f64 = 1e-14;
+
+/// Solve the normal equations (AᵀA) θ = Aᵀb when every eigenvalue of AᵀA is at least
+/// `min_excitation` of the largest (the rows determine every unknown) and the solution is
+/// finite; otherwise Err with the number of eigenvalues that pass (the unknowns determined).
+fn solve_normal(ata: DMatrix<f64>, atb: DVector<f64>, min_excitation: f64) -> Result<DVector<f64>, usize> {
+    let eig = ata.clone().symmetric_eigenvalues();
+    let top = eig.max();
+    let rank = eig.iter().filter(|&&e| top > 0.0 && e >= min_excitation * top).count();
+    if rank < eig.len() {
+        return Err(rank);
+    }
+    let th = ata.cholesky().ok_or(rank)?.solve(&atb);
+    if th.iter().all(|v| v.is_finite()) {
+        Ok(th)
+    } else {
+        Err(0)
+    }
+}
 
 /// Most policy-iteration sweeps over the replayed intervals at one sample.
 pub const SWEEPS: usize = 30;
@@ -193,6 +232,10 @@ struct Interval {
 pub struct Replay {
     held: VecDeque<Interval>,
     cap: usize,
+    /// κ of [`Replay::scale`]: the noise floor of the intervals' ends.
+    floor: f64,
+    /// Intervals dropped as outliers ([`Replay::prune`]).
+    pub pruned: u64,
     /// Intervals recorded.
     pub recorded: u64,
     /// Policy-iteration sweeps done over the replayed intervals.
@@ -215,9 +258,18 @@ impl Replay {
         Replay {
             held: VecDeque::new(),
             cap: cap.max(1),
+            floor: 0.0,
+            pruned: 0,
             recorded: 0,
             sweeps: 0,
         }
+    }
+
+    /// The same memory with noise floor κ = [`NOISE_FLOOR`]·σ·√n for a sensor of noise σ per
+    /// component.
+    pub fn with_noise(mut self, sigma: f64, n: usize) -> Replay {
+        self.floor = NOISE_FLOOR * sigma * (n as f64).sqrt();
+        self
     }
 
     /// Record the interval from `x0` to `x1` under the held `u`, with `dmom` the increment of
@@ -261,6 +313,36 @@ impl Replay {
         self.held.is_empty()
     }
 
+    /// Row scale of an interval starting at `x0`: 1/(‖x₀‖² + κ²), so that intervals weigh
+    /// alike whatever their size, except those within the noise floor κ, whose ends are mostly
+    /// measurement noise (the integrators are exact; x at the ends is read by the sensor).
+    fn scale(&self, x0: &DVector<f64>) -> f64 {
+        1.0 / (x0.norm_squared() + self.floor * self.floor)
+    }
+
+    /// The equation of interval `iv` for policy K with the input map `b` known, scaled: the
+    /// coefficients of W and the right-hand side.
+    fn row_given_b(
+        &self,
+        iv: &Interval,
+        basis: &Basis,
+        b: &DMatrix<f64>,
+        k: &DMatrix<f64>,
+        qk: &DMatrix<f64>,
+    ) -> (DVector<f64>, f64) {
+        let bu = b * &iv.u;
+        let bkm = b * k * &iv.m;
+        let d = &iv.x1 * iv.x1.transpose()
+            - &iv.x0 * iv.x0.transpose()
+            - (&bu * iv.s.transpose() + &iv.s * bu.transpose())
+            - (&bkm + bkm.transpose());
+        let sc = self.scale(&iv.x0);
+        (
+            DVector::from_vec(basis.trace_coeffs(&d)) * sc,
+            -(qk * &iv.m).trace() * sc,
+        )
+    }
+
     /// Evaluate policy K (μ = −Kx) over every held interval with the input map `b` known: the
     /// least-squares weights, None while the intervals do not determine them all.
     fn evaluate_given_b(&self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, k: &DMatrix<f64>) -> Option<Vec<f64>> {
@@ -269,28 +351,49 @@ impl Replay {
         let mut ata = DMatrix::<f64>::zeros(l, l);
         let mut atb = DVector::<f64>::zeros(l);
         for iv in &self.held {
-            let bu = b * &iv.u;
-            let bkm = b * k * &iv.m;
-            let d = &iv.x1 * iv.x1.transpose()
-                - &iv.x0 * iv.x0.transpose()
-                - (&bu * iv.s.transpose() + &iv.s * bu.transpose())
-                - (&bkm + bkm.transpose());
-            let sc = 1.0 / iv.x0.norm_squared();
-            let c = DVector::from_vec(basis.trace_coeffs(&d)) * sc;
-            let rhs = -(&qk * &iv.m).trace() * sc;
+            let (c, rhs) = self.row_given_b(iv, basis, b, k, &qk);
             ata += &c * c.transpose();
             atb += &c * rhs;
         }
-        let eig = ata.clone().symmetric_eigenvalues();
-        if !(eig.max() > 0.0 && eig.min() >= MIN_EXCITATION * eig.max()) {
-            return None;
+        solve_normal(ata, atb, MIN_EXCITATION)
+            .ok()
+            .map(|w| w.iter().cloned().collect())
+    }
+
+    /// Drop the intervals that no value satisfies: those whose residual under the weights in
+    /// force `w` exceeds [`OUTLIER`] times the median (an interval the plant was pushed in, or
+    /// one of noise), so that one bad interval cannot hold every later evaluation off.
+    fn prune(&mut self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, w: &[f64]) {
+        if self.held.len() < 2 * basis.len() {
+            return;
         }
-        let w = ata.cholesky()?.solve(&atb);
-        w.iter().all(|v| v.is_finite()).then(|| w.iter().cloned().collect())
+        let k = &plant.r_inv * b.transpose() * basis.p_of(w);
+        let qk = &plant.q + k.transpose() * &plant.r * &k;
+        let wv = DVector::from_column_slice(w);
+        let res: Vec<f64> = self
+            .held
+            .iter()
+            .map(|iv| {
+                let (c, rhs) = self.row_given_b(iv, basis, b, &k, &qk);
+                (c.dot(&wv) - rhs).abs()
+            })
+            .collect();
+        let mut sorted = res.clone();
+        sorted.sort_by(f64::total_cmp);
+        let bound = OUTLIER * sorted[sorted.len() / 2];
+        if bound.is_nan() || bound <= 0.0 {
+            return;
+        }
+        let before = self.held.len();
+        let mut it = res.iter();
+        self.held.retain(|_| it.next().is_some_and(|r| *r <= bound));
+        self.pruned += (before - self.held.len()) as u64;
     }
 
     /// The online critic's policy iteration over the held intervals from the policy of weights
-    /// `w`, with B = g(0) of the model: evaluate, improve (K = R⁻¹BᵀP), until the weights move by less than 10⁻⁹ of their norm or
+    /// `w`, with B = g(0) of the model, once [`MIN_INTERVALS_PER_TERM`] intervals per weight are
+    /// held: prune the intervals no value satisfies, then evaluate,
+    /// improve (K = R⁻¹BᵀP), until the weights move by less than 10⁻⁹ of their norm or
     /// [`SWEEPS`]. Each evaluation must be positive definite (the value of a stabilising
     /// policy is); the last one that is, is returned. None while nothing is determined.
     pub fn improve_given_b(&mut self, plant: &Plant, basis: &Basis, w: &[f64]) -> Option<Vec<f64>> {
@@ -298,6 +401,10 @@ impl Replay {
         let mut g = [0.0; MAX_N * MAX_M];
         plant.g(&vec![0.0; n], &mut g);
         let b = DMatrix::from_row_slice(n, plant.m, &g[..n * plant.m]);
+        if self.held.len() < MIN_INTERVALS_PER_TERM * basis.len() {
+            return None;
+        }
+        self.prune(plant, basis, &b, w);
         let gain = |w: &[f64]| &plant.r_inv * b.transpose() * basis.p_of(w);
         let mut cur: Option<Vec<f64>> = None;
         let mut k = gain(w);
@@ -323,9 +430,15 @@ impl Replay {
     }
 
     /// Evaluate policy K (μ = −Kx) over every held interval and improve it in the same solve:
-    /// the least-squares (W, K⁺) of the off-policy equation, None while the intervals do not
-    /// determine them all.
-    pub(crate) fn evaluate(&self, plant: &Plant, basis: &Basis, k: &DMatrix<f64>) -> Option<(Vec<f64>, DMatrix<f64>)> {
+    /// the least-squares (W, K⁺) of the off-policy equation; Err(unknowns determined) while the
+    /// intervals do not determine them all.
+    pub(crate) fn evaluate(
+        &self,
+        plant: &Plant,
+        basis: &Basis,
+        k: &DMatrix<f64>,
+        min_excitation: f64,
+    ) -> Result<(Vec<f64>, DMatrix<f64>), usize> {
         let (n, m, l) = (plant.n, plant.m, basis.len());
         let q = l + m * n;
         let qk = &plant.q + k.transpose() * &plant.r * k;
@@ -335,7 +448,7 @@ impl Replay {
         for iv in &self.held {
             let d = &iv.x1 * iv.x1.transpose() - &iv.x0 * iv.x0.transpose();
             let nr = (&iv.s * iv.u.transpose() + &iv.m * k.transpose()) * &plant.r;
-            let sc = 1.0 / iv.x0.norm_squared();
+            let sc = self.scale(&iv.x0);
             for (p, c) in basis.trace_coeffs(&d).into_iter().enumerate() {
                 row[p] = c * sc;
             }
@@ -348,17 +461,10 @@ impl Replay {
             ata += &row * row.transpose();
             atb += &row * rhs;
         }
-        let eig = ata.clone().symmetric_eigenvalues();
-        if !(eig.max() > 0.0 && eig.min() >= MIN_EXCITATION * eig.max()) {
-            return None;
-        }
-        let th = ata.cholesky()?.solve(&atb);
-        if !th.iter().all(|v| v.is_finite()) {
-            return None;
-        }
+        let th = solve_normal(ata, atb, min_excitation)?;
         let w = th.rows(0, l).iter().cloned().collect();
         let k_next = DMatrix::from_row_slice(m, n, th.rows(l, m * n).as_slice());
-        Some((w, k_next))
+        Ok((w, k_next))
     }
 }
 
@@ -447,7 +553,9 @@ mod tests {
         }
         let w = r.improve_given_b(&p, &basis, &[0.502, -0.489, 0.012]).unwrap();
         // The same intervals, model-free: the value and the gain of the CARE, without B.
-        let (w_free, k) = r.evaluate(&p, &basis, &gain_of(&p, &basis, &w)).unwrap();
+        let (w_free, k) = r
+            .evaluate(&p, &basis, &gain_of(&p, &basis, &w), MIN_EXCITATION)
+            .unwrap();
         let k_care = &p.r_inv * bm.transpose() * &care;
         assert!((&k - &k_care).norm() < 1e-4 * k_care.norm(), "{k} vs {k_care}");
         assert!(

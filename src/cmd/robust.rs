@@ -227,10 +227,14 @@ fn default_push(w: &Plant, run: &RunArgs) -> Push {
 /// default (its Table I pairing, nested for the presets), the others with the Riccati-optimal
 /// critic (pi) they are specified with.
 fn critic_for(run: &RunArgs, t: TriggerKind) -> Option<CriticLaw> {
-    run.critic.or(match t {
-        TriggerKind::Paper => None,
-        _ => Some(CriticLaw::Pi),
-    })
+    match (run.critic, t) {
+        // irl does not run with the paper's trigger (core/src/config.rs): its row keeps the
+        // paper's own critic.
+        (Some(CriticLaw::Irl), TriggerKind::Paper) => None,
+        (Some(c), _) => Some(c),
+        (None, TriggerKind::Paper) => None,
+        (None, _) => Some(CriticLaw::Pi),
+    }
 }
 
 fn setup(run: &RunArgs, case: &Case, t: TriggerKind) -> Result<Setup> {

@@ -41,12 +41,22 @@ fn train_options(setup: &Setup, states: usize, run: &RunArgs) -> TrainOptions {
 fn irl(run: &RunArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Value)> {
     let opts = IrlOptions {
         train: train_options(setup, states, run),
-        interval_s: setup.plant.defaults.period_s,
+        interval_s: setup.trigger.period_s,
         dt_s: setup.sim.dt_s,
     };
     let (world, model) = (&setup.world.plant, &setup.plant);
     let (tr, gain) = irl_train(world, model, &setup.basis, &opts)
         .map_err(|e| user(kairos_core::ConfigError::invalid("--critic irl", e.to_string())))?;
+    if !tr.positive_definite {
+        return Err(user(kairos_core::ConfigError::invalid(
+            "--region",
+            format!(
+                "integral RL over ±{:.3} ended on a value function that is not positive definite \
+                 (the basis cannot represent V* there, HJB residual {:.2e}); use a smaller --region",
+                setup.region[0], tr.hjb_residual
+            ),
+        )));
+    }
     // Gains row-major (m × n): μ = −Kx.
     let world_k = kairos_core::train::lqr_gain(world).map(|(k, _)| row_major(&k));
     // What model-based policy iteration reaches on the world itself (f known), and on the model.
@@ -56,22 +66,37 @@ fn irl(run: &RunArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Valu
     let model_pi = policy_iteration(model, &setup.basis, &opts.train)
         .ok()
         .map(|t| t.weights);
+    let mut extra = references(setup, &tr.weights);
+    if let Some(o) = extra.as_object_mut() {
+        o.extend(
+            json!({
+                "world_pi_weights": world_pi,
+                "model_pi_weights": model_pi,
+                "error_vs_world_pi": world_pi.as_ref().map(|r| rel_dist(&tr.weights, r)),
+                "interval_s": opts.interval_s,
+                // K learned without f or g, and the world's LQR gain.
+                "gain": row_major(&gain),
+                "world_lqr_gain": world_k,
+            })
+            .as_object()
+            .cloned()
+            .unwrap_or_default(),
+        );
+    }
+    Ok((tr, extra))
+}
+
+/// The world and both Riccati solutions, with the distances of `w` from them.
+fn references(setup: &Setup, w: &[f64]) -> Value {
+    let (world, model) = (&setup.world.plant, &setup.plant);
     let world_care = care_weights(world, &setup.basis);
-    let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| rel_dist(&tr.weights, r));
-    let extra = json!({
+    let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| rel_dist(w, r));
+    json!({
         "world": world.name,
         "world_riccati_weights": world_care,
-        "world_pi_weights": world_pi,
-        "model_pi_weights": model_pi,
         "error_vs_world_care": dist(&world_care),
-        "error_vs_world_pi": dist(&world_pi),
         "error_vs_model_care": dist(&care_weights(model, &setup.basis)),
-        "interval_s": opts.interval_s,
-        // K learned without f or g, and the world's LQR gain.
-        "gain": row_major(&gain),
-        "world_lqr_gain": world_k,
-    });
-    Ok((tr, extra))
+    })
 }
 
 /// `kairos train [--json]`.
@@ -101,6 +126,8 @@ pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
     let setup = Setup::build(&cfg).map_err(user);
     let (tr, extra) = match (&setup, law) {
         (Ok(s), CriticLaw::Irl) => irl(run, s, cfg.states).map(|(t, e)| (Some(t), e)),
+        // Policy iteration trains on the model; against a world apart from it, say how far.
+        (Ok(s), _) if !s.world_is_model() => Ok((None, references(s, &s.train.as_ref().expect("pi trains").weights))),
         _ => Ok((None, json!({}))),
     }
     .inspect_err(|_| bar.finish_and_clear())?;
@@ -164,8 +191,13 @@ fn print_text(
     };
     let on = if law == CriticLaw::Irl {
         format!(
-            "IRL on world {} (model {}, g of the model)",
+            "integral RL on world {} from measured intervals (neither f nor g; model {} gives the initial policy)",
             setup.world.plant.name, setup.plant.name
+        )
+    } else if !setup.world_is_model() {
+        format!(
+            "plant {} (the model; world {} is not trained on)",
+            setup.plant.name, setup.world.plant.name
         )
     } else {
         format!("plant {}", setup.plant.name)
@@ -181,13 +213,34 @@ fn print_text(
     if let Some(w) = &riccati {
         println!("  CARE (lin.)  {}  (model)", fmt_vec(w));
     }
-    if let Some(w) = extra["world_riccati_weights"].as_array() {
-        let w: Vec<f64> = w.iter().filter_map(Value::as_f64).collect();
-        println!(
+    let floats = |k: &str| {
+        extra[k]
+            .as_array()
+            .map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<f64>>())
+    };
+    match floats("world_riccati_weights") {
+        Some(w) if !setup.world_is_model() => println!(
             "  CARE (lin.)  {}  (world; weights {:.2} % off it, the model's CARE {:.2} % off)",
             fmt_vec(&w),
             100.0 * rel_dist(&tr.weights, &w),
             riccati.as_ref().map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
+        ),
+        Some(w) => println!("  weights {:.2} % off the CARE", 100.0 * rel_dist(&tr.weights, &w)),
+        None => {}
+    }
+    if let Some(w) = floats("world_pi_weights") {
+        println!(
+            "  PI on world  {}  (f and g known; weights {:.2} % off it)",
+            fmt_vec(&w),
+            100.0 * rel_dist(&tr.weights, &w)
+        );
+    }
+    if let (Some(k), Some(kw)) = (floats("gain"), floats("world_lqr_gain")) {
+        println!(
+            "  gain K       {}  (μ = −Kx; the world's LQR gain {}, {:.2} % off)",
+            fmt_vec(&k),
+            fmt_vec(&kw),
+            100.0 * rel_dist(&k, &kw)
         );
     }
     println!(
