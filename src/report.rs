@@ -1,13 +1,12 @@
 //! JSON reports and CSV traces of single-process runs.
 
 use std::fs;
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result};
 use kairos_core::sim::SimReport;
 use kairos_core::train::{hjb_residual, training_states, TrainOptions};
-use kairos_core::Setup;
+use kairos_core::{trace, Setup};
 use serde_json::{json, Value};
 
 /// The HJB residual of `w` over the run's region (2000 states, fixed seed).
@@ -67,19 +66,22 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     v
 }
 
-fn header(prefix: &str, k: usize) -> String {
-    (1..=k).map(|i| format!(",{prefix}{i}")).collect()
-}
-
-fn row(vals: &[f64]) -> String {
-    vals.iter().map(|v| format!(",{v}")).collect()
-}
-
-/// Write `trace.csv` (states), `samples.csv` (samples with weights) and `report.json`.
+/// Write `trace.csv` (states), `samples.csv` (samples with weights) and `report.json`, each
+/// named `TAG_…` when `tag` is not empty (the CSV lines: `kairos_core::trace`).
 pub fn write_traces(dir: &Path, tag: &str, setup: &Setup, r: &SimReport, report: &Value) -> Result<()> {
     fs::create_dir_all(dir).with_context(|| format!("--out: cannot create {}", dir.display()))?;
     let (n, m, l) = (setup.plant.n, setup.plant.m, setup.basis.len());
     let tr = r.traces.as_ref().context("no traces recorded")?;
+    let mut states = trace::trace_header(n, m);
+    tr.states.iter().for_each(|s| states.push_str(&trace::trace_line(s)));
+    let mut samples = trace::samples_header(n, m, l);
+    tr.samples.iter().for_each(|s| samples.push_str(&trace::sample_line(s)));
+    write_run(dir, tag, &states, &samples, report)
+}
+
+/// `[TAG_]trace.csv`, `[TAG_]samples.csv` and `[TAG_]report.json` in `dir`, as `sim --out`
+/// names them (the demo writes its runs' traces with it too).
+pub fn write_run(dir: &Path, tag: &str, states: &str, samples: &str, report: &Value) -> Result<()> {
     let name = |f: &str| {
         dir.join(if tag.is_empty() {
             f.to_string()
@@ -87,30 +89,8 @@ pub fn write_traces(dir: &Path, tag: &str, setup: &Setup, r: &SimReport, report:
             format!("{tag}_{f}")
         })
     };
-    let mut f = fs::File::create(name("trace.csv"))?;
-    writeln!(f, "t_s{}{}", header("x", n), header("u", m))?;
-    for s in &tr.states {
-        writeln!(f, "{}{}{}", s.t_s, row(&s.x), row(&s.u))?;
-    }
-    let mut f = fs::File::create(name("samples.csv"))?;
-    writeln!(
-        f,
-        "t_s{}{},interval_s{}",
-        header("x", n),
-        header("u", m),
-        header("w", l)
-    )?;
-    for s in &tr.samples {
-        writeln!(
-            f,
-            "{}{}{},{}{}",
-            s.t_s,
-            row(&s.x),
-            row(&s.u),
-            s.planned_interval_s,
-            row(&s.weights)
-        )?;
-    }
+    fs::write(name("trace.csv"), states)?;
+    fs::write(name("samples.csv"), samples)?;
     fs::write(name("report.json"), serde_json::to_string_pretty(report)?)?;
     Ok(())
 }

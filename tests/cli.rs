@@ -447,6 +447,10 @@ fn sim_out_writes_csv_traces_with_headers() {
     for line in trace.lines().skip(1) {
         assert_eq!(line.split(',').count(), 4, "{line}");
     }
+    // A row every 10 ms of plant time (it had rows only at the sampling instants): 0 … 50 s.
+    let mut times: Vec<&str> = trace.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    times.dedup();
+    assert_eq!(times.len(), 5001, "distinct trace times");
 }
 
 #[test]

@@ -18,6 +18,7 @@ pub mod plant;
 pub mod riccati;
 pub mod rng;
 pub mod sim;
+pub mod trace;
 pub mod train;
 pub mod trigger;
 pub mod watch;

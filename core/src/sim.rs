@@ -9,6 +9,8 @@ use serde::Serialize;
 use crate::controller::{Controller, Refusal};
 use crate::hash::TrajectoryHash;
 pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
+pub use crate::trace::{SampleRow, StateTrace, TraceRow, Traces};
+use crate::trace::advance_traced;
 use crate::watch::Watch;
 use crate::world::{PushReport, PushTrain, Reactions, World};
 
@@ -32,41 +34,6 @@ impl Divergence {
             Divergence::Controller(r) => r.describe().to_string(),
         }
     }
-}
-
-/// One row of the state trace.
-#[derive(Debug, Clone, Serialize)]
-pub struct TraceRow {
-    /// Plant time, s.
-    pub t_s: f64,
-    /// State.
-    pub x: Vec<f64>,
-    /// Input being held.
-    pub u: Vec<f64>,
-}
-
-/// One sampling instant.
-#[derive(Debug, Clone, Serialize)]
-pub struct SampleRow {
-    /// t_k, s.
-    pub t_s: f64,
-    /// x_k.
-    pub x: Vec<f64>,
-    /// u_k.
-    pub u: Vec<f64>,
-    /// Δ_k the controller planned, s.
-    pub planned_interval_s: f64,
-    /// Critic weights after the update at t_k.
-    pub weights: Vec<f64>,
-}
-
-/// Traces recorded when asked (`--out`).
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct Traces {
-    /// State and input every `every_steps` steps.
-    pub states: Vec<TraceRow>,
-    /// Every sample.
-    pub samples: Vec<SampleRow>,
 }
 
 /// What one run measured (the `--json` key names; docs/traces.md lists them).
@@ -159,19 +126,6 @@ impl SampleLog {
     }
 }
 
-/// Record the state row of the trace when the step is on the trace grid.
-fn record_state(traces: &mut Option<Traces>, every: u64, integ: &Integrator, u: &[f64]) {
-    if let Some(tr) = traces.as_mut() {
-        if integ.step().is_multiple_of(every) {
-            tr.states.push(TraceRow {
-                t_s: integ.t_s(),
-                x: integ.x().to_vec(),
-                u: u.to_vec(),
-            });
-        }
-    }
-}
-
 /// What the sensor side of a run does between samples: its watch (`event`, `guarded`), how it
 /// reads the world, and what it counted.
 struct SensorSide<'w> {
@@ -189,15 +143,13 @@ fn hold(
     u: &[f64],
     next: u64,
     side: &mut SensorSide,
-    trace: (&mut Option<Traces>, u64),
+    mut trace: Option<&mut StateTrace>,
 ) -> bool {
     let every = side.watch.as_ref().map(|w| w.check().every_steps);
-    let (traces, trace_every) = trace;
     let mut ok = true;
     while integ.step() < next && ok {
         let chunk = every.map_or(next - integ.step(), |c| c.min(next - integ.step()));
-        ok = integ.advance(u, chunk);
-        record_state(traces, trace_every, integ, u);
+        ok = advance_traced(integ, u, chunk, trace.as_deref_mut());
         if integ.step() >= next || !ok {
             break;
         }
@@ -274,8 +226,8 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
         looks: 0,
     };
     let mut log = SampleLog::default();
-    let mut traces = opts.trace_every_steps.map(|_| Traces::default());
-    let every = opts.trace_every_steps.unwrap_or(u64::MAX).max(1);
+    let mut states = opts.trace_every_steps.map(StateTrace::new);
+    let mut samples = Vec::new();
     let mut divergence: Option<(u64, Divergence)> = None;
 
     while integ.step() < end {
@@ -284,8 +236,9 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
         side.reactions.on_sample(step);
         let d = controller.on_sample(step as f64 * dt, &x_k[..n]);
         log.record(step, &x_k[..n], &d.u[..m]);
-        if let Some(tr) = traces.as_mut() {
-            tr.samples.push(SampleRow {
+        if let Some(tr) = states.as_mut() {
+            tr.record(&integ, &d.u[..m]);
+            samples.push(SampleRow {
                 t_s: step as f64 * dt,
                 x: x_k[..n].to_vec(),
                 u: d.u[..m].to_vec(),
@@ -293,7 +246,6 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
                 weights: controller.weights().to_vec(),
             });
         }
-        record_state(&mut traces, every, &integ, &d.u[..m]);
         if let Some(r) = d.refusal {
             divergence = Some((step, Divergence::Controller(r)));
             break;
@@ -302,10 +254,14 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
             w.arm(step, &x_k[..n], &d.u[..m]);
         }
         let next = (step + d.interval_steps).min(end);
-        if !hold(&mut integ, &d.u[..m], next, &mut side, (&mut traces, every)) {
+        if !hold(&mut integ, &d.u[..m], next, &mut side, states.as_mut()) {
             divergence = Some((integ.diverged_at().unwrap_or(integ.step()), Divergence::State));
             break;
         }
     }
+    let traces = states.map(|s| Traces {
+        states: s.rows,
+        samples,
+    });
     report(controller, &integ, &log, divergence, traces, &side)
 }
