@@ -58,6 +58,7 @@ pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
         resume: lp.resume,
         supervised: lp.supervised,
         prewake: lp.prewake,
+        trace: false,
     };
     o.validate().map_err(user_msg)?;
     Ok(o)

@@ -23,6 +23,7 @@ fn opts() -> LoopOptions {
         speed: 1.0,
         startup_timeout: Duration::from_secs(20),
         peer_timeout: Duration::from_secs(20),
+        trace: false,
     }
 }
 

@@ -6,7 +6,7 @@
 use std::time::{Duration, Instant};
 
 use kairos_core::Setup;
-use kairos_link::checkpoint::Checkpointer;
+use kairos_link::checkpoint::{Checkpointer, TraceFile};
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
 use kairos_link::payload::{Command, PlantState, Tick};
 use kairos_link::prewake::{Prewake, PrewakeStats};
@@ -81,6 +81,8 @@ pub struct Driver<'a, S: Transport> {
     pub cpu0: Option<f64>,
     /// Checkpoints (and the first one that could not be written).
     pub saver: Checkpointer<'a>,
+    /// The state rows' file (`LoopOptions::trace`), appended at each checkpoint and at the end.
+    pub trace: TraceFile,
     /// Commands superseded by a newer one before they were applied.
     pub skipped: u64,
     /// The command in hand was caught by the pre-wake spin, on time: no backlog behind it.
@@ -113,6 +115,11 @@ impl<'a, S: Transport> Driver<'a, S> {
             last_save: Instant::now(),
             cpu0: None,
             saver: Checkpointer::new(scope, "actuator", opts.checkpoint),
+            trace: TraceFile::new(
+                "trace.csv",
+                kairos_core::trace::trace_header(setup.plant.n, setup.plant.m),
+                opts.trace,
+            ),
             skipped: 0,
             fresh: false,
         }
@@ -167,7 +174,16 @@ impl<'a, S: Transport> Driver<'a, S> {
     pub fn save(&mut self, a: &Actuator) {
         let (wire, epoch) = (self.wire(), self.clock.epoch_ns().unwrap_or(0));
         self.saver.save(|| a.checkpoint(wire, epoch));
+        if self.opts.checkpoint {
+            self.flush_trace(a);
+        }
         self.last_save = Instant::now();
+    }
+
+    /// Append the state rows recorded since the last flush to the run's trace file.
+    pub fn flush_trace(&mut self, a: &Actuator) {
+        self.trace
+            .flush(self.scope, a.trace_rows(), kairos_core::trace::trace_line);
     }
 
     fn got(&mut self, e: Option<Event>) -> Option<Event> {

@@ -81,6 +81,9 @@ pub struct ActuatorReport {
     pub prewake: Option<PrewakeStats>,
     /// The first checkpoint that could not be written, if any (checkpoints on).
     pub checkpoint_error: Option<String>,
+    /// The first write of the trace file that failed, if any (traces on).
+    #[serde(default)]
+    pub trace_error: Option<String>,
     /// user + sys CPU time of the loop (from the first command applied to the end), s; None when
     /// the loop never started.
     pub cpu_s: Option<f64>,
@@ -113,10 +116,14 @@ pub fn run_on<S: Transport>(
     let ckpt: Option<Checkpoint> = opts.resume.then(|| scope.read_checkpoint("actuator")).flatten();
     let resumed = ckpt.is_some();
     let mut a = Actuator::new(setup, opts.safe, ckpt);
+    if opts.trace {
+        a = a.with_trace(kairos_core::trace::EVERY_STEPS);
+    }
     let mut driver = Driver::new(&ports, &waiter, scope, setup, opts);
     // Before the first message: the peers are there and on this configuration.
     let joined = scope.join("actuator", resumed, |check| driver.await_peers(check))?;
     let result = joined.and_then(|_| serve(&mut a, &mut driver));
+    driver.flush_trace(&a);
     Ok(report(&a, &ports, &driver, resumed, t0, result.err()))
 }
 
@@ -169,6 +176,7 @@ fn report<S: Transport>(
         resumed,
         prewake: driver.prewake_stats(),
         checkpoint_error: driver.saver.error.clone(),
+        trace_error: driver.trace.error.clone(),
         cpu_s: driver.cpu0.map(|cpu0| cpu_time_s() - cpu0),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),

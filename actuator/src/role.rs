@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use kairos_core::sim::IntegratorState;
+use kairos_core::trace::{advance_traced, StateTrace, TraceRow};
 use kairos_core::world::PushTrain;
 use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
 use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
@@ -91,6 +92,8 @@ pub struct Actuator {
     base: Wire,
     /// Wall ns of plant time 0 from a dead actuator's checkpoint.
     pub resumed_epoch_ns: u64,
+    /// The state rows (`--out`), as `kairos sim` records them.
+    trace: Option<StateTrace>,
 }
 
 impl Actuator {
@@ -119,6 +122,7 @@ impl Actuator {
             ticks: VecDeque::new(),
             base: Wire::default(),
             resumed_epoch_ns: 0,
+            trace: None,
         };
         if let Some(c) = resume {
             a.restore(c);
@@ -143,6 +147,25 @@ impl Actuator {
             for _ in 0..k.min(1_000_000) {
                 self.latency.record_ns(v);
             }
+        }
+    }
+
+    /// Record the state and the input held every `every` integration steps, and at an
+    /// instant on that grid where the input changes (the rows of `kairos sim`'s trace.csv).
+    pub fn with_trace(mut self, every: u64) -> Actuator {
+        self.trace = Some(StateTrace::new(every));
+        self
+    }
+
+    /// The state rows recorded so far (none without [`Actuator::with_trace`]).
+    pub fn trace_rows(&self) -> &[TraceRow] {
+        self.trace.as_ref().map_or(&[], |t| &t.rows)
+    }
+
+    /// A row with the input now held, if the plant's step is on the trace grid.
+    fn mark(&mut self) {
+        if let Some(tr) = self.trace.as_mut() {
+            tr.record(&self.integ, &self.u[..self.m]);
         }
     }
 
@@ -188,7 +211,8 @@ impl Actuator {
         let step = step.min(self.end);
         if step > self.integ.step() {
             let u = self.u;
-            self.integ.advance(&u[..self.m], step - self.integ.step());
+            let steps = step - self.integ.step();
+            advance_traced(&mut self.integ, &u[..self.m], steps, self.trace.as_mut());
         }
     }
 
@@ -215,6 +239,7 @@ impl Actuator {
             self.run_to(now.max(c.step));
         }
         self.apply(c, now_ns);
+        self.mark();
         if now_step.is_some() && self.schedule_known && !self.is_safe() {
             self.run_to(c.step + c.interval_steps);
         }
@@ -278,12 +303,14 @@ impl Actuator {
         }
         self.run_to(now_step);
         self.enter_safe("deadline");
+        self.mark();
         true
     }
 
     /// A restarted actuator: the plant went on without it to `now_step`, with nothing applied.
     pub fn on_resume(&mut self, now_step: u64) {
         self.enter_safe("resumed");
+        self.mark();
         self.run_to(now_step);
     }
 

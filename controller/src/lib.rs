@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use iceoryx2::node::Node;
 use kairos_core::Setup;
-use kairos_link::checkpoint::Checkpointer;
+use kairos_link::checkpoint::{Checkpointer, TraceFile};
 use kairos_link::clock::cpu_time_s;
 use kairos_link::prewake::PrewakeStats;
 use kairos_link::stats::Percentiles;
@@ -65,6 +65,9 @@ pub struct ControllerReport {
     pub prewake: Option<PrewakeStats>,
     /// The first checkpoint that could not be written, if any (checkpoints on).
     pub checkpoint_error: Option<String>,
+    /// The first write of the samples' trace file that failed, if any (traces on).
+    #[serde(default)]
+    pub trace_error: Option<String>,
     /// user + sys CPU time of the loop (from the first message handled to the end), s; None when
     /// the loop never started.
     pub cpu_s: Option<f64>,
@@ -97,28 +100,54 @@ pub fn run_on<S: Transport>(
     let ckpt: Option<Checkpoint> = opts.resume.then(|| scope.read_checkpoint("controller")).flatten();
     let resumed = ckpt.is_some();
     let mut ctl = Controller::new(setup, ckpt);
+    if opts.trace {
+        ctl = ctl.with_samples();
+    }
     let mut driver = Driver::new(&ports, &waiter, setup, opts);
-    let mut saver = Checkpointer::new(scope, "controller", opts.checkpoint);
+    let header = kairos_core::trace::samples_header(setup.plant.n, setup.plant.m, setup.basis.len());
+    let mut saver = Saver {
+        scope,
+        ckpt: Checkpointer::new(scope, "controller", opts.checkpoint),
+        trace: TraceFile::new("samples.csv", header, opts.trace),
+    };
     // Before the first message: the peers are there and on this configuration.
     let joined = scope.join("controller", resumed, |check| driver.await_peers(check))?;
     let result = joined.and_then(|_| serve(&mut ctl, &mut driver, &mut saver));
+    saver.flush(&ctl);
     let mut r = report(&ctl, &driver, setup.sim.dt_s, t0, result.err());
     r.resumed = resumed;
-    r.checkpoint_error = saver.error;
+    r.checkpoint_error = saver.ckpt.error;
+    r.trace_error = saver.trace.error;
     Ok(r)
 }
 
+/// What the controller writes as it goes: its checkpoint and its samples' trace file.
+struct Saver<'a> {
+    scope: &'a RunScope,
+    ckpt: Checkpointer<'a>,
+    trace: TraceFile,
+}
+
+impl Saver<'_> {
+    /// Append the samples recorded since the last flush to the run's trace file.
+    fn flush(&mut self, ctl: &Controller) {
+        self.trace
+            .flush(self.scope, ctl.sample_rows(), kairos_core::trace::sample_line);
+    }
+}
+
 /// The loop: answer every sample until the run is answered to its end or the sensor leaves.
-fn serve<S: Transport>(
-    ctl: &mut Controller,
-    driver: &mut Driver<S>,
-    saver: &mut Checkpointer,
-) -> Result<(), LinkError> {
+/// After each answer the checkpoint (and, with it, the samples so far) is written.
+fn serve<S: Transport>(ctl: &mut Controller, driver: &mut Driver<S>, saver: &mut Saver) -> Result<(), LinkError> {
+    let checkpoints = saver.ckpt.on();
     loop {
         match driver.next(ctl)? {
             Event::Sample(s) => {
                 let a = driver.answer(ctl, &s)?;
-                saver.save(|| ctl.checkpoint(driver.wire()));
+                saver.ckpt.save(|| ctl.checkpoint(driver.wire()));
+                if checkpoints {
+                    saver.flush(ctl);
+                }
                 if ctl.done_after(&a) {
                     return Ok(());
                 }
@@ -159,6 +188,7 @@ fn report<S: Transport>(
         resumed: false,
         prewake: driver.prewake_stats(),
         checkpoint_error: None,
+        trace_error: None,
         cpu_s: driver.cpu0.map(|cpu0| cpu_time_s() - cpu0),
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),

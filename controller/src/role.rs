@@ -3,6 +3,7 @@
 
 use kairos_core::controller::Refusal;
 use kairos_core::sim::SampleLog;
+use kairos_core::trace::SampleRow;
 use kairos_core::{Setup, MAX_M};
 use kairos_link::payload::{Command, Sample, Schedule};
 use serde::{Deserialize, Serialize};
@@ -89,6 +90,8 @@ pub struct Controller {
     /// The instant whose critic update was computed ahead.
     ahead: Option<f64>,
     base: Wire,
+    /// Every sample with its answer (`--out`), as `kairos sim` records them.
+    rows: Option<Vec<SampleRow>>,
 }
 
 impl Controller {
@@ -106,6 +109,7 @@ impl Controller {
             schedule_known: setup.trigger.schedule_known(),
             ahead: None,
             base: Wire::default(),
+            rows: None,
         };
         if let Some(k) = resume {
             c.ctl.resume(&k.weights, k.eps_m, k.last);
@@ -122,11 +126,33 @@ impl Controller {
         c
     }
 
+    /// Record every sample: t_k, x_k, u_k, the planned Δ_k and the weights after the update
+    /// (the rows of `kairos sim`'s samples.csv).
+    pub fn with_samples(mut self) -> Controller {
+        self.rows = Some(Vec::new());
+        self
+    }
+
+    /// The samples recorded so far (none without [`Controller::with_samples`]).
+    pub fn sample_rows(&self) -> &[SampleRow] {
+        self.rows.as_deref().unwrap_or(&[])
+    }
+
     /// The step at a sample: learn on the interval just ended, u_k = û(x_k), t_{k+1}.
     pub fn on_sample(&mut self, s: &Sample) -> Answer {
         let (n, m) = (self.n, self.m);
         let d = self.ctl.on_sample(s.t_s, &s.x[..n]);
         self.log.record(s.step, &s.x[..n], &d.u[..m]);
+        if let Some(rows) = self.rows.as_mut() {
+            rows.push(SampleRow {
+                // As the simulator stamps it: step × dt.
+                t_s: s.step as f64 * self.dt,
+                x: s.x[..n].to_vec(),
+                u: d.u[..m].to_vec(),
+                planned_interval_s: d.interval_s,
+                weights: self.ctl.weights().to_vec(),
+            });
+        }
         if let (None, Some(r)) = (&self.refused, d.refusal) {
             self.refused = Some((s.t_s, r.describe().to_string()));
         }

@@ -9,8 +9,8 @@ use serde::Serialize;
 use crate::controller::{Controller, Refusal};
 use crate::hash::TrajectoryHash;
 pub use crate::integrate::{rk4_step, Integrator, IntegratorState, Rk4Scratch, EXPLODE_FACTOR};
-pub use crate::trace::{SampleRow, StateTrace, TraceRow, Traces};
 use crate::trace::advance_traced;
+pub use crate::trace::{SampleRow, StateTrace, TraceRow, Traces};
 use crate::watch::Watch;
 use crate::world::{PushReport, PushTrain, Reactions, World};
 

@@ -8,6 +8,9 @@ use serde::Serialize;
 
 use crate::integrate::Integrator;
 
+/// Integration steps between rows of `trace.csv` (10 ms of plant time at the default 1 ms step).
+pub const EVERY_STEPS: u64 = 10;
+
 /// One row of the state trace.
 #[derive(Debug, Clone, Serialize)]
 pub struct TraceRow {

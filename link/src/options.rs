@@ -71,6 +71,13 @@ pub struct LoopOptions {
     pub startup_timeout: Duration,
     /// How long a process waits for an expected message before it gives up (wall time).
     pub peer_timeout: Duration,
+    /// Record the run's traces (the demo's `--out`): the actuator its state rows, the
+    /// controller its samples, into files of the run's directory ([`RunScope::trace_path`])
+    /// that the demo collects before the run's cleanup. Default off.
+    ///
+    /// [`RunScope::trace_path`]: crate::RunScope::trace_path
+    #[serde(default)]
+    pub trace: bool,
 }
 
 impl LoopOptions {

@@ -104,12 +104,15 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
     let root = lp.root.clone().unwrap_or_else(default_root);
     let parent = orphan_guard(opts.supervised);
+    // A demo with --out collects the run's trace files before it cleans up: the last role
+    // leaves them (and the rest) to it, unless it was orphaned.
+    let supervised = opts.supervised || opts.trace;
     let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
     let claim = scope.claim(role.name(), &fingerprint(&cfg, &setup, &opts));
     let claim = match claim {
         Ok(c) => c,
         Err(e) => {
-            leave(&scope, opts.supervised, parent);
+            leave(&scope, supervised, parent);
             return Err(link_err(e));
         }
     };
@@ -127,7 +130,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     drop(claim);
     // Leave (and clean up if last) before printing: an orphan's stdout may be a pipe nobody
     // reads any more.
-    leave(&scope, opts.supervised, parent);
+    leave(&scope, supervised, parent);
     let (error, report) = match out {
         Ok(v) => v,
         Err(e) => return Err(link_err(e)),

@@ -25,7 +25,7 @@ pub fn run(run: &RunArgs, json: bool, out: Option<PathBuf>) -> Result<ExitCode> 
     let out = out.map(|dir| OutDir::prepare("--out", &dir)).transpose()?;
     let mut opts = setup.sim;
     if out.is_some() {
-        opts.trace_every_steps = Some(10);
+        opts.trace_every_steps = Some(kairos_core::trace::EVERY_STEPS);
     }
     let mut ctl = setup.controller.clone();
     let r = simulate_world(&mut ctl, opts, &setup.world);
@@ -135,7 +135,7 @@ fn write_periodic(run: &RunArgs, dir: &Path) -> Result<()> {
     cfg.trigger = Some(TriggerKind::Periodic);
     let base = Setup::build(&cfg).map_err(user)?;
     let mut base_opts = base.sim;
-    base_opts.trace_every_steps = Some(10);
+    base_opts.trace_every_steps = Some(kairos_core::trace::EVERY_STEPS);
     let br = simulate_world(&mut base.controller.clone(), base_opts, &base.world);
     report::write_traces(dir, "periodic", &base, &br, &report::sim_json(&base, &br))
 }

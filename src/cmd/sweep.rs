@@ -212,7 +212,7 @@ fn run_rows(
         bar.set_message(format!("sweep: {} = {v}", param.symbol()));
         let mut opts = setup.sim;
         if out.is_some() {
-            opts.trace_every_steps = Some(10);
+            opts.trace_every_steps = Some(kairos_core::trace::EVERY_STEPS);
         }
         let r = simulate_world(&mut setup.controller.clone(), opts, &setup.world);
         let mut j = report::sim_json(setup, &r);
@@ -233,7 +233,7 @@ fn run_rows(
 fn run_baseline(param: Param, setup: &Setup, out: Option<&Path>) -> Result<(SimReport, Value)> {
     let mut opts = setup.sim;
     if out.is_some() {
-        opts.trace_every_steps = Some(10);
+        opts.trace_every_steps = Some(kairos_core::trace::EVERY_STEPS);
     }
     let base = simulate_world(&mut setup.controller.clone(), opts, &setup.world);
     let mut b = report::sim_json(setup, &base);

@@ -14,6 +14,7 @@ pub mod report;
 pub mod spawn;
 pub mod supervisor;
 pub mod table;
+pub mod traces;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -133,10 +134,12 @@ pub fn cmd_demo_with(
     out: Option<PathBuf>,
     with_baseline: bool,
 ) -> Result<ExitCode> {
-    let plan = Plan::check(run, lp, faults, restart)?;
+    let mut plan = Plan::check(run, lp, faults, restart)?;
     // The run id first: a demo refused on a live id creates nothing, not even its --out.
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.run_id).map_err(link_err)?;
     let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
+    // With --out the roles record the run's traces for it.
+    plan.opts.trace = out.is_some();
     supervisor::catch_signals();
     if !json_out {
         eprintln!(
@@ -151,13 +154,22 @@ pub fn cmd_demo_with(
         );
     }
     // Faults are injected into the self-triggered run; the baseline is the clean reference.
-    let mut main = run_once(&plan, (&plan.cfg, &plan.setup), "st", faults, restart)?;
+    let (mut main, main_traces) = run_once(&plan, (&plan.cfg, &plan.setup), "st", faults, restart)?;
     let baseline = match with_baseline && supervisor::interrupted().is_none() {
         true => Some(run_once(&plan, (&plan.base_cfg, &plan.base_setup), "pe", &[], restart)?),
         false => None,
     };
+    let (baseline, base_traces) = baseline.unzip();
     if let Some(dir) = &out {
         write_out(dir.path(), &main, baseline.as_ref())?;
+        traces::write(dir.path(), "", &plan.setup, &main, &main_traces)?;
+        // The baseline beside the run as `sim --out` writes it: periodic_* (none when the
+        // run itself is periodic).
+        if let (Some(b), Some(t)) = (&baseline, &base_traces) {
+            if plan.setup.trigger.kind != TriggerKind::Periodic {
+                traces::write(dir.path(), "periodic", &plan.base_setup, b, t)?;
+            }
+        }
     }
     let code = exit_code(&main, baseline.as_ref());
     main.latency_buckets = None;
@@ -203,7 +215,7 @@ fn write_out(dir: &Path, main: &RunReport, baseline: Option<&RunReport>) -> Resu
 }
 
 /// One run of the loop (one trigger), supervised to its end; its files are removed however
-/// it ended.
+/// it ended, its traces (with `--out`) taken from its directory first.
 /// (`run`: the configuration and the setup `Plan::check` built from it, once.)
 fn run_once(
     plan: &Plan,
@@ -211,7 +223,7 @@ fn run_once(
     suffix: &str,
     faults: &[Fault],
     restart: Restart,
-) -> Result<RunReport> {
+) -> Result<(RunReport, traces::RunTraces)> {
     let (cfg, setup) = run;
     let run_id = format!("{}-{suffix}", plan.run_id);
     let scope = RunScope::new(&run_id, &plan.root).map_err(link_err)?;
@@ -228,6 +240,7 @@ fn run_once(
         r.roles.fill_from_checkpoints(&scope);
         r
     });
+    let traces = traces::collect(&scope);
     let removed = scope.cleanup();
-    Ok(report::build(setup, &sp, res?, removed))
+    Ok((report::build(setup, &sp, res?, removed), traces))
 }

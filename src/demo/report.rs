@@ -168,6 +168,9 @@ pub struct RunReport {
     pub samples: Option<u64>,
     pub interval_min_s: Option<f64>,
     pub interval_max_s: Option<f64>,
+    /// Mean realised interval, s.
+    #[serde(default)]
+    pub interval_mean_s: Option<f64>,
     pub settling_time_s: Option<f64>,
     pub cost: Option<f64>,
     pub weights: Vec<f64>,
@@ -177,6 +180,9 @@ pub struct RunReport {
     /// ok, diverged, failed or interrupted.
     pub status: String,
     pub diverged_at_s: Option<f64>,
+    /// Why it diverged (the words of `kairos sim`'s `diverged_reason`).
+    #[serde(default)]
+    pub diverged_reason: Option<String>,
     pub messages: Messages,
     pub lost: bool,
     pub sensor_wakeups: Option<u64>,
@@ -274,6 +280,15 @@ fn cpus(r: &Roles) -> PerRole<Option<f64>> {
     }
 }
 
+/// Why the run diverged, in `kairos sim`'s words: the plant first (as `diverged_at_s`), else
+/// the controller's refusal.
+fn diverged_reason(a: Option<&ActuatorReport>, c: Option<&ControllerReport>) -> Option<String> {
+    match a.and_then(|a| a.diverged_at_s) {
+        Some(_) => Some(kairos_core::sim::Divergence::State.describe()),
+        None => c.and_then(|c| c.refusal.clone()),
+    }
+}
+
 /// The run's report.
 pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed: usize) -> RunReport {
     let r = &res.roles;
@@ -304,6 +319,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         samples: c.map(|c| c.samples),
         interval_min_s: c.and_then(|c| c.interval_min_s),
         interval_max_s: c.and_then(|c| c.interval_max_s),
+        interval_mean_s: c.and_then(|c| c.interval_mean_s),
         settling_time_s: a.and_then(|a| a.settling_time_s),
         cost: a.map(|a| a.cost),
         hjb_residual: crate::report::residual_of(setup, &weights),
@@ -311,6 +327,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         final_state: a.map(|a| a.final_state.clone()),
         status: status(&res, diverged_at.is_some(), a.is_some()).into(),
         diverged_at_s: diverged_at,
+        diverged_reason: diverged_reason(a, c),
         lost: messages.lost(),
         messages,
         sensor_wakeups: s.map(|s| s.wakeups),
