@@ -111,13 +111,20 @@ pub enum Cmd {
         #[command(flatten)]
         lp: LoopArgs,
     },
-    /// Figures (PNG and SVG) from the traces of `sim --out`, `sweep --out` or `demo --out`.
+    /// Figures (PNG and SVG) from the traces of `sim --out`, `sweep --out`, `demo --out` or
+    /// `robust --out`; with two or more directories, their runs overlaid (overlay_*).
     Plot {
-        /// The directory the traces were written to.
-        dir: PathBuf,
-        /// Write the figures to this directory instead of DIR.
+        /// The directory the traces were written to; two or more: overlay their runs (e.g. a
+        /// demo against sim).
+        #[arg(required = true, num_args = 1..)]
+        dirs: Vec<PathBuf>,
+        /// Write the figures to this directory instead of DIR (the first DIR of an overlay).
         #[arg(long)]
         to: Option<PathBuf>,
+        /// The legend name of each overlaid run, in the order of the directories (repeatable;
+        /// default: each directory's name).
+        #[arg(long)]
+        label: Vec<String>,
         /// End of the time axis of the weight, state and control figures, in s (default: about
         /// 1.5× the slower settling time, or the whole run).
         #[arg(long)]

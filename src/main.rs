@@ -85,7 +85,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => cmd::demo::with_progress(&run, &lp, json, || {
             demo::cmd_demo_with(&run, &lp, &fault, restart, json, out, !no_baseline)
         }),
-        Cmd::Plot { dir, to, t_max, json } => cmd::plot::run(&dir, to.as_deref(), t_max, json),
+        Cmd::Plot {
+            dirs,
+            to,
+            label,
+            t_max,
+            json,
+        } => cmd::plot::run(&dirs, &label, to.as_deref(), t_max, json),
         Cmd::Sensor { run, lp } => cmd::role::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => cmd::role::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => cmd::role::cmd_role(Role::Actuator, &run, &lp),

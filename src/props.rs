@@ -69,6 +69,7 @@ const FLAGS: &[&str] = &[
     "--json",
     "--no-baseline",
     "--t-max",
+    "--label",
 ];
 
 const VALUES: &[&str] = &[

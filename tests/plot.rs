@@ -336,3 +336,116 @@ fn plot_of_a_missing_or_empty_or_broken_directory_exits_2_with_one_line() {
     assert_user_error(&["plot", tmp.s()], "empty file");
     assert_user_error(&["plot", tmp.s(), "--t-max=-1"], "--t-max");
 }
+
+/// The stroke colours of the SVG's polylines, each with how many polylines use it.
+fn polyline_strokes(svg: &str) -> std::collections::BTreeMap<String, usize> {
+    let mut m = std::collections::BTreeMap::new();
+    for part in svg.split("<polyline").skip(1) {
+        let tag = &part[..part.find('>').unwrap_or(part.len())];
+        if let Some(i) = tag.find("stroke=\"") {
+            let c = &tag[i + 8..];
+            *m.entry(c[..c.find('"').unwrap_or(0)].to_string()).or_insert(0) += 1;
+        }
+    }
+    m
+}
+
+#[test]
+fn two_run_directories_overlay_in_one_set_of_figures_named_by_dir_or_label() {
+    let tmp = TempDir::new("overlay");
+    let (a, b) = (tmp.path().join("paper"), tmp.path().join("predictive"));
+    ok(&kairos(&["sim", "--t-end", "5", "--out", a.to_str().unwrap()]));
+    ok(&kairos(&[
+        "sim",
+        "--t-end",
+        "5",
+        "--critic",
+        "pi",
+        "--trigger",
+        "predictive",
+        "--out",
+        b.to_str().unwrap(),
+    ]));
+    let count = |d: &Path| fs::read_to_string(d.join("samples.csv")).unwrap().lines().count() - 1;
+    let (na, nb) = (count(&a), count(&b));
+    assert_ne!(na, nb, "two different runs");
+    let out = tmp.path().join("figs");
+    let o = kairos(&[
+        "plot",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--to",
+        out.to_str().unwrap(),
+    ]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("4 figures"));
+    // Each run by its directory's name, a colour each: a polyline per run (and its legend
+    // sample) in the first two colours of the palette.
+    let samples = fs::read_to_string(out.join("overlay_samples.svg")).unwrap();
+    assert!(samples.contains(&format!("paper — {na} samples")), "run A named");
+    assert!(samples.contains(&format!("predictive — {nb} samples")), "run B named");
+    let strokes = polyline_strokes(&samples);
+    assert_eq!(strokes.get("#1F77B4"), Some(&2), "{strokes:?}");
+    assert_eq!(strokes.get("#FF7F0E"), Some(&2), "{strokes:?}");
+    assert_eq!(strokes.get("#2CA02C"), None, "no third run: {strokes:?}");
+    assert_figure(
+        &out,
+        "overlay_states",
+        &["x1 angle θ (rad)", "x2 angular rate ω (rad/s)", "paper", "predictive"],
+    );
+    let states = fs::read_to_string(out.join("overlay_states.svg")).unwrap();
+    // Two panels (x1, x2), a line per run in each, plus the legend samples.
+    assert_eq!(polyline_strokes(&states).get("#FF7F0E"), Some(&4));
+    assert_figure(&out, "overlay_control", &["torque", "paper", "predictive"]);
+    assert_figure(
+        &out,
+        "overlay_intervals",
+        &["interval Δₖ (s)", "paper: self-triggered, δ = 0.7"],
+    );
+    // --label names them instead, one per directory.
+    let o = kairos(&[
+        "plot",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--to",
+        out.to_str().unwrap(),
+        "--label",
+        "eq. 35",
+        "--label",
+        "PI + prediction",
+    ]);
+    ok(&o);
+    let samples = fs::read_to_string(out.join("overlay_samples.svg")).unwrap();
+    assert!(samples.contains(&format!("PI + prediction — {nb} samples")));
+    assert!(!samples.contains(&format!("paper — {na} samples")));
+}
+
+#[test]
+fn an_overlay_of_a_missing_dir_or_of_different_plants_or_the_wrong_labels_exits_2_with_one_line() {
+    let tmp = TempDir::new("overlay-bad");
+    let (a, c) = (tmp.path().join("pend"), tmp.path().join("crane"));
+    ok(&kairos(&["sim", "--t-end", "2", "--out", a.to_str().unwrap()]));
+    ok(&kairos(&[
+        "sim",
+        "--plant",
+        "crane",
+        "--t-end",
+        "2",
+        "--out",
+        c.to_str().unwrap(),
+    ]));
+    let (a, c) = (a.to_str().unwrap(), c.to_str().unwrap());
+    let missing = tmp.path().join("nope");
+    assert_user_error(&["plot", a, missing.to_str().unwrap()], "no such directory");
+    let msg = format!("{a} (2 states, 1 input) and {c} (4 states, 1 input) are runs of different plants");
+    assert_user_error(&["plot", a, c], &msg);
+    assert_user_error(
+        &["plot", a, a, "--label", "one"],
+        "--label given 1 times for 2 directories",
+    );
+    assert_user_error(&["plot", a, "--label", "one"], "two or more directories");
+    let empty = tmp.path().join("empty");
+    fs::create_dir_all(&empty).unwrap();
+    assert_user_error(&["plot", a, empty.to_str().unwrap()], "has no run to overlay");
+    assert!(!Path::new(a).join("overlay_states.png").exists(), "nothing drawn");
+}

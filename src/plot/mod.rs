@@ -13,6 +13,8 @@
 //! - `demo.json`, `latency_st.csv`, `latency_pe.csv` (`demo --out`): `latency` ([`latency`]);
 //! - `robust.json` (`robust --out`): `robust_<parameter>` ([`robust`]).
 //!
+//! Given two or more directories, `kairos plot` overlays their runs instead ([`overlay`]).
+//!
 //! [`input`] reads the files; the figures are built as a small chart model ([`chart`]) and
 //! drawn on both backends by [`draw`], with [`legend`] placement, [`axes`] numbers and the
 //! [`theme`] (size, colours, layout, font) every figure shares.
@@ -23,6 +25,7 @@ mod draw;
 mod input;
 mod latency;
 mod legend;
+mod overlay;
 mod robust;
 mod series;
 mod sim;
@@ -30,7 +33,7 @@ mod sweep;
 mod theme;
 
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
@@ -40,10 +43,17 @@ use crate::error::user_msg;
 use chart::Figure;
 use input::{sweep_tags, Run};
 
-/// `kairos plot DIR [--to OUT] [--t-max S]`.
-pub fn cmd_plot(dir: &Path, to: Option<&Path>, t_max: Option<f64>, json: bool) -> Result<ExitCode> {
-    if !dir.is_dir() {
-        return Err(user_msg(format!("plot: no such directory: {}", dir.display())));
+/// `kairos plot DIR… [--to OUT] [--t-max S] [--label NAME…] [--json]`: the figures of one
+/// directory, or the overlay of several (written to OUT, else the first DIR).
+pub fn cmd_plot(
+    dirs: &[PathBuf],
+    labels: &[String],
+    to: Option<&Path>,
+    t_max: Option<f64>,
+    json: bool,
+) -> Result<ExitCode> {
+    if let Some(d) = dirs.iter().find(|d| !d.is_dir()) {
+        return Err(user_msg(format!("plot: no such directory: {}", d.display())));
     }
     if let Some(t) = t_max {
         if !(t.is_finite() && t > 0.0) {
@@ -52,7 +62,16 @@ pub fn cmd_plot(dir: &Path, to: Option<&Path>, t_max: Option<f64>, json: bool) -
             )));
         }
     }
-    let figs = figures(dir, t_max)?;
+    let dir = dirs.first().ok_or_else(|| user_msg("plot: give a directory"))?;
+    if dirs.len() == 1 && !labels.is_empty() {
+        return Err(user_msg(
+            "plot: --label names the runs of an overlay: give two or more directories",
+        ));
+    }
+    let figs = match dirs.len() {
+        1 => figures(dir, t_max)?,
+        _ => overlay::figures(&overlay::load(dirs, labels)?, t_max),
+    };
     if figs.is_empty() {
         return Err(user_msg(format!(
             "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json or sigma_*_report.json) `demo --out` (demo.json) or `robust --out` (robust.json)",
