@@ -1,4 +1,6 @@
-//! Command-line flags shared by `sim`, `sweep`, `demo` and the three loop processes.
+//! Command-line flags shared by `sim`, `sweep`, `robust`, `demo` and the three loop processes
+//! ([`RunArgs`], [`LoopArgs`]), and those of `train` ([`TrainArgs`]), which shares only the
+//! plant and its critic's training box ([`ModelArgs`]).
 
 use clap::Args;
 use kairos_core::critic::CriticLaw;
@@ -19,7 +21,8 @@ pub struct LoopArgs {
     /// realtime (plant time follows CLOCK_MONOTONIC × speed) | virtual (lockstep).
     #[arg(long, default_value = "realtime")]
     pub clock: kairos_link::ClockMode,
-    /// Plant seconds per wall second (realtime).
+    /// Plant seconds per wall second (realtime) [default: 2·t_end/14, at least 1 — a demo's two
+    /// runs in about 15 s: pendulum 7.14, crane 5.71; the same for a role started by hand].
     #[arg(long, allow_negative_numbers = true)]
     pub speed: Option<f64>,
     /// Seconds to wait for the other processes to connect.
@@ -65,13 +68,74 @@ pub struct LoopArgs {
     pub pin: bool,
 }
 
+/// The plant, the critic's basis and the box policy iteration trains over: the flags `train`
+/// shares with the commands that run a loop.
+#[derive(Debug, Clone, Args)]
+pub struct ModelArgs {
+    /// Preset (pendulum, crane) or path to a TOML plant file.
+    #[arg(long, default_value = "pendulum")]
+    pub plant: String,
+    /// Critic basis: full (all quadratic monomials) | paper (the 9-term crane basis).
+    #[arg(long, default_value = "full", value_parser = ["full", "paper"])]
+    pub basis: String,
+    /// Half-width R of the box [−R, R]ⁿ for policy iteration and the D_f/D_g/D_u estimates
+    /// (default: the box spanned by |x0|, every axis at least ¼‖x0‖).
+    #[arg(long, allow_negative_numbers = true)]
+    pub region: Option<f64>,
+    /// States drawn for policy iteration.
+    #[arg(long, default_value_t = 1000)]
+    pub states: usize,
+    /// Initial admissible policy of pi: auto | lqr | zero | w0.
+    #[arg(long, default_value = "auto")]
+    pub init: InitPolicy,
+}
+
+impl ModelArgs {
+    /// A run configuration of this plant, basis and box (everything else the plant's defaults).
+    pub fn to_config(&self) -> RunConfig {
+        let mut c = RunConfig::new(self.plant.clone());
+        c.paper_basis = self.basis == "paper";
+        c.region = self.region;
+        c.states = self.states;
+        c.init = self.init;
+        c
+    }
+}
+
+/// Flags of `kairos train`: the plant and what policy iteration uses, nothing of a run's
+/// trigger, clock or world.
+#[derive(Debug, Clone, Args)]
+pub struct TrainArgs {
+    /// The plant and the critic's basis and training box.
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// pi: policy iteration (Algorithm 1), the only critic train runs [default: pi].
+    #[arg(long)]
+    pub critic: Option<CriticLaw>,
+}
+
+impl TrainArgs {
+    /// The configuration policy iteration is set up from (`--critic` other than pi refused).
+    pub fn to_config(&self) -> Result<RunConfig, String> {
+        if let Some(law) = self.critic.filter(|l| *l != CriticLaw::Pi) {
+            return Err(format!(
+                "--critic: train runs policy iteration (pi), got {}; the online critics learn in sim and demo",
+                law.name()
+            ));
+        }
+        let mut c = self.model.to_config();
+        c.critic = Some(CriticLaw::Pi);
+        Ok(c)
+    }
+}
+
 /// Flags that configure a run (the `RunConfig` of kairos-core). Unset values take the plant's defaults,
 /// which for the presets are the paper's own.
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
-    /// Preset (pendulum, crane) or path to a TOML plant file.
-    #[arg(long, default_value = "pendulum")]
-    pub plant: String,
+    /// The plant and the critic's basis and training box.
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// periodic | paper | event | predictive | guarded (presets: paper; plant files: predictive).
     #[arg(long)]
     pub trigger: Option<TriggerKind>,
@@ -84,9 +148,9 @@ pub struct RunArgs {
     /// Period of the periodic baseline and step of --grid, in s (default 0.05).
     #[arg(long, allow_negative_numbers = true)]
     pub period: Option<f64>,
-    /// Relative threshold σ of event/predictive: sample when ‖x − x_k‖ > σ‖x‖ + ε.
-    #[arg(long, allow_negative_numbers = true, default_value_t = 0.4)]
-    pub sigma: f64,
+    /// Relative threshold σ of event/predictive: sample when ‖x − x_k‖ > σ‖x‖ + ε [default: 0.4].
+    #[arg(long, allow_negative_numbers = true)]
+    pub sigma: Option<f64>,
     /// Absolute dead band ε of event/predictive.
     #[arg(long, allow_negative_numbers = true, default_value_t = 1e-3)]
     pub epsilon: f64,
@@ -118,19 +182,6 @@ pub struct RunArgs {
     /// Input saturation |u_i| ≤ U_MAX (default: none).
     #[arg(long, allow_negative_numbers = true)]
     pub u_max: Option<f64>,
-    /// Critic basis: full (all quadratic monomials) | paper (the 9-term crane basis).
-    #[arg(long, default_value = "full", value_parser = ["full", "paper"])]
-    pub basis: String,
-    /// Half-width R of the box [−R, R]ⁿ for policy iteration and the D_f/D_g/D_u estimates
-    /// (default: the box spanned by |x0|, every axis at least ¼‖x0‖).
-    #[arg(long, allow_negative_numbers = true)]
-    pub region: Option<f64>,
-    /// States drawn for policy iteration.
-    #[arg(long, default_value_t = 1000)]
-    pub states: usize,
-    /// Initial admissible policy of pi: auto | lqr | zero | w0.
-    #[arg(long, default_value = "auto")]
-    pub init: InitPolicy,
     /// The world: the plant the actuator integrates (preset, plant file, or either with
     /// parameter changes, e.g. pendulum:mass*1.2). Default: --plant, which stays the model.
     #[arg(long)]
@@ -153,12 +204,14 @@ pub struct RunArgs {
 impl RunArgs {
     /// The run configuration these flags describe.
     pub fn to_config(&self) -> RunConfig {
-        let mut c = RunConfig::new(self.plant.clone());
+        let mut c = self.model.to_config();
         c.trigger = self.trigger;
         c.delta = self.delta;
         c.lambda = self.lambda;
         c.period_s = self.period;
-        c.sigma = self.sigma;
+        if let Some(sigma) = self.sigma {
+            c.sigma = sigma;
+        }
         c.epsilon = self.epsilon;
         c.max_interval_s = self.max_interval;
         c.min_interval_s = self.min_interval;
@@ -168,10 +221,6 @@ impl RunArgs {
         c.grid = !self.no_grid;
         c.dt_s = self.dt;
         c.u_max = self.u_max;
-        c.paper_basis = self.basis == "paper";
-        c.region = self.region;
-        c.states = self.states;
-        c.init = self.init;
         c.world = self.world.clone();
         c.noise = self.noise;
         c.seed = self.seed;

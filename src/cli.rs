@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 
-use crate::args::{LoopArgs, RunArgs};
+use crate::args::{LoopArgs, RunArgs, TrainArgs};
 use crate::demo;
 
 /// kairos — self-triggered ADP control as a real multi-process loop.
@@ -136,7 +136,7 @@ pub enum Cmd {
     /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
     Train {
         #[command(flatten)]
-        run: RunArgs,
+        run: TrainArgs,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,

@@ -27,6 +27,13 @@ pub fn default_root() -> PathBuf {
     std::env::temp_dir().join(format!("kairos-{uid}"))
 }
 
+/// The default `--speed` of a loop of `t_end_s` plant seconds: a demo's two runs (the
+/// trigger's, the periodic baseline) in about 15 s of wall time, never slower than real time.
+/// A role started by hand takes the same, so that hand-started roles run as the demo's do.
+pub fn default_speed(t_end_s: f64) -> f64 {
+    (2.0 * t_end_s / 14.0).max(1.0)
+}
+
 /// Check the loop flags; `default_speed` applies when `--speed` is not given.
 pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
     let speed = lp.speed.unwrap_or(default_speed);

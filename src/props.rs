@@ -161,7 +161,12 @@ fn check(cmd: &Cmd) {
         let _ = kairos_core::Setup::build(&run.to_config());
     };
     match cmd {
-        Cmd::Sim { run, .. } | Cmd::Train { run, .. } | Cmd::Sweep { run, .. } => build(run),
+        Cmd::Sim { run, .. } | Cmd::Sweep { run, .. } => build(run),
+        Cmd::Train { run, .. } => {
+            if let Ok(cfg) = run.to_config() {
+                let _ = kairos_core::Setup::build(&cfg);
+            }
+        }
         Cmd::Demo { run, lp, .. }
         | Cmd::Sensor { run, lp }
         | Cmd::Controller { run, lp }

@@ -208,8 +208,8 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
     let out = kairos(&["sim", "--delta", "2", "--out", out_dir.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(!out_dir.exists(), "a rejected run created {}", out_dir.display());
-    // The same validation guards `train` and `sweep`.
-    for cmd in ["train", "sweep"] {
+    // `sweep` refuses it too (`train` has no --delta: train_shows_only_its_own_flags).
+    for cmd in ["sweep"] {
         let out = kairos(&[cmd, "--delta", "1.5"]);
         assert_eq!(out.status.code(), Some(2), "{cmd}");
         assert!(String::from_utf8_lossy(&out.stderr).contains("--delta"), "{cmd}");
@@ -462,4 +462,90 @@ fn bench_rejects_an_unknown_mode_naming_the_flag_and_the_choices() {
     assert!(stderr.contains("--modes") && stderr.contains("\"turbo\""), "{stderr}");
     assert!(stderr.contains("prewake-pin"), "lists the modes: {stderr}");
     assert!(out.stdout.is_empty());
+}
+
+/// The long flags `kairos CMD --help` lists.
+fn help_flags(cmd: &str) -> Vec<String> {
+    let out = kairos(&[cmd, "--help"]);
+    assert!(out.status.success(), "{cmd} --help");
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let mut flags: Vec<String> = text
+        .lines()
+        .filter_map(|l| l.trim_start().split_whitespace().find(|w| w.starts_with("--")))
+        .map(|w| w.trim_end_matches(',').to_string())
+        .collect();
+    flags.sort();
+    flags.dedup();
+    flags
+}
+
+#[test]
+fn train_shows_only_its_own_flags() {
+    let flags = help_flags("train");
+    let want = [
+        "--basis",
+        "--critic",
+        "--help",
+        "--init",
+        "--json",
+        "--plant",
+        "--region",
+        "--states",
+        "--version",
+    ];
+    assert_eq!(flags, want, "train --help");
+    // A run's flags are not train's: refused as unknown, not silently ignored.
+    for f in [
+        ["--trigger", "event"],
+        ["--delta", "0.5"],
+        ["--t-end", "5"],
+        ["--world", "crane"],
+    ] {
+        let out = kairos(&["train", f[0], f[1]]);
+        assert_eq!(out.status.code(), Some(2), "train {f:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains(f[0]), "train {f:?}");
+    }
+    // --critic stays (tests and docs name it) but train only runs policy iteration.
+    let out = kairos(&["train", "--critic", "nested"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--critic") && err.contains("pi") && err.lines().count() == 1,
+        "{err}"
+    );
+    // sim still has them all.
+    let sim = help_flags("sim");
+    for f in [
+        "--trigger",
+        "--delta",
+        "--t-end",
+        "--world",
+        "--plant",
+        "--region",
+        "--init",
+    ] {
+        assert!(sim.iter().any(|s| s == f), "sim --help lacks {f}");
+    }
+}
+
+#[test]
+fn speed_shows_its_default_in_help() {
+    for cmd in ["demo", "sensor", "controller", "actuator"] {
+        let out = kairos(&[cmd, "--help"]);
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        let speed = text.split("--speed").nth(1).unwrap_or_default();
+        let desc: String = speed.lines().take(3).collect();
+        assert!(desc.contains("[default: 2·t_end/14, at least 1"), "{cmd}: {desc}");
+    }
+}
+
+#[test]
+fn a_bad_run_id_is_echoed_as_given_not_as_the_demos_run_names() {
+    for cmd in ["demo", "sensor"] {
+        let out = kairos(&[cmd, "--run-id", "a/b"]);
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {err}");
+        assert_eq!(err.lines().count(), 1, "{cmd}: {err}");
+        assert!(err.contains("'a/b'") && !err.contains("a/b-st"), "{cmd}: {err}");
+    }
 }

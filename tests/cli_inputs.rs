@@ -76,7 +76,8 @@ fn grid_and_no_grid_together_are_refused_by_every_command_with_run_flags() {
     let root = root(&id);
     let root_s = root.display().to_string();
     let loop_flags = ["--run-id", id.as_str(), "--root", root_s.as_str()];
-    let commands = ["sim", "sweep", "train", "demo", "sensor", "controller", "actuator"];
+    // (`train` has no trigger flags: tests/cli.rs, train_shows_only_its_own_flags.)
+    let commands = ["sim", "sweep", "demo", "sensor", "controller", "actuator"];
     for cmd in commands {
         for pair in [["--grid", "--no-grid"], ["--no-grid", "--grid"]] {
             let out_dir = tmp.join(&format!("{cmd}{}", pair[0]));
@@ -85,7 +86,7 @@ fn grid_and_no_grid_together_are_refused_by_every_command_with_run_flags() {
                 "sim" | "sweep" | "demo" => args.extend(["--out", out_dir.as_str()]),
                 _ => {}
             }
-            if !matches!(cmd, "sim" | "sweep" | "train") {
+            if !matches!(cmd, "sim" | "sweep") {
                 args.extend(loop_flags);
             }
             let out = kairos(&args, REFUSED_WITHIN);
@@ -192,6 +193,13 @@ fn sweep_flags_that_do_not_fit_its_trigger_are_refused_before_anything_runs() {
         (vec!["--deltas=-0.5"], "--deltas"),
         ([&pred[..], &["--sigmas=0.2,-1"]].concat(), "--sigmas"),
         ([&pred[..], &["--sigmas", "0.4,0.4"]].concat(), "--sigmas"),
+        // A --sigma beside --sigmas was silently overridden by every row's σ; alone it means
+        // nothing either.
+        (
+            [&pred[..], &["--sigma", "0.3", "--sigmas", "0.2,0.4"]].concat(),
+            "--sigma and --sigmas",
+        ),
+        ([&pred[..], &["--sigma", "0.3"]].concat(), "--sigma"),
     ];
     for (i, (extra, want)) in cases.iter().enumerate() {
         let out_dir = tmp.join(&format!("run{i}"));

@@ -231,6 +231,9 @@ fn roles_started_by_hand_run_the_loop_and_the_last_one_cleans_up() {
     assert_eq!(c["command_sent"], a["command_received"]);
     assert_eq!(c["samples"], s["sample_sent"]);
     assert_eq!(c["trajectory_hash"], sim(&["--t-end", "5"])["trajectory_hash"]);
+    // No jitter in virtual time (the sensor wakes at ticks): null, as in the demo's report
+    // (it was a count of 1, the first wake's).
+    assert!(s["wake_jitter_us"].is_null(), "{}", s["wake_jitter_us"]);
     // Nothing of the run is left: no supervisor, so the last role to leave cleaned up.
     let prefix = format!("kairos_{id}_");
     let shm: Vec<_> = std::fs::read_dir("/dev/shm")
@@ -239,6 +242,37 @@ fn roles_started_by_hand_run_the_loop_and_the_last_one_cleans_up() {
         .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
         .collect();
     assert!(shm.is_empty(), "left in /dev/shm: {shm:?}");
+    assert!(!root.exists() || std::fs::read_dir(&root).unwrap().next().is_none());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn roles_started_by_hand_take_the_demos_default_speed() {
+    // t_end 21 s: the demo's default speed is 2·21/14 = 3. Two roles are given --speed 3, the
+    // sensor none: they agree on the run (the speed is part of its fingerprint) only if the
+    // sensor's default is the demo's (it was 1: the sensor was refused as a mismatch).
+    let id = run_id("hspeed");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let handles: Vec<_> = ["actuator", "controller", "sensor"]
+        .into_iter()
+        .map(|role| {
+            let (id, root_s) = (id.clone(), root_s.clone());
+            std::thread::spawn(move || {
+                let mut args = vec![
+                    role, "--run-id", &id, "--root", &root_s, "--clock", "virtual", "--t-end", "21",
+                ];
+                if role != "sensor" {
+                    args.extend(["--speed", "3"]);
+                }
+                (role, kairos(&args, Duration::from_secs(60)))
+            })
+        })
+        .collect();
+    for h in handles {
+        let (role, out) = h.join().unwrap();
+        assert!(out.status.success(), "{role}: {}", String::from_utf8_lossy(&out.stderr));
+    }
     assert!(!root.exists() || std::fs::read_dir(&root).unwrap().next().is_none());
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -81,6 +81,11 @@ pub struct Link<'a, S: Transport> {
 }
 
 impl<'a, S: Transport> Link<'a, S> {
+    /// Whether the run is in lockstep (the virtual clock): the sensor wakes at ticks.
+    pub fn lockstep(&self) -> bool {
+        self.opts.clock == kairos_link::ClockMode::Virtual
+    }
+
     /// Over `ports`, sleeping in `waiter`.
     pub fn new(ports: &'a Ports<S>, waiter: &'a Waiter<S>, opts: LoopOptions) -> Self {
         Link {

@@ -46,8 +46,9 @@ pub struct SensorReport {
     pub overruns: u64,
     /// Wakes whose plant state was older than the instant being sampled.
     pub stale_reads: u64,
-    /// Actual wake-up minus planned deadline.
-    pub wake_jitter_us: Percentiles,
+    /// Actual wake-up minus planned deadline; None under the virtual clock (the sensor wakes
+    /// at ticks, not at deadlines: there is no jitter in virtual time).
+    pub wake_jitter_us: Option<Percentiles>,
     /// Pre-wake of the sensor's own deadlines (with --prewake).
     pub prewake: Option<PrewakeStats>,
     /// Plant times at which a schedule was later than the margin (controller silent).
@@ -183,7 +184,7 @@ fn report<S: Transport>(
         wakeups: c.wakeups,
         overruns: c.overruns,
         stale_reads: c.stale,
-        wake_jitter_us: sensor.jitter().percentiles(),
+        wake_jitter_us: (!link.lockstep()).then(|| sensor.jitter().percentiles()),
         prewake,
         controller_silent_at_s: c.controller_silent_at_s,
         actuator_silent_at_s: c.actuator_silent_at_s,

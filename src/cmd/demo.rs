@@ -21,13 +21,16 @@ pub fn with_progress(
     json: bool,
     f: impl FnOnce() -> Result<ExitCode>,
 ) -> Result<ExitCode> {
-    let plant_t_end_s = || kairos_core::Plant::load(&run.plant).ok().map(|p| p.defaults.t_end_s);
+    let plant_t_end_s = || {
+        kairos_core::Plant::load(&run.model.plant)
+            .ok()
+            .map(|p| p.defaults.t_end_s)
+    };
     let t_end_s = run.t_end.or_else(plant_t_end_s);
     let (Some(t_end_s), ClockMode::Realtime) = (t_end_s, lp.clock) else {
         return f();
     };
-    // The demo's default speed (src/demo.rs): both runs in about 15 s of wall time.
-    let speed = lp.speed.unwrap_or((2.0 * t_end_s / 14.0).max(1.0));
+    let speed = lp.speed.unwrap_or(crate::options::default_speed(t_end_s));
     let total_s = 2.0 * t_end_s / speed;
     if !(total_s.is_finite() && total_s > 1.0) {
         return f();

@@ -124,7 +124,7 @@ pub fn run(run: &RunArgs, args: &RobustArgs, json: bool, out: Option<PathBuf>) -
     bar.finish_and_clear();
     let rows = judge(&runs, &periodic);
     let report = serde_json::json!({
-        "plant": run.plant,
+        "plant": run.model.plant,
         "mismatch": m,
         "rows": rows,
         "all_ok": rows.iter().all(|r| r.checks.iter().all(|c| c.ok)),
@@ -176,7 +176,7 @@ fn refuse_single_run_flags(run: &RunArgs) -> Result<()> {
 
 /// The worlds: matched, every parameter × (1 ± M), each noise level, a push.
 fn cases(run: &RunArgs, args: &RobustArgs) -> Result<Vec<Case>> {
-    let world = run.world.clone().unwrap_or_else(|| run.plant.clone());
+    let world = run.world.clone().unwrap_or_else(|| run.model.plant.clone());
     let w = Plant::load_as(&world, "--world").map_err(user)?;
     let case = |kind, world: String| Case {
         kind,

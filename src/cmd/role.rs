@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::args::{LoopArgs, RunArgs};
 use crate::error::{user, user_msg};
-use crate::options::{default_root, link_err, loop_options};
+use crate::options::{default_root, default_speed, link_err, loop_options};
 
 /// The three roles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -76,18 +76,20 @@ pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_
     v
 }
 
-/// The run configuration and loop options: as serialized by a supervisor, or from the flags.
-fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, LoopOptions)> {
+/// The run configuration, its setup and the loop options: as serialized by a supervisor, or
+/// from the flags (with the demo's defaults: `--speed` as `kairos demo` sets it).
+fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, Setup, LoopOptions)> {
     let cfg = match &lp.run_config {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--run-config: {e}")))?,
         None => run.to_config(),
     };
+    let setup = Setup::build(&cfg).map_err(user)?;
     let opts: LoopOptions = match &lp.loop_options {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--loop-options: {e}")))?,
-        None => loop_options(lp, 1.0)?,
+        None => loop_options(lp, default_speed(setup.sim.t_end_s))?,
     };
     opts.validate().map_err(|e| user_msg(format!("--loop-options: {e}")))?;
-    Ok((cfg, opts))
+    Ok((cfg, setup, opts))
 }
 
 /// `kairos sensor|controller|actuator`.
@@ -99,8 +101,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     // the write fails quietly instead of killing the role before it cleaned up.
     // SAFETY: setting a signal's disposition.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_IGN) };
-    let (cfg, opts) = resolve(run, lp)?;
-    let setup = Setup::build(&cfg).map_err(user)?;
+    let (cfg, setup, opts) = resolve(run, lp)?;
     let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
     let root = lp.root.clone().unwrap_or_else(default_root);
     let parent = orphan_guard(opts.supervised);

@@ -96,6 +96,13 @@ fn plan(run: &RunArgs, kind: TriggerKind, values: Values) -> Result<(Param, Vec<
             "--delta: sweep takes its δ values from --deltas; a single --delta means nothing here",
         ));
     }
+    // A --sigma would be overridden by every row's σ (it was, silently, beside --sigmas).
+    if run.sigma.is_some() {
+        return Err(user_msg(match values.sigmas {
+            Some(_) => "--sigma and --sigmas: both given; sweep takes its σ values from --sigmas (give --sigmas only)",
+            None => "--sigma: sweep takes its σ values from --sigmas; a single --sigma means nothing here",
+        }));
+    }
     let (param, given, other) = match kind {
         TriggerKind::Periodic => {
             return Err(user_msg(

@@ -4,20 +4,18 @@
 use std::process::ExitCode;
 
 use anyhow::Result;
-use kairos_core::critic::CriticLaw;
 use kairos_core::plant::MIN_REGION_FRACTION;
 use kairos_core::Setup;
 use serde_json::json;
 
 use super::fmt_vec;
 use super::progress::progress;
-use crate::args::RunArgs;
-use crate::error::user;
+use crate::args::TrainArgs;
+use crate::error::{user, user_msg};
 
 /// `kairos train [--json]`.
-pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
-    let mut cfg = run.to_config();
-    cfg.critic = Some(CriticLaw::Pi);
+pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
+    let cfg = run.to_config().map_err(user_msg)?;
     let msg = format!("train: policy iteration over {} states", cfg.states);
     let bar = progress(None, &msg, json);
     let setup = Setup::build(&cfg).map_err(user);

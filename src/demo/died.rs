@@ -17,7 +17,7 @@ pub fn sensor(c: kairos_sensor::Checkpoint) -> SensorReport {
         wakeups: c.wakeups,
         overruns: c.overruns,
         stale_reads: c.stale,
-        wake_jitter_us: Percentiles::default(),
+        wake_jitter_us: None,
         prewake: None,
         controller_silent_at_s: c.controller_silent_at_s,
         actuator_silent_at_s: c.actuator_silent_at_s,

@@ -25,7 +25,7 @@ use kairos_core::trigger::TriggerKind;
 use kairos_core::{RunConfig, Setup};
 use kairos_link::{ClockMode, LoopOptions, RunScope};
 
-use crate::options::{default_root, link_err, loop_options};
+use crate::options::{default_root, default_speed, link_err, loop_options};
 pub use faults::{Fault, Restart};
 use report::RunReport;
 
@@ -80,9 +80,7 @@ impl Plan {
         base.trigger = Some(TriggerKind::Periodic);
         let base_cfg = base.to_config();
         let base_setup = Setup::build(&base_cfg).map_err(user)?;
-        // Default speed: both runs in about 15 s of wall time.
-        let speed_default = (2.0 * setup.sim.t_end_s / 14.0).max(1.0);
-        let mut opts = loop_options(lp, speed_default)?;
+        let mut opts = loop_options(lp, default_speed(setup.sim.t_end_s))?;
         check_faults(faults, &setup, &opts)?;
         // Checkpoints and supervision when processes may die and come back.
         let supervised = !faults.is_empty() || restart == Restart::OnFailure;

@@ -338,7 +338,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         hop1_us: a.map(|a| a.hop1_us),
         layout: layouts(r),
         hop2_us: a.map(|a| a.hop2_us),
-        wake_jitter_us: s.filter(|_| !virt).map(|s| s.wake_jitter_us),
+        wake_jitter_us: s.and_then(|s| s.wake_jitter_us).filter(|_| !virt),
         controller_step_us: c.map(|c| c.step_us),
         critic_prepared: c.map(|c| c.prepared_used),
         prewake: sp.opts.prewake.then(|| PerRole {
