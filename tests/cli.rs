@@ -209,11 +209,9 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
     assert_eq!(out.status.code(), Some(2));
     assert!(!out_dir.exists(), "a rejected run created {}", out_dir.display());
     // `sweep` refuses it too (`train` has no --delta: train_shows_only_its_own_flags).
-    for cmd in ["sweep"] {
-        let out = kairos(&[cmd, "--delta", "1.5"]);
-        assert_eq!(out.status.code(), Some(2), "{cmd}");
-        assert!(String::from_utf8_lossy(&out.stderr).contains("--delta"), "{cmd}");
-    }
+    let out = kairos(&["sweep", "--delta", "1.5"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--delta"));
 }
 
 #[test]
@@ -471,7 +469,7 @@ fn help_flags(cmd: &str) -> Vec<String> {
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     let mut flags: Vec<String> = text
         .lines()
-        .filter_map(|l| l.trim_start().split_whitespace().find(|w| w.starts_with("--")))
+        .filter_map(|l| l.split_whitespace().find(|w| w.starts_with("--")))
         .map(|w| w.trim_end_matches(',').to_string())
         .collect();
     flags.sort();
