@@ -71,6 +71,10 @@ fn a_virtual_demo_writes_the_very_traces_sim_writes() {
         demo_flags.extend_from_slice(&flags);
         let v = demo_out(&format!("o{tag}"), &d, &demo_flags);
         assert_eq!(v["matches_sim"], true, "{tag}: {v}");
+        // The last role to leave still cleans up after itself (keeping only the trace files,
+        // which the demo takes): the demo's cleanup finds nothing else, as without --out.
+        assert_eq!(v["shm_files_removed"], 0, "{tag}");
+        assert_eq!(v["baseline"]["shm_files_removed"], 0, "{tag}");
         for f in FILES {
             assert!(read(&s, f) == read(&d, f), "{tag}: {f} differs from sim --out's");
         }

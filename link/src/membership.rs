@@ -153,6 +153,12 @@ impl RunScope {
     /// on a lock, so two leaving at once cannot both see the other still there. Returns
     /// whether this process cleaned up.
     pub fn leave_last(&self) -> bool {
+        self.leave_last_but(false)
+    }
+
+    /// [`RunScope::leave_last`], leaving the run's trace files when `keep_traces` (a demo with
+    /// `--out` collects them, then removes what is left).
+    pub fn leave_last_but(&self, keep_traces: bool) -> bool {
         let Ok(f) = open_lock(&self.root.join(format!("{}leave.lock", self.prefix))) else {
             return false;
         };
@@ -162,7 +168,7 @@ impl RunScope {
             .iter()
             .any(|r| File::open(self.lock_path(r)).is_ok_and(|l| !try_flock(&l, libc::LOCK_SH)));
         if !held {
-            self.cleanup();
+            self.cleanup_but(keep_traces);
             self.remove_stale_demo_lock();
         }
         !held

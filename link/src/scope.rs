@@ -163,7 +163,16 @@ impl RunScope {
     /// in /dev/shm and in its directory, then the directory if it is empty. Returns how many
     /// files were removed.
     pub fn cleanup(&self) -> usize {
-        let files = self.leftovers();
+        self.cleanup_but(false)
+    }
+
+    /// [`RunScope::cleanup`], but when `keep_traces` the run's trace files
+    /// ([`RunScope::trace_path`]) stay for the supervisor that collects them (and removes the
+    /// rest after). Returns how many files were removed.
+    pub fn cleanup_but(&self, keep_traces: bool) -> usize {
+        let traces = [self.trace_path("trace.csv"), self.trace_path("samples.csv")];
+        let mut files = self.leftovers();
+        files.retain(|f| !(keep_traces && traces.contains(f)));
         for f in &files {
             let _ = std::fs::remove_file(f);
         }

@@ -105,15 +105,14 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
     let root = lp.root.clone().unwrap_or_else(default_root);
     let parent = orphan_guard(opts.supervised);
-    // A demo with --out collects the run's trace files before it cleans up: the last role
-    // leaves them (and the rest) to it, unless it was orphaned.
-    let supervised = opts.supervised || opts.trace;
+    // A demo with --out collects the run's trace files: the last role to leave keeps them.
+    let leave_run = |scope: &RunScope| leave(scope, opts.supervised, opts.trace, parent);
     let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
     let claim = scope.claim(role.name(), &fingerprint(&cfg, &setup, &opts));
     let claim = match claim {
         Ok(c) => c,
         Err(e) => {
-            leave(&scope, supervised, parent);
+            leave_run(&scope);
             return Err(link_err(e));
         }
     };
@@ -131,7 +130,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     drop(claim);
     // Leave (and clean up if last) before printing: an orphan's stdout may be a pipe nobody
     // reads any more.
-    leave(&scope, supervised, parent);
+    leave_run(&scope);
     let (error, report) = match out {
         Ok(v) => v,
         Err(e) => return Err(link_err(e)),
@@ -181,12 +180,13 @@ fn orphan_guard(supervised: bool) -> i32 {
 
 /// Leaving the run: started by hand (no supervisor), or orphaned by one, the last process of
 /// the run removes what it left in /dev/shm and its directory (iceoryx2 keeps its global
-/// management segment).
-fn leave(scope: &RunScope, supervised: bool, parent: i32) {
+/// management segment), but its trace files when `traces` (the demo collects them) and its
+/// supervisor lives.
+fn leave(scope: &RunScope, supervised: bool, traces: bool, parent: i32) {
     // SAFETY: getppid has no failure mode.
     let orphaned = unsafe { libc::getppid() } != parent;
     if !supervised || orphaned {
-        scope.leave_last();
+        scope.leave_last_but(traces && !orphaned);
     }
 }
 
