@@ -102,30 +102,33 @@ impl ModelArgs {
     }
 }
 
-/// Flags of `kairos train`: the plant and what policy iteration uses, nothing of a run's
-/// trigger, clock or world.
+/// Flags of `kairos train`: the plant and what its training uses (for `irl` the world it
+/// learns on and the integration step), nothing of a run's trigger, clock or noise.
 #[derive(Debug, Clone, Args)]
 pub struct TrainArgs {
     /// The plant and the critic's basis and training box.
     #[command(flatten)]
     pub model: ModelArgs,
-    /// pi: policy iteration (Algorithm 1), the only critic train runs [default: pi].
+    /// pi (policy iteration on the model, the default) | irl (integral RL on the world).
     #[arg(long)]
     pub critic: Option<CriticLaw>,
+    /// The world `irl` learns on (preset, plant file, or either with parameter changes, e.g.
+    /// pendulum:mass*1.2). Default: --plant.
+    #[arg(long)]
+    pub world: Option<String>,
+    /// Fixed RK4 integration step of `irl`'s episodes on the world, in s.
+    #[arg(long, allow_negative_numbers = true, default_value_t = 1e-3)]
+    pub dt: f64,
 }
 
 impl TrainArgs {
-    /// The configuration policy iteration is set up from (`--critic` other than pi refused).
-    pub fn to_config(&self) -> Result<RunConfig, String> {
-        if let Some(law) = self.critic.filter(|l| *l != CriticLaw::Pi) {
-            return Err(format!(
-                "--critic: train runs policy iteration (pi), got {}; the online critics learn in sim and demo",
-                law.name()
-            ));
-        }
+    /// The configuration training is set up from (`train` checks the critic).
+    pub fn to_config(&self) -> RunConfig {
         let mut c = self.model.to_config();
-        c.critic = Some(CriticLaw::Pi);
-        Ok(c)
+        c.critic = self.critic;
+        c.world = self.world.clone();
+        c.dt_s = self.dt;
+        c
     }
 }
 
@@ -199,6 +202,10 @@ pub struct RunArgs {
     /// How often the guarded sensor compares the plant with the prediction, in s.
     #[arg(long, allow_negative_numbers = true, default_value_t = 0.05)]
     pub guard_period: f64,
+    /// Online nested/faithful critic: also descend the HJB error at fixed points of the
+    /// training box Ω (Bellman-error extrapolation; `irl` replays its intervals instead).
+    #[arg(long)]
+    pub extrapolate: bool,
 }
 
 impl RunArgs {
@@ -226,6 +233,7 @@ impl RunArgs {
         c.seed = self.seed;
         c.pushes = self.push.clone();
         c.guard_period_s = self.guard_period;
+        c.extrapolate = self.extrapolate;
         c
     }
 }

@@ -163,9 +163,7 @@ fn check(cmd: &Cmd) {
     match cmd {
         Cmd::Sim { run, .. } | Cmd::Sweep { run, .. } => build(run),
         Cmd::Train { run, .. } => {
-            if let Ok(cfg) = run.to_config() {
-                let _ = kairos_core::Setup::build(&cfg);
-            }
+            let _ = kairos_core::Setup::build(&run.to_config());
         }
         Cmd::Demo { run, lp, .. }
         | Cmd::Sensor { run, lp }

@@ -483,6 +483,7 @@ fn train_shows_only_its_own_flags() {
     let want = [
         "--basis",
         "--critic",
+        "--dt",
         "--help",
         "--init",
         "--json",
@@ -490,6 +491,7 @@ fn train_shows_only_its_own_flags() {
         "--region",
         "--states",
         "--version",
+        "--world",
     ];
     assert_eq!(flags, want, "train --help");
     // A run's flags are not train's: refused as unknown, not silently ignored.
@@ -497,13 +499,13 @@ fn train_shows_only_its_own_flags() {
         ["--trigger", "event"],
         ["--delta", "0.5"],
         ["--t-end", "5"],
-        ["--world", "crane"],
+        ["--noise", "0.1"],
     ] {
         let out = kairos(&["train", f[0], f[1]]);
         assert_eq!(out.status.code(), Some(2), "train {f:?}");
         assert!(String::from_utf8_lossy(&out.stderr).contains(f[0]), "train {f:?}");
     }
-    // --critic stays (tests and docs name it) but train only runs policy iteration.
+    // --critic: train runs pi or irl only (the online laws learn in sim and demo).
     let out = kairos(&["train", "--critic", "nested"]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);

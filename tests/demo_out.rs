@@ -64,6 +64,19 @@ fn a_virtual_demo_writes_the_very_traces_sim_writes() {
             ],
         ),
         ("event", vec!["--t-end", "3", "--critic", "pi", "--trigger", "event"]),
+        (
+            "irl",
+            vec![
+                "--t-end",
+                "5",
+                "--critic",
+                "irl",
+                "--trigger",
+                "predictive",
+                "--world",
+                "pendulum:mass*1.2",
+            ],
+        ),
     ] {
         let (s, d) = (temp(&format!("s{tag}")), temp(&format!("d{tag}")));
         sim_out(&s, &flags);
