@@ -378,7 +378,12 @@ fn two_run_directories_overlay_in_one_set_of_figures_named_by_dir_or_label() {
         out.to_str().unwrap(),
     ]);
     ok(&o);
-    assert!(String::from_utf8_lossy(&o.stdout).contains("4 figures"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("5 figures"));
+    assert_figure(
+        &out,
+        "overlay_weights",
+        &["Ŵ1 (x1²)", "Ŵ3 (x2²)", "paper", "predictive"],
+    );
     // Each run by its directory's name, a colour each: a polyline per run (and its legend
     // sample) in the first two colours of the palette.
     let samples = fs::read_to_string(out.join("overlay_samples.svg")).unwrap();
@@ -448,4 +453,27 @@ fn an_overlay_of_a_missing_dir_or_of_different_plants_or_the_wrong_labels_exits_
     fs::create_dir_all(&empty).unwrap();
     assert_user_error(&["plot", a, empty.to_str().unwrap()], "has no run to overlay");
     assert!(!Path::new(a).join("overlay_states.png").exists(), "nothing drawn");
+    // Runs of one plant with different critic bases overlay without the weights figure.
+    let p = tmp.path().join("paperbasis");
+    ok(&kairos(&[
+        "sim",
+        "--plant",
+        "crane",
+        "--basis",
+        "paper",
+        "--t-end",
+        "2",
+        "--out",
+        p.to_str().unwrap(),
+    ]));
+    let o = kairos(&["plot", c, p.to_str().unwrap(), "--json"]);
+    ok(&o);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let want = [
+        "overlay_states",
+        "overlay_control",
+        "overlay_samples",
+        "overlay_intervals",
+    ];
+    assert_eq!(v["figures"], serde_json::json!(want));
 }

@@ -1,6 +1,6 @@
 //! `kairos plot A B …`: the runs of two or more `sim --out` / `demo --out` directories in one
-//! set of figures — `overlay_states`, `overlay_control`, `overlay_samples`,
-//! `overlay_intervals` — a colour per run, named in the legend by its directory's name or its
+//! set of figures — `overlay_weights` (when the runs share a basis), `overlay_states`,
+//! `overlay_control`, `overlay_samples`, `overlay_intervals` — a colour per run, named in the legend by its directory's name or its
 //! `--label`. Only each directory's own run is drawn (not its periodic baseline). Runs must
 //! have the same numbers of states and inputs (their axes are shared); their plants may
 //! differ otherwise (a model against a mismatched world, say).
@@ -119,10 +119,44 @@ impl<'a> View<'a> {
     }
 }
 
-/// The overlay figures of `runs` (at least two).
+/// The overlay figures of `runs` (at least two); `overlay_weights` only when they share a
+/// critic basis (the same terms in the same order).
 pub(super) fn figures(runs: &[Named], t_max: Option<f64>) -> Vec<Figure> {
     let v = View::new(runs, t_max);
-    vec![states(&v), control(&v), samples(&v), intervals(&v)]
+    let mut figs = vec![states(&v), control(&v), samples(&v), intervals(&v)];
+    let basis = |r: &Named| r.run.report["basis"].clone();
+    if runs
+        .iter()
+        .all(|r| basis(r) == basis(&runs[0]) && r.run.w.len() == runs[0].run.w.len())
+    {
+        figs.insert(0, weights(&v));
+    }
+    figs
+}
+
+/// A panel per critic weight Ŵᵢ, held between updates, a line per run.
+fn weights(v: &View) -> Figure {
+    let names: Vec<String> = serde_json::from_value(v.first().report["basis"].clone()).unwrap_or_default();
+    let panels = (0..v.first().w.len())
+        .map(|j| {
+            let title = match j {
+                0 => format!("Critic weights Ŵ(t) — {}{}", v.what, v.window),
+                _ => String::new(),
+            };
+            let term = names.get(j).map_or(String::new(), |s| {
+                format!(" ({})", s.replace("^2", "²").replace('*', "·"))
+            });
+            let mut p = Panel::new(title, "time t (s)", &format!("Ŵ{}{term}", j + 1));
+            for (k, r) in v.runs.iter().enumerate() {
+                let pts = clip_x(step(&r.run.t, &r.run.w[j], r.run.t_end()), v.t_view);
+                p.series
+                    .push(Series::new(r.label.clone(), pts, color(k), Style::Line).width(width(k)));
+            }
+            p.x_range = Some((0.0, v.t_view));
+            p
+        })
+        .collect();
+    Figure::column("overlay_weights", panels)
 }
 
 /// Line width of run `k`: the first a little wider, so that a run drawn over an identical
