@@ -10,7 +10,7 @@ use kairos_core::critic::CriticLaw;
 use kairos_core::irl::{irl_train, IrlOptions};
 use kairos_core::plant::{Plant, MIN_REGION_FRACTION};
 use kairos_core::train::{policy_iteration, TrainOptions, TrainReport};
-use kairos_core::Setup;
+use kairos_core::{RunConfig, Setup};
 use serde_json::{json, Value};
 
 use super::fmt_vec;
@@ -74,22 +74,78 @@ fn irl(run: &TrainArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Va
     Ok((tr, extra))
 }
 
+/// The law `--critic` asks train for: pi (the default) or irl.
+fn law_of(critic: Option<CriticLaw>) -> Result<CriticLaw> {
+    match critic {
+        Some(CriticLaw::Irl) => Ok(CriticLaw::Irl),
+        None | Some(CriticLaw::Pi) => Ok(CriticLaw::Pi),
+        Some(other) => Err(user(kairos_core::ConfigError::invalid(
+            "--critic",
+            format!(
+                "train runs pi (policy iteration on the model) or irl (on the world), not {}",
+                other.name()
+            ),
+        ))),
+    }
+}
+
+/// The text summary: the box and where it came from, the weights beside the CARE weights of
+/// the model (and of the world, for irl), the iterations and the HJB residual.
+fn print_summary(
+    cfg: &RunConfig,
+    setup: &Setup,
+    law: CriticLaw,
+    tr: &TrainReport,
+    riccati: Option<&[f64]>,
+    extra: &Value,
+) {
+    // Where the box came from (docs/method.md, "Policy iteration").
+    let source = match (cfg.region, setup.plant.defaults.train_region) {
+        (Some(_), _) => "--region".to_string(),
+        (None, Some(_)) => format!("the {} default", setup.plant.name),
+        (None, None) => format!("default: the box spanned by |x0|, every axis ≥ {MIN_REGION_FRACTION}·‖x0‖"),
+    };
+    let on = if law == CriticLaw::Irl {
+        format!(
+            "IRL on world {} (model {}, g of the model)",
+            setup.world.plant.name, setup.plant.name
+        )
+    } else {
+        format!("plant {}", setup.plant.name)
+    };
+    println!(
+        "kairos train: {on}, {} states in Ω = ±{} ({source}), initial policy {}",
+        cfg.states,
+        fmt_vec(&setup.region),
+        tr.init
+    );
+    println!("  basis        {}", setup.basis.names().join(" "));
+    println!("  weights      {}", fmt_vec(&tr.weights));
+    if let Some(w) = riccati {
+        println!("  CARE (lin.)  {}  (model)", fmt_vec(w));
+    }
+    if let Some(w) = extra["world_riccati_weights"].as_array() {
+        let w: Vec<f64> = w.iter().filter_map(Value::as_f64).collect();
+        println!(
+            "  CARE (lin.)  {}  (world; weights {:.2} % off it, the model's CARE {:.2} % off)",
+            fmt_vec(&w),
+            100.0 * rel_dist(&tr.weights, &w),
+            riccati.map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
+        );
+    }
+    println!(
+        "  iterations {}{}   hjb_residual {:.3e}{}",
+        tr.iterations,
+        if tr.converged { "" } else { " (not converged)" },
+        tr.hjb_residual,
+        if law == CriticLaw::Irl { " (on the world)" } else { "" }
+    );
+}
+
 /// `kairos train [--json]`.
 pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
     let mut cfg = run.to_config();
-    let law = match cfg.critic {
-        Some(CriticLaw::Irl) => CriticLaw::Irl,
-        None | Some(CriticLaw::Pi) => CriticLaw::Pi,
-        Some(other) => {
-            return Err(user(kairos_core::ConfigError::invalid(
-                "--critic",
-                format!(
-                    "train runs pi (policy iteration on the model) or irl (on the world), not {}",
-                    other.name()
-                ),
-            )))
-        }
-    };
+    let law = law_of(cfg.critic)?;
     cfg.critic = Some(law);
     let what = if law == CriticLaw::Irl {
         "integral RL on the world"
@@ -130,46 +186,6 @@ pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
         println!("{}", serde_json::to_string(&obj)?);
         return Ok(ExitCode::SUCCESS);
     }
-    // Where the box came from (docs/method.md, "Policy iteration").
-    let source = match (cfg.region, setup.plant.defaults.train_region) {
-        (Some(_), _) => "--region".to_string(),
-        (None, Some(_)) => format!("the {} default", setup.plant.name),
-        (None, None) => format!("default: the box spanned by |x0|, every axis ≥ {MIN_REGION_FRACTION}·‖x0‖"),
-    };
-    let on = if law == CriticLaw::Irl {
-        format!(
-            "IRL on world {} (model {}, g of the model)",
-            setup.world.plant.name, setup.plant.name
-        )
-    } else {
-        format!("plant {}", setup.plant.name)
-    };
-    println!(
-        "kairos train: {on}, {} states in Ω = ±{} ({source}), initial policy {}",
-        cfg.states,
-        fmt_vec(&setup.region),
-        tr.init
-    );
-    println!("  basis        {}", setup.basis.names().join(" "));
-    println!("  weights      {}", fmt_vec(&tr.weights));
-    if let Some(w) = &riccati {
-        println!("  CARE (lin.)  {}  (model)", fmt_vec(w));
-    }
-    if let Some(w) = extra["world_riccati_weights"].as_array() {
-        let w: Vec<f64> = w.iter().filter_map(Value::as_f64).collect();
-        println!(
-            "  CARE (lin.)  {}  (world; weights {:.2} % off it, the model's CARE {:.2} % off)",
-            fmt_vec(&w),
-            100.0 * rel_dist(&tr.weights, &w),
-            riccati.as_ref().map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
-        );
-    }
-    println!(
-        "  iterations {}{}   hjb_residual {:.3e}{}",
-        tr.iterations,
-        if tr.converged { "" } else { " (not converged)" },
-        tr.hjb_residual,
-        if law == CriticLaw::Irl { " (on the world)" } else { "" }
-    );
+    print_summary(&cfg, &setup, law, tr, riccati.as_deref(), &extra);
     Ok(ExitCode::SUCCESS)
 }
