@@ -8,21 +8,16 @@ use anyhow::Result;
 use kairos_core::basis::Basis;
 use kairos_core::critic::CriticLaw;
 use kairos_core::irl::{irl_train, IrlOptions};
+use kairos_core::linalg::rel_dist;
 use kairos_core::plant::{Plant, MIN_REGION_FRACTION};
 use kairos_core::train::{policy_iteration, TrainOptions, TrainReport};
-use kairos_core::{RunConfig, Setup};
+use kairos_core::Setup;
 use serde_json::{json, Value};
 
 use super::fmt_vec;
 use super::progress::progress;
 use crate::args::TrainArgs;
 use crate::error::user;
-
-/// Relative distance ‖a − b‖/‖b‖.
-pub fn rel_dist(a: &[f64], b: &[f64]) -> f64 {
-    let d: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
-    d / b.iter().map(|y| y * y).sum::<f64>().sqrt()
-}
 
 /// The CARE weights of `plant`'s linearisation, if it is stabilisable.
 fn care_weights(plant: &Plant, basis: &Basis) -> Option<Vec<f64>> {
@@ -74,29 +69,86 @@ fn irl(run: &TrainArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Va
     Ok((tr, extra))
 }
 
-/// The law `--critic` asks train for: pi (the default) or irl.
-fn law_of(critic: Option<CriticLaw>) -> Result<CriticLaw> {
-    match critic {
-        Some(CriticLaw::Irl) => Ok(CriticLaw::Irl),
-        None | Some(CriticLaw::Pi) => Ok(CriticLaw::Pi),
-        Some(other) => Err(user(kairos_core::ConfigError::invalid(
-            "--critic",
-            format!(
-                "train runs pi (policy iteration on the model) or irl (on the world), not {}",
-                other.name()
-            ),
-        ))),
+/// `kairos train [--json]`.
+pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
+    let mut cfg = run.to_config();
+    let law = match cfg.critic {
+        Some(CriticLaw::Irl) => CriticLaw::Irl,
+        None | Some(CriticLaw::Pi) => CriticLaw::Pi,
+        Some(other) => {
+            return Err(user(kairos_core::ConfigError::invalid(
+                "--critic",
+                format!(
+                    "train runs pi (policy iteration on the model) or irl (on the world), not {}",
+                    other.name()
+                ),
+            )))
+        }
+    };
+    cfg.critic = Some(law);
+    let what = if law == CriticLaw::Irl {
+        "integral RL on the world"
+    } else {
+        "policy iteration"
+    };
+    let msg = format!("train: {what} over {} states", cfg.states);
+    let bar = progress(None, &msg, json);
+    let setup = Setup::build(&cfg).map_err(user);
+    let (tr, extra) = match (&setup, law) {
+        (Ok(s), CriticLaw::Irl) => irl(run, s, cfg.states).map(|(t, e)| (Some(t), e)),
+        _ => Ok((None, json!({}))),
     }
+    .inspect_err(|_| bar.finish_and_clear())?;
+    bar.finish_and_clear();
+    let setup = setup?;
+    let tr = tr.as_ref().or(setup.train.as_ref()).expect("pi trains, irl was run");
+    let riccati = care_weights(&setup.plant, &setup.basis);
+    if json {
+        print_json(&setup, law, cfg.states, tr, &riccati, &extra)?;
+    } else {
+        print_text(&setup, law, &cfg, tr, &riccati, &extra);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
-/// The text summary: the box and where it came from, the weights beside the CARE weights of
-/// the model (and of the world, for irl), the iterations and the HJB residual.
-fn print_summary(
-    cfg: &RunConfig,
+/// The `--json` object.
+fn print_json(
     setup: &Setup,
     law: CriticLaw,
+    states: usize,
     tr: &TrainReport,
-    riccati: Option<&[f64]>,
+    riccati: &Option<Vec<f64>>,
+    extra: &Value,
+) -> Result<()> {
+    let mut obj = json!({
+        "plant": setup.plant.name,
+        "critic": law.name(),
+        "weights": tr.weights,
+        "iterations": tr.iterations,
+        "converged": tr.converged,
+        "hjb_residual": tr.hjb_residual,
+        "positive_definite": tr.positive_definite,
+        "init": tr.init,
+        "region": setup.region,
+        "states": states,
+        "basis": setup.basis.names(),
+        "riccati_weights": riccati,
+        "history": tr.history,
+    });
+    if let (Some(o), Some(e)) = (obj.as_object_mut(), extra.as_object()) {
+        o.extend(e.clone());
+    }
+    println!("{}", serde_json::to_string(&obj)?);
+    Ok(())
+}
+
+/// The text report.
+fn print_text(
+    setup: &Setup,
+    law: CriticLaw,
+    cfg: &kairos_core::RunConfig,
+    tr: &TrainReport,
+    riccati: &Option<Vec<f64>>,
     extra: &Value,
 ) {
     // Where the box came from (docs/method.md, "Policy iteration").
@@ -121,7 +173,7 @@ fn print_summary(
     );
     println!("  basis        {}", setup.basis.names().join(" "));
     println!("  weights      {}", fmt_vec(&tr.weights));
-    if let Some(w) = riccati {
+    if let Some(w) = &riccati {
         println!("  CARE (lin.)  {}  (model)", fmt_vec(w));
     }
     if let Some(w) = extra["world_riccati_weights"].as_array() {
@@ -130,7 +182,7 @@ fn print_summary(
             "  CARE (lin.)  {}  (world; weights {:.2} % off it, the model's CARE {:.2} % off)",
             fmt_vec(&w),
             100.0 * rel_dist(&tr.weights, &w),
-            riccati.map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
+            riccati.as_ref().map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
         );
     }
     println!(
@@ -140,52 +192,4 @@ fn print_summary(
         tr.hjb_residual,
         if law == CriticLaw::Irl { " (on the world)" } else { "" }
     );
-}
-
-/// `kairos train [--json]`.
-pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
-    let mut cfg = run.to_config();
-    let law = law_of(cfg.critic)?;
-    cfg.critic = Some(law);
-    let what = if law == CriticLaw::Irl {
-        "integral RL on the world"
-    } else {
-        "policy iteration"
-    };
-    let msg = format!("train: {what} over {} states", cfg.states);
-    let bar = progress(None, &msg, json);
-    let setup = Setup::build(&cfg).map_err(user);
-    let (tr, extra) = match (&setup, law) {
-        (Ok(s), CriticLaw::Irl) => irl(run, s, cfg.states).map(|(t, e)| (Some(t), e)),
-        _ => Ok((None, json!({}))),
-    }
-    .inspect_err(|_| bar.finish_and_clear())?;
-    bar.finish_and_clear();
-    let setup = setup?;
-    let tr = tr.as_ref().or(setup.train.as_ref()).expect("pi trains, irl was run");
-    let riccati = care_weights(&setup.plant, &setup.basis);
-    if json {
-        let mut obj = json!({
-            "plant": setup.plant.name,
-            "critic": law.name(),
-            "weights": tr.weights,
-            "iterations": tr.iterations,
-            "converged": tr.converged,
-            "hjb_residual": tr.hjb_residual,
-            "positive_definite": tr.positive_definite,
-            "init": tr.init,
-            "region": setup.region,
-            "states": cfg.states,
-            "basis": setup.basis.names(),
-            "riccati_weights": riccati,
-            "history": tr.history,
-        });
-        if let (Some(o), Some(e)) = (obj.as_object_mut(), extra.as_object()) {
-            o.extend(e.clone());
-        }
-        println!("{}", serde_json::to_string(&obj)?);
-        return Ok(ExitCode::SUCCESS);
-    }
-    print_summary(&cfg, &setup, law, tr, riccati.as_deref(), &extra);
-    Ok(ExitCode::SUCCESS)
 }

@@ -68,6 +68,7 @@ fn sim_form(r: &RunReport) -> SimReport {
         settled: r.settled,
         guard_wakeups: r.guard_wakeups,
         pushes: r.pushes.clone(),
+        critic_updates: r.critic_updates.unwrap_or(0),
         traces: None,
     }
 }
