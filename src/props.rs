@@ -21,6 +21,7 @@ const SUBCOMMANDS: &[&str] = &[
     "bench",
     "plot",
     "robust",
+    "watch",
 ];
 
 const FLAGS: &[&str] = &[
@@ -71,6 +72,8 @@ const FLAGS: &[&str] = &[
     "--no-baseline",
     "--t-max",
     "--label",
+    "--root",
+    "--wait",
 ];
 
 const VALUES: &[&str] = &[
@@ -180,6 +183,10 @@ fn check(cmd: &Cmd) {
         Cmd::Robust { run, robust, .. } => {
             let _ = crate::cmd::robust::check_args(run, robust);
             build(run);
+        }
+        Cmd::Watch { run_id, root, wait, .. } => {
+            // The flags' checks only: watching waits for a run, which is not a check.
+            let _ = crate::cmd::watch::check_flags(run_id, root.as_deref(), *wait);
         }
         Cmd::Plot { .. } | Cmd::Bench(_) => {}
     }
