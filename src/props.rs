@@ -71,6 +71,7 @@ const FLAGS: &[&str] = &[
     "--json",
     "--no-baseline",
     "--t-max",
+    "--label",
     "--root",
     "--wait",
 ];
@@ -165,7 +166,10 @@ fn check(cmd: &Cmd) {
         let _ = kairos_core::Setup::build(&run.to_config());
     };
     match cmd {
-        Cmd::Sim { run, .. } | Cmd::Train { run, .. } | Cmd::Sweep { run, .. } => build(run),
+        Cmd::Sim { run, .. } | Cmd::Sweep { run, .. } => build(run),
+        Cmd::Train { run, .. } => {
+            let _ = kairos_core::Setup::build(&run.to_config());
+        }
         Cmd::Demo { run, lp, .. }
         | Cmd::Sensor { run, lp }
         | Cmd::Controller { run, lp }

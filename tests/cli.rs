@@ -208,12 +208,10 @@ fn bad_input_exits_2_with_one_line_naming_the_field() {
     let out = kairos(&["sim", "--delta", "2", "--out", out_dir.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(!out_dir.exists(), "a rejected run created {}", out_dir.display());
-    // The same validation guards `train` and `sweep`.
-    for cmd in ["train", "sweep"] {
-        let out = kairos(&[cmd, "--delta", "1.5"]);
-        assert_eq!(out.status.code(), Some(2), "{cmd}");
-        assert!(String::from_utf8_lossy(&out.stderr).contains("--delta"), "{cmd}");
-    }
+    // `sweep` refuses it too (`train` has no --delta: train_shows_only_its_own_flags).
+    let out = kairos(&["sweep", "--delta", "1.5"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--delta"));
 }
 
 #[test]
@@ -447,6 +445,10 @@ fn sim_out_writes_csv_traces_with_headers() {
     for line in trace.lines().skip(1) {
         assert_eq!(line.split(',').count(), 4, "{line}");
     }
+    // A row every 10 ms of plant time (it had rows only at the sampling instants): 0 … 50 s.
+    let mut times: Vec<&str> = trace.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    times.dedup();
+    assert_eq!(times.len(), 5001, "distinct trace times");
 }
 
 #[test]
@@ -458,4 +460,92 @@ fn bench_rejects_an_unknown_mode_naming_the_flag_and_the_choices() {
     assert!(stderr.contains("--modes") && stderr.contains("\"turbo\""), "{stderr}");
     assert!(stderr.contains("prewake-pin"), "lists the modes: {stderr}");
     assert!(out.stdout.is_empty());
+}
+
+/// The long flags `kairos CMD --help` lists.
+fn help_flags(cmd: &str) -> Vec<String> {
+    let out = kairos(&[cmd, "--help"]);
+    assert!(out.status.success(), "{cmd} --help");
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let mut flags: Vec<String> = text
+        .lines()
+        .filter_map(|l| l.split_whitespace().find(|w| w.starts_with("--")))
+        .map(|w| w.trim_end_matches(',').to_string())
+        .collect();
+    flags.sort();
+    flags.dedup();
+    flags
+}
+
+#[test]
+fn train_shows_only_its_own_flags() {
+    let flags = help_flags("train");
+    let want = [
+        "--basis",
+        "--critic",
+        "--dt",
+        "--help",
+        "--init",
+        "--json",
+        "--plant",
+        "--region",
+        "--states",
+        "--version",
+        "--world",
+    ];
+    assert_eq!(flags, want, "train --help");
+    // A run's flags are not train's: refused as unknown, not silently ignored.
+    for f in [
+        ["--trigger", "event"],
+        ["--delta", "0.5"],
+        ["--t-end", "5"],
+        ["--noise", "0.1"],
+    ] {
+        let out = kairos(&["train", f[0], f[1]]);
+        assert_eq!(out.status.code(), Some(2), "train {f:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains(f[0]), "train {f:?}");
+    }
+    // --critic: train runs pi or irl only (the online laws learn in sim and demo).
+    let out = kairos(&["train", "--critic", "nested"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--critic") && err.contains("pi") && err.lines().count() == 1,
+        "{err}"
+    );
+    // sim still has them all.
+    let sim = help_flags("sim");
+    for f in [
+        "--trigger",
+        "--delta",
+        "--t-end",
+        "--world",
+        "--plant",
+        "--region",
+        "--init",
+    ] {
+        assert!(sim.iter().any(|s| s == f), "sim --help lacks {f}");
+    }
+}
+
+#[test]
+fn speed_shows_its_default_in_help() {
+    for cmd in ["demo", "sensor", "controller", "actuator"] {
+        let out = kairos(&[cmd, "--help"]);
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        let speed = text.split("--speed").nth(1).unwrap_or_default();
+        let desc: String = speed.lines().take(3).collect();
+        assert!(desc.contains("[default: 2·t_end/14, at least 1"), "{cmd}: {desc}");
+    }
+}
+
+#[test]
+fn a_bad_run_id_is_echoed_as_given_not_as_the_demos_run_names() {
+    for cmd in ["demo", "sensor"] {
+        let out = kairos(&[cmd, "--run-id", "a/b"]);
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {err}");
+        assert_eq!(err.lines().count(), 1, "{cmd}: {err}");
+        assert!(err.contains("'a/b'") && !err.contains("a/b-st"), "{cmd}: {err}");
+    }
 }

@@ -231,6 +231,9 @@ fn roles_started_by_hand_run_the_loop_and_the_last_one_cleans_up() {
     assert_eq!(c["command_sent"], a["command_received"]);
     assert_eq!(c["samples"], s["sample_sent"]);
     assert_eq!(c["trajectory_hash"], sim(&["--t-end", "5"])["trajectory_hash"]);
+    // No jitter in virtual time (the sensor wakes at ticks): null, as in the demo's report
+    // (it was a count of 1, the first wake's).
+    assert!(s["wake_jitter_us"].is_null(), "{}", s["wake_jitter_us"]);
     // Nothing of the run is left: no supervisor, so the last role to leave cleaned up.
     let prefix = format!("kairos_{id}_");
     let shm: Vec<_> = std::fs::read_dir("/dev/shm")

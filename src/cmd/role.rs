@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::args::{LoopArgs, RunArgs};
 use crate::error::{user, user_msg};
-use crate::options::{default_root, link_err, loop_options};
+use crate::options::{default_root, default_speed, link_err, loop_options};
 
 /// The three roles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -76,18 +76,20 @@ pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_
     v
 }
 
-/// The run configuration and loop options: as serialized by a supervisor, or from the flags.
-fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, LoopOptions)> {
+/// The run configuration, its setup and the loop options: as serialized by a supervisor, or
+/// from the flags (with the demo's defaults: `--speed` as `kairos demo` sets it).
+fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, Setup, LoopOptions)> {
     let cfg = match &lp.run_config {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--run-config: {e}")))?,
         None => run.to_config(),
     };
+    let setup = Setup::build(&cfg).map_err(user)?;
     let opts: LoopOptions = match &lp.loop_options {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--loop-options: {e}")))?,
-        None => loop_options(lp, 1.0)?,
+        None => loop_options(lp, default_speed(setup.sim.t_end_s))?,
     };
     opts.validate().map_err(|e| user_msg(format!("--loop-options: {e}")))?;
-    Ok((cfg, opts))
+    Ok((cfg, setup, opts))
 }
 
 /// `kairos sensor|controller|actuator`.
@@ -99,17 +101,18 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     // the write fails quietly instead of killing the role before it cleaned up.
     // SAFETY: setting a signal's disposition.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_IGN) };
-    let (cfg, opts) = resolve(run, lp)?;
-    let setup = Setup::build(&cfg).map_err(user)?;
+    let (cfg, setup, opts) = resolve(run, lp)?;
     let run_id = lp.run_id.clone().unwrap_or_else(|| "manual".into());
     let root = lp.root.clone().unwrap_or_else(default_root);
     let parent = orphan_guard(opts.supervised);
+    // A demo with --out collects the run's trace files: the last role to leave keeps them.
+    let leave_run = |scope: &RunScope| leave(scope, opts.supervised, opts.trace, parent);
     let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
     let claim = scope.claim(role.name(), &fingerprint(&cfg, &setup, &opts));
     let claim = match claim {
         Ok(c) => c,
         Err(e) => {
-            leave(&scope, opts.supervised, parent);
+            leave_run(&scope);
             return Err(link_err(e));
         }
     };
@@ -127,7 +130,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     drop(claim);
     // Leave (and clean up if last) before printing: an orphan's stdout may be a pipe nobody
     // reads any more.
-    leave(&scope, opts.supervised, parent);
+    leave_run(&scope);
     let (error, report) = match out {
         Ok(v) => v,
         Err(e) => return Err(link_err(e)),
@@ -177,12 +180,13 @@ fn orphan_guard(supervised: bool) -> i32 {
 
 /// Leaving the run: started by hand (no supervisor), or orphaned by one, the last process of
 /// the run removes what it left in /dev/shm and its directory (iceoryx2 keeps its global
-/// management segment).
-fn leave(scope: &RunScope, supervised: bool, parent: i32) {
+/// management segment), but its trace files when `traces` (the demo collects them) and its
+/// supervisor lives.
+fn leave(scope: &RunScope, supervised: bool, traces: bool, parent: i32) {
     // SAFETY: getppid has no failure mode.
     let orphaned = unsafe { libc::getppid() } != parent;
     if !supervised || orphaned {
-        scope.leave_last();
+        scope.leave_last_but(traces && !orphaned);
     }
 }
 

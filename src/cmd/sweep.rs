@@ -96,6 +96,13 @@ fn plan(run: &RunArgs, kind: TriggerKind, values: Values) -> Result<(Param, Vec<
             "--delta: sweep takes its δ values from --deltas; a single --delta means nothing here",
         ));
     }
+    // A --sigma would be overridden by every row's σ (it was, silently, beside --sigmas).
+    if run.sigma.is_some() {
+        return Err(user_msg(match values.sigmas {
+            Some(_) => "--sigma and --sigmas: both given; sweep takes its σ values from --sigmas (give --sigmas only)",
+            None => "--sigma: sweep takes its σ values from --sigmas; a single --sigma means nothing here",
+        }));
+    }
     let (param, given, other) = match kind {
         TriggerKind::Periodic => {
             return Err(user_msg(
@@ -212,7 +219,7 @@ fn run_rows(
         bar.set_message(format!("sweep: {} = {v}", param.symbol()));
         let mut opts = setup.sim;
         if out.is_some() {
-            opts.trace_every_steps = Some(10);
+            opts.trace_every_steps = Some(kairos_core::trace::EVERY_STEPS);
         }
         let r = simulate_world(&mut setup.controller.clone(), opts, &setup.world);
         let mut j = report::sim_json(setup, &r);
@@ -233,7 +240,7 @@ fn run_rows(
 fn run_baseline(param: Param, setup: &Setup, out: Option<&Path>) -> Result<(SimReport, Value)> {
     let mut opts = setup.sim;
     if out.is_some() {
-        opts.trace_every_steps = Some(10);
+        opts.trace_every_steps = Some(kairos_core::trace::EVERY_STEPS);
     }
     let base = simulate_world(&mut setup.controller.clone(), opts, &setup.world);
     let mut b = report::sim_json(setup, &base);

@@ -16,7 +16,7 @@ use serde_json::{json, Value};
 
 use super::fmt_vec;
 use super::progress::progress;
-use crate::args::RunArgs;
+use crate::args::TrainArgs;
 use crate::error::user;
 
 /// The CARE weights of `plant`'s linearisation, if it is stabilisable.
@@ -25,20 +25,20 @@ fn care_weights(plant: &Plant, basis: &Basis) -> Option<Vec<f64>> {
 }
 
 /// The training options `kairos train` uses (the same as the `pi` critic's, core/src/config.rs).
-fn train_options(setup: &Setup, states: usize, run: &RunArgs) -> TrainOptions {
+fn train_options(setup: &Setup, states: usize, run: &TrainArgs) -> TrainOptions {
     TrainOptions {
         half: setup.region.clone(),
         states,
         max_iterations: 50,
         tolerance: 1e-9,
         seed: 1,
-        init: run.init,
+        init: run.model.init,
         w0: setup.controller.weights().to_vec(),
     }
 }
 
 /// IRL on the world, and the references it is judged against.
-fn irl(run: &RunArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Value)> {
+fn irl(run: &TrainArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Value)> {
     let opts = IrlOptions {
         train: train_options(setup, states, run),
         interval_s: setup.trigger.period_s,
@@ -100,7 +100,7 @@ fn references(setup: &Setup, w: &[f64]) -> Value {
 }
 
 /// `kairos train [--json]`.
-pub fn run(run: &RunArgs, json: bool) -> Result<ExitCode> {
+pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
     let mut cfg = run.to_config();
     let law = match cfg.critic {
         Some(CriticLaw::Irl) => CriticLaw::Irl,
