@@ -4,14 +4,15 @@
 //!
 //!   Wᵀ (σ(x(t)) − σ(x(t+T))) = ∫ₜ^{t+T} xᵀQx + uᵀRu dτ,
 //!
-//! which holds for the policy applied over the interval whatever f is. Policy improvement,
-//! u = −½R⁻¹g(x)ᵀ∇σ(x)ᵀW, needs the input map g (of the model) and nothing else. The cost
-//! integral is the augmented state of that paper: the plant side integrates its running cost
-//! (the [`crate::Integrator`], the actuator's plant state), the sensor reads it with x.
+//! which holds for the policy applied over the interval whatever f is; the cost integral is the
+//! augmented state of that paper. kairos uses its off-policy form ([`Replay`]): with the plant's
+//! integrators of ∫x and ∫x xᵀ over each interval (the [`crate::Integrator`]'s moments, the
+//! actuator's plant state, read by the sensor with x), every recorded interval is evidence about
+//! every policy.
 //!
-//! [`irl_train`] is the offline method (episodes on the world from varied initial states);
-//! [`Replay`] is the online critic's concurrent learning over the intervals it recorded
-//! (docs/learning.md).
+//! [`irl_train`] is the offline method (probed episodes on the world from varied initial
+//! states; neither f nor g); [`Replay::improve_given_b`] the online critic's concurrent learning
+//! over the intervals it recorded, with g(0) of the model (docs/learning.md).
 
 use std::collections::VecDeque;
 
@@ -31,7 +32,7 @@ pub struct IrlOptions {
     pub train: TrainOptions,
     /// Length T of each episode's reinforcement interval, s.
     pub interval_s: f64,
-    /// Integration step of the episodes (the policy is applied at every step), s.
+    /// Integration step of the episodes (their input is held, as the loop holds it), s.
     pub dt_s: f64,
 }
 
@@ -84,7 +85,7 @@ pub fn irl_train(
     };
     let mut history: Vec<Vec<f64>> = Vec::new();
     let mut converged = false;
-    for it in 1..=opts.train.max_iterations {
+    for _ in 0..opts.train.max_iterations {
         let (w, k_next) = replay
             .evaluate(model, basis, &k, MIN_EXCITATION_OFFLINE)
             .map_err(|rank| TrainError::RankDeficient {
@@ -98,9 +99,6 @@ pub fn irl_train(
         k = k_next;
         if done {
             converged = true;
-            break;
-        }
-        if it == opts.train.max_iterations {
             break;
         }
     }
