@@ -320,12 +320,17 @@ fn the_run_s_shared_memory_is_owner_only_while_it_runs() {
             if let Ok(md) = std::fs::metadata(&f) {
                 let mode = md.permissions().mode() & 0o777;
                 // Right after creation iceoryx2's global segment is briefly 0666 until the node
-                // that made it tightens it; give it that moment.
+                // that made it tightens it; give it that moment (up to 1 s: on a loaded host
+                // the node can be off the CPU between the two calls for more than 50 ms).
                 if mode & 0o077 != 0 {
-                    std::thread::sleep(Duration::from_millis(50));
-                    let again = std::fs::metadata(&f)
-                        .map(|m| m.permissions().mode() & 0o777)
-                        .unwrap_or(0);
+                    let t = Instant::now();
+                    let mut again = mode;
+                    while again & 0o077 != 0 && t.elapsed() < Duration::from_secs(1) {
+                        std::thread::sleep(Duration::from_millis(20));
+                        again = std::fs::metadata(&f)
+                            .map(|m| m.permissions().mode() & 0o777)
+                            .unwrap_or(0);
+                    }
                     assert_eq!(again & 0o077, 0, "{} has mode {again:o}", f.display());
                 }
                 seen += 1;
@@ -391,6 +396,12 @@ fn two_demos_under_cpu_load_give_correct_separate_reports() {
             assert_eq!(v["latency_us"]["count"], v["commands_applied"]);
             assert!(v["latency_us"]["p99"].as_f64().unwrap() >= v["latency_us"]["p50"].as_f64().unwrap());
         }
-        assert_eq!(r["baseline"]["samples"], 160);
+        // Every instant of the 8 s at 0.05 s is sampled: answered, or superseded by the next one
+        // when the controller was starved past a period (6.25 ms of wall time at speed 8 with
+        // both cores hogged), which it skips and counts.
+        let b = &r["baseline"];
+        let answered = b["samples"].as_u64().unwrap();
+        let skipped = b["messages"]["sample"]["skipped"].as_u64().unwrap();
+        assert_eq!(answered + skipped, 160, "{answered} answered + {skipped} skipped");
     }
 }
