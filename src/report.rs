@@ -31,7 +31,7 @@ fn region_states(setup: &Setup) -> Vec<Vec<f64>> {
 /// linearisations (relative distances ‖w − w*‖/‖w*‖), and the HJB residual on the world: the
 /// diagnostics of a learning critic (docs/learning.md).
 pub fn learning(setup: &Setup, w: &[f64]) -> Value {
-    let care = |p: &kairos_core::Plant| kairos_core::train::lqr_gain(p).map(|(_, p)| setup.basis.weights_of(&p));
+    let care = |p| kairos_core::train::care_weights(p, &setup.basis);
     let (model, world) = (care(&setup.plant), care(&setup.world.plant));
     let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| kairos_core::linalg::rel_dist(w, r));
     let residual_world = {

@@ -3,28 +3,15 @@
 //! hands it commands, ticks and deadlines, with the plant instant they happen at.
 
 use std::collections::VecDeque;
-use std::sync::Arc;
 
-use kairos_core::critic::CriticLaw;
 use kairos_core::integrate::MAX_MOMENTS;
-use kairos_core::sim::IntegratorState;
+use kairos_core::sim::{world_integrator, IntegratorState};
 use kairos_core::trace::{advance_traced, StateTrace, TraceRow};
-use kairos_core::world::PushTrain;
 use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
 use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
 use kairos_link::stats::DurationHistogram;
 use kairos_link::SafeMode;
 use serde::{Deserialize, Serialize};
-
-/// The plant keeps its moments ∫x dt, ∫x xᵀ dt when the controller learns by `irl`
-/// (core/src/irl.rs): integrators of the plant the sensor reads with x.
-fn metered(integ: Integrator, setup: &Setup) -> Integrator {
-    if setup.critic == CriticLaw::Irl {
-        integ.with_moments()
-    } else {
-        integ
-    }
-}
 
 /// One stay in the safe state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -113,8 +100,7 @@ impl Actuator {
     pub fn new(setup: &Setup, safe_mode: SafeMode, resume: Option<Checkpoint>) -> Actuator {
         let dt = setup.sim.dt_s;
         let mut a = Actuator {
-            integ: metered(Integrator::new(Arc::clone(&setup.world.plant), dt), setup)
-                .with_pushes(PushTrain::new(&setup.world.pushes, dt)),
+            integ: world_integrator(&setup.world, dt, setup.critic),
             n: setup.plant.n,
             m: setup.plant.m,
             end: (setup.sim.t_end_s / dt).round() as u64,

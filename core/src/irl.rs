@@ -365,7 +365,7 @@ impl Replay {
         if self.held.len() < 2 * basis.len() {
             return;
         }
-        let k = &plant.r_inv * b.transpose() * basis.p_of(w);
+        let k = gain_given_b(plant, basis, b, w);
         let qk = &plant.q + k.transpose() * &plant.r * &k;
         let wv = DVector::from_column_slice(w);
         let res: Vec<f64> = self
@@ -395,15 +395,12 @@ impl Replay {
     /// [`SWEEPS`]. Each evaluation must be positive definite (the value of a stabilising
     /// policy is); the last one that is, is returned. None while nothing is determined.
     pub fn improve_given_b(&mut self, plant: &Plant, basis: &Basis, w: &[f64]) -> Option<Vec<f64>> {
-        let n = plant.n;
-        let mut g = [0.0; MAX_N * MAX_M];
-        plant.g(&vec![0.0; n], &mut g);
-        let b = DMatrix::from_row_slice(n, plant.m, &g[..n * plant.m]);
         if self.held.len() < MIN_INTERVALS_PER_TERM * basis.len() {
             return None;
         }
+        let b = input_map_at_origin(plant);
         self.prune(plant, basis, &b, w);
-        let gain = |w: &[f64]| &plant.r_inv * b.transpose() * basis.p_of(w);
+        let gain = |w: &[f64]| gain_given_b(plant, basis, &b, w);
         let mut cur: Option<Vec<f64>> = None;
         let mut k = gain(w);
         for _ in 0..SWEEPS {
@@ -469,10 +466,19 @@ impl Replay {
 /// The linear gain of û = −½R⁻¹g(0)ᵀ∇σᵀW at the origin (μ(x) ≈ −Kx): the policy of weights `w`
 /// where the model's g is taken at x = 0.
 pub fn gain_of(plant: &Plant, basis: &Basis, w: &[f64]) -> DMatrix<f64> {
+    gain_given_b(plant, basis, &input_map_at_origin(plant), w)
+}
+
+/// B = g(0) of `plant` (n × m).
+fn input_map_at_origin(plant: &Plant) -> DMatrix<f64> {
     let n = plant.n;
     let mut g = [0.0; MAX_N * MAX_M];
     plant.g(&vec![0.0; n], &mut g);
-    let b = DMatrix::from_row_slice(n, plant.m, &g[..n * plant.m]);
+    DMatrix::from_row_slice(n, plant.m, &g[..n * plant.m])
+}
+
+/// K = R⁻¹BᵀP(W): the improved gain of weights `w` for the input map `b`.
+fn gain_given_b(plant: &Plant, basis: &Basis, b: &DMatrix<f64>, w: &[f64]) -> DMatrix<f64> {
     &plant.r_inv * b.transpose() * basis.p_of(w)
 }
 

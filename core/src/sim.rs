@@ -205,6 +205,18 @@ fn report(
     }
 }
 
+/// The plant side of a run on `world` (the simulator's and the actuator's): at x0, pushed by
+/// the world's pushes, and keeping its moments ∫x dt, ∫x xᵀ dt when the critic learns by `irl`
+/// (integrators of the plant the sensor reads with x; core/src/irl.rs).
+pub fn world_integrator(world: &World, dt_s: f64, law: CriticLaw) -> Integrator {
+    let integ = Integrator::new(Arc::clone(&world.plant), dt_s).with_pushes(PushTrain::new(&world.pushes, dt_s));
+    if law == CriticLaw::Irl {
+        integ.with_moments()
+    } else {
+        integ
+    }
+}
+
 /// Close the loop in one process on the model itself: sample, decide, hold, integrate,
 /// until t_end.
 pub fn simulate(controller: &mut Controller, opts: SimOptions) -> SimReport {
@@ -219,12 +231,10 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
     let (n, m) = (model.n, model.m);
     let dt = opts.dt_s;
     let end = (opts.t_end_s / dt).round() as u64;
-    let mut integ = Integrator::new(Arc::clone(&world.plant), dt).with_pushes(PushTrain::new(&world.pushes, dt));
+    let law = controller.critic().law();
+    let mut integ = world_integrator(world, dt, law);
     // The plant's integrators, read with each sample, are what `irl` learns from.
-    let metered = controller.critic().law() == CriticLaw::Irl;
-    if metered {
-        integ = integ.with_moments();
-    }
+    let metered = law == CriticLaw::Irl;
     let mut side = SensorSide {
         watch: controller
             .trigger()

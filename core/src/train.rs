@@ -119,6 +119,12 @@ pub fn lqr_gain(plant: &Plant) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
     Some((k, p))
 }
 
+/// The CARE solution of `plant`'s linearisation as weights of `basis` (terms the basis lacks
+/// are dropped), if the linearisation is stabilisable.
+pub fn care_weights(plant: &Plant, basis: &Basis) -> Option<Vec<f64>> {
+    lqr_gain(plant).map(|(_, p)| basis.weights_of(&p))
+}
+
 pub(crate) fn initial_policy(plant: &Plant, opts: &TrainOptions) -> Result<(Policy, &'static str), TrainError> {
     let (a, b) = plant.linearize();
     let zero_ok = || is_hurwitz(&a);

@@ -5,12 +5,11 @@
 use std::process::ExitCode;
 
 use anyhow::Result;
-use kairos_core::basis::Basis;
 use kairos_core::critic::CriticLaw;
 use kairos_core::irl::{irl_train, IrlOptions};
 use kairos_core::linalg::{rel_dist, row_major};
-use kairos_core::plant::{Plant, MIN_REGION_FRACTION};
-use kairos_core::train::{policy_iteration, TrainOptions, TrainReport};
+use kairos_core::plant::MIN_REGION_FRACTION;
+use kairos_core::train::{care_weights, policy_iteration, TrainOptions, TrainReport};
 use kairos_core::Setup;
 use serde_json::{json, Value};
 
@@ -18,11 +17,6 @@ use super::fmt_vec;
 use super::progress::progress;
 use crate::args::TrainArgs;
 use crate::error::user;
-
-/// The CARE weights of `plant`'s linearisation, if it is stabilisable.
-fn care_weights(plant: &Plant, basis: &Basis) -> Option<Vec<f64>> {
-    kairos_core::train::lqr_gain(plant).map(|(_, p)| basis.weights_of(&p))
-}
 
 /// The training options `kairos train` uses (the same as the `pi` critic's, core/src/config.rs).
 fn train_options(setup: &Setup, states: usize, run: &TrainArgs) -> TrainOptions {
@@ -88,14 +82,12 @@ fn irl(run: &TrainArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Va
 
 /// The world and both Riccati solutions, with the distances of `w` from them.
 fn references(setup: &Setup, w: &[f64]) -> Value {
-    let (world, model) = (&setup.world.plant, &setup.plant);
-    let world_care = care_weights(world, &setup.basis);
-    let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| rel_dist(w, r));
+    let l = crate::report::learning(setup, w);
     json!({
-        "world": world.name,
-        "world_riccati_weights": world_care,
-        "error_vs_world_care": dist(&world_care),
-        "error_vs_model_care": dist(&care_weights(model, &setup.basis)),
+        "world": setup.world.plant.name,
+        "world_riccati_weights": l["world_riccati_weights"],
+        "error_vs_world_care": l["error_vs_world_care"],
+        "error_vs_model_care": l["error_vs_model_care"],
     })
 }
 

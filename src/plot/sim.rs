@@ -75,8 +75,7 @@ fn riccati_weights(report: &Value, l: usize) -> Option<Vec<f64>> {
     let basis = [Basis::quadratic(plant.n), Basis::paper_crane()]
         .into_iter()
         .find(|b| b.n() == plant.n && b.names() == names)?;
-    let (_, p) = kairos_core::train::lqr_gain(&plant)?;
-    let w = basis.weights_of(&p);
+    let w = kairos_core::train::care_weights(&plant, &basis)?;
     (w.len() == l).then_some(w)
 }
 
