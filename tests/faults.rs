@@ -68,11 +68,13 @@ fn check_fault(r: &Value, what: &str, restart: bool) {
                 re - at <= detection_bound_s(),
                 "{what}: restarted {re} for a kill at {at}"
             );
-            let missed = r["safe_events"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .any(|e| e["why"] == "deadline");
+            let missed = r["safe_events"].as_array().unwrap().iter().any(|e| {
+                // A miss the fault caused: after it, waiting on a command sent before it
+                // (a loaded host can miss a deadline elsewhere in the run, reported too).
+                e["why"] == "deadline"
+                    && e["at_s"].as_f64().unwrap() >= at
+                    && e["last_sample_s"].as_f64().is_none_or(|k| k <= at)
+            });
             assert!(!missed, "{what}: a deadline was missed but no safe state reported");
         }
     }
@@ -133,10 +135,18 @@ fn without_restart_the_actuator_stays_safe_to_the_end() {
     let _serial = serial();
     let r = fault_demo("kn", "kill-controller@4", false);
     check_fault(&r, "kill-controller", false);
-    let ev = r["safe_events"].as_array().unwrap();
-    assert_eq!(ev.len(), 1);
+    // A loaded host may miss a deadline before the kill too (reported, and left when the
+    // next command came); from the kill on there is one stay, never left.
+    let at = r["faults"][0]["at_s"].as_f64().unwrap();
+    let all = r["safe_events"].as_array().unwrap();
+    let ev: Vec<&Value> = all.iter().filter(|e| e["at_s"].as_f64().unwrap() >= at).collect();
+    assert_eq!(ev.len(), 1, "{all:?}");
     assert_eq!(ev[0]["why"], "deadline");
     assert!(ev[0]["until_s"].is_null(), "nobody answered again");
+    assert!(all
+        .iter()
+        .filter(|e| e["at_s"].as_f64().unwrap() < at)
+        .all(|e| e["until_s"].is_number()));
     // The sensor kept sampling on its heartbeat and those samples were lost: reported.
     assert_eq!(r["lost"], true);
     let m = &r["messages"]["sample"];

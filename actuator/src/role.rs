@@ -22,6 +22,11 @@ pub struct SafeEvent {
     pub why: String,
     /// Plant time a valid command ended it, s.
     pub until_s: Option<f64>,
+    /// The sample instant t_k of the last command received before it went safe, s (none
+    /// before the first command). A fault at time T caused the event only if this is ≤ T:
+    /// a later miss waited on a command the restarted loop had already sent.
+    #[serde(default)]
+    pub last_sample_s: Option<f64>,
 }
 
 /// What a restarted actuator needs. Counters carry over so the run's totals stay true.
@@ -46,6 +51,9 @@ pub struct Checkpoint {
     pub saturated: u64,
     /// The last command applied (its seq).
     pub last_seq: Option<u64>,
+    /// The plant step of the sample the last command answered.
+    #[serde(default)]
+    pub last_sample_step: Option<u64>,
     /// Latency histogram (value ns, count).
     pub latency_buckets: Vec<(u64, u64)>,
     /// Safe-state stays.
@@ -79,6 +87,8 @@ pub struct Actuator {
     refused: u64,
     saturated: u64,
     last: Option<u64>,
+    /// Plant step of the sample the last command answered.
+    last_sample_step: Option<u64>,
     /// Sensor publish → actuator apply.
     pub latency: DurationHistogram,
     /// Sensor publish → controller publish.
@@ -112,6 +122,7 @@ impl Actuator {
             refused: 0,
             saturated: 0,
             last: None,
+            last_sample_step: None,
             latency: DurationHistogram::default(),
             hop1: DurationHistogram::default(),
             hop2: DurationHistogram::default(),
@@ -140,6 +151,7 @@ impl Actuator {
         self.refused = c.refused;
         self.saturated = c.saturated;
         self.last = c.last_seq;
+        self.last_sample_step = c.last_sample_step;
         self.events = c.safe_events;
         for &(v, k) in &c.latency_buckets {
             for _ in 0..k.min(1_000_000) {
@@ -219,10 +231,12 @@ impl Actuator {
             if self.safe_mode == SafeMode::Zero || why != "deadline" {
                 self.u = [0.0; MAX_M];
             }
+            let dt = self.integ.dt_s();
             self.events.push(SafeEvent {
                 at_s: self.integ.t_s(),
                 why: why.into(),
                 until_s: None,
+                last_sample_s: self.last_sample_step.map(|k| k as f64 * dt),
             });
             self.safe = Some(self.events.len() - 1);
         }
@@ -251,6 +265,7 @@ impl Actuator {
         self.hop1.record_diff_ns(c.t_pub_ns, c.t_sample_pub_ns);
         self.hop2.record_diff_ns(now_ns, c.t_pub_ns);
         self.last = Some(c.seq);
+        self.last_sample_step = Some(c.step);
         let u = &c.u[..self.m];
         if c.refusal != 0 || !u.iter().all(|v| v.is_finite()) {
             self.refused += 1;
@@ -349,6 +364,7 @@ impl Actuator {
             refused: self.refused,
             saturated: self.saturated,
             last_seq: self.last,
+            last_sample_step: self.last_sample_step,
             latency_buckets: self.latency.buckets(),
             safe_events: self.events.clone(),
         }

@@ -133,13 +133,15 @@ fn first(a: Option<f64>, b: Option<f64>) -> Option<f64> {
 
 /// The faults of a run, with when the loop itself noticed each.
 pub fn fault_reports(roles: &Roles, records: &[FaultRecord]) -> Vec<FaultReport> {
+    // The deadline miss a fault at `after` caused: the first after it that waited on a
+    // command sent before it (a later miss waited on one the recovered loop had sent).
     let safe_after = |after: f64| -> Option<f64> {
         let a = roles.actuator.as_ref()?;
         earliest_from(
             a.report
                 .safe_events
                 .iter()
-                .filter(|e| e.why == "deadline")
+                .filter(|e| e.why == "deadline" && e.last_sample_s.is_none_or(|k| k <= after + 1e-9))
                 .map(|e| e.at_s),
             after,
         )
