@@ -206,6 +206,10 @@ pub struct RunArgs {
     /// training box Ω (Bellman-error extrapolation; `irl` replays its intervals instead).
     #[arg(long)]
     pub extrapolate: bool,
+    /// The initial state V1,V2,… of the plant (default: the plant's x0; training boxes and
+    /// the trigger's constants stay the plant's).
+    #[arg(long, allow_negative_numbers = true, value_delimiter = ',')]
+    pub x0: Option<Vec<f64>>,
 }
 
 impl RunArgs {
@@ -234,6 +238,7 @@ impl RunArgs {
         c.pushes = self.push.clone();
         c.guard_period_s = self.guard_period;
         c.extrapolate = self.extrapolate;
+        c.x0 = self.x0.clone();
         c
     }
 }

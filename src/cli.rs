@@ -88,6 +88,30 @@ pub enum Cmd {
         #[arg(long)]
         no_baseline: bool,
     },
+    /// N independent loops (a sensor and an actuator process each) served by --controllers
+    /// controller processes, then the periodic fleet of the same N; or --find-max, the largest
+    /// fleet each holds without a deadline miss.
+    Fleet {
+        #[command(flatten)]
+        run: RunArgs,
+        #[command(flatten)]
+        lp: LoopArgs,
+        #[command(flatten)]
+        fleet: crate::fleet::FleetArgs,
+        /// Print one JSON object (its `baseline` key holds the periodic fleet).
+        #[arg(long)]
+        json: bool,
+        /// Skip the periodic fleet (`baseline` is then null).
+        #[arg(long)]
+        no_baseline: bool,
+    },
+    /// One controller process serving many loops (started by `kairos fleet`).
+    #[command(hide = true)]
+    FleetController {
+        /// The loops to serve, as `kairos fleet` wrote them.
+        #[arg(long)]
+        plan: PathBuf,
+    },
     /// The sensor process. Run the three roles with the same flags and --run-id, one per
     /// terminal (or under a supervisor), in any order: each waits for its peers. Prints its
     /// report as one JSON line when the run ends.

@@ -7,6 +7,7 @@ mod cli;
 mod cmd;
 mod demo;
 mod error;
+mod fleet;
 mod options;
 mod paper;
 mod plot;
@@ -101,6 +102,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             t_max,
             json,
         } => cmd::plot::run(&dirs, &label, to.as_deref(), t_max, json),
+        Cmd::Fleet {
+            run,
+            lp,
+            fleet,
+            json,
+            no_baseline,
+        } => fleet::cmd_fleet(&run, &lp, &fleet, json, no_baseline),
+        Cmd::FleetController { plan } => cmd::fleet_controller::run(&plan),
         Cmd::Sensor { run, lp } => cmd::role::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => cmd::role::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => cmd::role::cmd_role(Role::Actuator, &run, &lp),

@@ -22,9 +22,17 @@ const SUBCOMMANDS: &[&str] = &[
     "plot",
     "robust",
     "watch",
+    "fleet",
 ];
 
 const FLAGS: &[&str] = &[
+    "--loops",
+    "--controllers",
+    "--sync",
+    "--find-max",
+    "--max-loops",
+    "--max-p99-ms",
+    "--x0",
     "--plant",
     "--world",
     "--noise",
@@ -171,6 +179,7 @@ fn check(cmd: &Cmd) {
             let _ = kairos_core::Setup::build(&run.to_config());
         }
         Cmd::Demo { run, lp, .. }
+        | Cmd::Fleet { run, lp, .. }
         | Cmd::Sensor { run, lp }
         | Cmd::Controller { run, lp }
         | Cmd::Actuator { run, lp } => {
@@ -188,7 +197,7 @@ fn check(cmd: &Cmd) {
             // The flags' checks only: watching waits for a run, which is not a check.
             let _ = crate::cmd::watch::check_flags(run_id, root.as_deref(), *wait);
         }
-        Cmd::Plot { .. } | Cmd::Bench(_) => {}
+        Cmd::Plot { .. } | Cmd::Bench(_) | Cmd::FleetController { .. } => {}
     }
 }
 

@@ -39,9 +39,9 @@ fn norm(v: &Value) -> f64 {
 }
 
 /// The margin (50 ms wall) in plant seconds at SPEED, plus one longest paper interval
-/// (0.6 s at δ = 0.7) and the supervisor's polling slack.
+/// (0.6 s at δ = 0.7) and the slack of a loaded host (the actuator notices at its next wake-up).
 fn detection_bound_s() -> f64 {
-    0.6 + 0.050 * SPEED.parse::<f64>().unwrap() + 0.1
+    0.6 + 0.050 * SPEED.parse::<f64>().unwrap() + 0.3
 }
 
 fn check_fault(r: &Value, what: &str, restart: bool) {

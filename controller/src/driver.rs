@@ -107,11 +107,16 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// Wait (start-up) for the sensor and the actuator.
     /// `check` runs at every poll (the peers' configuration) and ends the wait with its error.
     pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
-        let p = self.ports;
         wait_until("the sensor and actuator to connect", self.opts.startup_timeout, || {
             check()?;
-            Ok(p.samples.publishers() >= 1 && p.commands.subscribers() >= 1 && p.schedules.subscribers() >= 1)
+            Ok(self.peers_connected())
         })
+    }
+
+    /// The sensor publishes samples and the actuator and the sensor take what this sends.
+    pub fn peers_connected(&self) -> bool {
+        let p = self.ports;
+        p.samples.publishers() >= 1 && p.commands.subscribers() >= 1 && p.schedules.subscribers() >= 1
     }
 
     /// A sample came: with a backlog behind it (the controller was stalled, or late), the
@@ -131,36 +136,46 @@ impl<'a, S: Transport> Driver<'a, S> {
         Ok(Some(Event::Sample(s)))
     }
 
+    /// What is there now, without waiting: a sample, or the sensor gone ([`Event::PeerGone`]).
+    pub fn poll(&mut self, ctl: &Controller) -> Result<Option<Event>, LinkError> {
+        // What is there is handled first (no syscall before the message), then the coalesced
+        // notifications are consumed, then anything that came in between.
+        let s = self.ports.samples.next()?;
+        if let Some(e) = self.got(s)? {
+            return Ok(Some(e));
+        }
+        self.ports.samples.clear_events();
+        let s = self.ports.samples.next()?;
+        if let Some(e) = self.got(s)? {
+            return Ok(Some(e));
+        }
+        Ok(self.sensor_gone(ctl).then_some(Event::PeerGone))
+    }
+
     /// The next event: a sample, the due sample later than the margin ([`Event::Deadline`]),
     /// or the sensor gone ([`Event::PeerGone`]). Errors: a termination request, or no sample
     /// for the peer timeout.
     pub fn next(&mut self, ctl: &mut Controller) -> Result<Event, LinkError> {
         loop {
-            // What is there is handled first (no syscall before the message), then the
-            // coalesced notifications are consumed, then anything that came in between.
-            let s = self.ports.samples.next()?;
-            if let Some(e) = self.got(s)? {
+            if let Some(e) = self.poll(ctl)? {
                 return Ok(e);
-            }
-            self.ports.samples.clear_events();
-            let s = self.ports.samples.next()?;
-            if let Some(e) = self.got(s)? {
-                return Ok(e);
-            }
-            if self.sensor_gone(ctl) {
-                return Ok(Event::PeerGone);
             }
             if self.prewait(ctl) {
                 continue;
             }
-            if let Some(e) = self.block()? {
+            if !self.clock.lockstep() {
+                // Loan the answer's chunks now rather than after the wake-up.
+                self.ports.preload();
+            }
+            self.waiter.wait(self.wait_timeout())?;
+            if let Some(e) = self.overdue()? {
                 return Ok(e);
             }
         }
     }
 
     /// The sensor left (after its last look, or it died and nobody restarts it).
-    fn sensor_gone(&self, ctl: &Controller) -> bool {
+    pub fn sensor_gone(&self, ctl: &Controller) -> bool {
         // (Under `event` only the sensor knows when the run is over, and it says so by
         // leaving; a supervised sensor that died comes back.)
         ctl.samples() > 0 && self.ports.samples.publishers() == 0 && (!self.schedule_known || !self.opts.supervised)
@@ -195,17 +210,19 @@ impl<'a, S: Transport> Driver<'a, S> {
         false
     }
 
-    /// Block on the sample event until it fires, the due sample is late, or 100 ms pass.
-    fn block(&mut self) -> Result<Option<Event>, LinkError> {
-        if !self.clock.lockstep() {
-            // Loan the answer's chunks now rather than after the wake-up.
-            self.ports.preload();
-        }
+    /// How long to sleep on the sample event: until the due sample is late, at most 100 ms
+    /// (and at least 1 ms).
+    pub fn wait_timeout(&self) -> Duration {
         let timeout = match self.due {
             Some((d, _)) => Duration::from_nanos(d.saturating_sub(now_ns()).max(1_000_000)),
             None => Duration::from_millis(100),
         };
-        self.waiter.wait(timeout.min(Duration::from_millis(100)))?;
+        timeout.min(Duration::from_millis(100))
+    }
+
+    /// After a sleep: the due sample later than the margin ([`Event::Deadline`]), or no sample
+    /// for the peer timeout (an error).
+    pub fn overdue(&mut self) -> Result<Option<Event>, LinkError> {
         if let Some((d, t_due)) = self.due {
             if now_ns() > d {
                 self.due = None;

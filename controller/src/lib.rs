@@ -6,6 +6,7 @@
 //! [`role`] is the state machine (no port, no clock), [`driver`] its ports and waiting.
 
 pub mod driver;
+pub mod fleet;
 pub mod role;
 
 use std::time::Instant;
@@ -161,7 +162,7 @@ fn serve<S: Transport>(ctl: &mut Controller, driver: &mut Driver<S>, saver: &mut
     }
 }
 
-fn report<S: Transport>(
+pub(crate) fn report<S: Transport>(
     ctl: &Controller,
     driver: &Driver<S>,
     dt: f64,

@@ -71,6 +71,10 @@ pub struct RunConfig {
     pub guard_period_s: f64,
     /// Bellman-error extrapolation over points of Ω for the online model-based laws.
     pub extrapolate: bool,
+    /// The world's initial state (default: the plant's x0). Boxes and constants stay the
+    /// plant's: a loop started elsewhere runs the same controller.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x0: Option<Vec<f64>>,
 }
 
 /// The default `--seed`.
@@ -105,6 +109,7 @@ impl RunConfig {
             pushes: Vec::new(),
             guard_period_s: 0.05,
             extrapolate: false,
+            x0: None,
         }
     }
 }
@@ -357,6 +362,7 @@ impl Setup {
         let d = plant.defaults.clone();
         let num = Numbers::resolve(cfg, &d)?;
         let world = world_of(cfg, &plant)?;
+        check_x0(cfg.x0.as_deref(), world.as_ref().unwrap_or(&plant))?;
         check_pushes(&cfg.pushes, plant.n, num.t_end, num.dt)?;
         let basis = basis_of(cfg, &plant)?;
         let w0 = if basis.len() == d.w0.len() {
@@ -421,6 +427,7 @@ impl Setup {
                     seed: cfg.seed,
                 },
                 pushes: cfg.pushes.clone(),
+                x0: cfg.x0.clone(),
             },
         })
     }
@@ -470,6 +477,24 @@ fn extrapolation_of(cfg: &RunConfig, law: CriticLaw, region: &[f64]) -> Result<O
         ));
     }
     Ok(Some(Extrapolation::new(region, DEFAULT_POINTS, 1, EXTRAPOLATION_GAIN)))
+}
+
+/// `--x0`: one finite value per state, where the world's f and g are defined.
+fn check_x0(x0: Option<&[f64]>, world: &Plant) -> Result<(), ConfigError> {
+    let Some(x0) = x0 else { return Ok(()) };
+    if x0.len() != world.n {
+        return Err(ConfigError::invalid(
+            "--x0",
+            format!("has {} values, the plant '{}' {} states", x0.len(), world.name, world.n),
+        ));
+    }
+    if let Some(v) = x0.iter().find(|v| !v.is_finite()) {
+        return Err(ConfigError::invalid("--x0", format!("{v} is not a finite number")));
+    }
+    if x0.iter().map(|v| v * v).sum::<f64>().sqrt() > 1e6 {
+        return Err(ConfigError::invalid("--x0", "must be within 1e6 of the origin"));
+    }
+    world.check_at(&[x0.to_vec()], "at --x0")
 }
 
 /// The world of `cfg` for the model `model`: None for the model itself, or the plant `--world` names, of the model's dimensions, with the model's Q and R.

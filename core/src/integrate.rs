@@ -143,10 +143,17 @@ pub struct Integrator {
 impl Integrator {
     /// A plant at x0, t = 0.
     pub fn new(plant: Arc<Plant>, dt_s: f64) -> Integrator {
+        Integrator::starting_at(plant, dt_s, None)
+    }
+
+    /// A plant at `x0` (default: the plant's own), t = 0; settling and divergence are judged
+    /// against this start.
+    pub fn starting_at(plant: Arc<Plant>, dt_s: f64, x0: Option<&[f64]>) -> Integrator {
         let n = plant.n;
+        let x0 = x0.unwrap_or(&plant.x0);
         let mut x = [0.0; MAX_N];
-        x[..n].copy_from_slice(&plant.x0);
-        let x0n = vnorm(&plant.x0);
+        x[..n].copy_from_slice(x0);
+        let x0n = vnorm(x0);
         let mut it = Integrator {
             settle_norm: 0.02 * x0n,
             explode_norm: EXPLODE_FACTOR * x0n.max(1.0),

@@ -209,7 +209,8 @@ fn report(
 /// the world's pushes, and keeping its moments ∫x dt, ∫x xᵀ dt when the critic learns by `irl`
 /// (integrators of the plant the sensor reads with x; core/src/irl.rs).
 pub fn world_integrator(world: &World, dt_s: f64, law: CriticLaw) -> Integrator {
-    let integ = Integrator::new(Arc::clone(&world.plant), dt_s).with_pushes(PushTrain::new(&world.pushes, dt_s));
+    let integ = Integrator::starting_at(Arc::clone(&world.plant), dt_s, world.x0.as_deref())
+        .with_pushes(PushTrain::new(&world.pushes, dt_s));
     if law == CriticLaw::Irl {
         integ.with_moments()
     } else {

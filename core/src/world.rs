@@ -22,6 +22,8 @@ pub struct World {
     pub noise: Noise,
     /// The pushes.
     pub pushes: Vec<Push>,
+    /// The initial state, when not the plant's own x0 (`--x0`; each loop of a fleet its own).
+    pub x0: Option<Vec<f64>>,
 }
 
 impl World {
@@ -31,6 +33,7 @@ impl World {
             plant: Arc::clone(model),
             noise: Noise::NONE,
             pushes: Vec::new(),
+            x0: None,
         }
     }
 }

@@ -398,6 +398,33 @@ impl<S: Transport> Waiter<S> {
     }
 }
 
+impl<S: Transport> Waiter<S> {
+    /// Sleep as [`Waiter::wait`], then say which of `attached` were notified (their indices,
+    /// into `fired`): a process serving many receivers looks only at those.
+    pub fn wait_which(
+        &self,
+        timeout: Duration,
+        attached: &[Attached<S>],
+        fired: &mut Vec<usize>,
+    ) -> Result<(), LinkError> {
+        fired.clear();
+        let r = self.ws.wait_and_process_once_with_timeout(
+            |id| {
+                if let Some(i) = attached.iter().position(|a| id.has_event_from(&a.0)) {
+                    fired.push(i);
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        );
+        match r {
+            Ok(WaitSetRunResult::TerminationRequest) => Err(LinkError::Terminated),
+            Ok(_) => Ok(()),
+            Err(e) => Err(LinkError::ipc("wait", e)),
+        }
+    }
+}
+
 /// Poll (at startup only) until `ready()` says yes, or fail with its error, or after `timeout`.
 pub fn wait_until(
     what: &str,

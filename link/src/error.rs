@@ -3,7 +3,7 @@
 use thiserror::Error;
 
 /// What can go wrong on the wire.
-#[derive(Debug, Error)]
+#[derive(Debug, Clone, Error)]
 pub enum LinkError {
     /// The run id cannot form an iceoryx2 prefix or path.
     #[error("--run-id: '{0}' must be 1–24 characters of [A-Za-z0-9_-], not starting with '-'")]

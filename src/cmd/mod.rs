@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod demo;
+pub mod fleet_controller;
 pub mod plot;
 pub mod robust;
 pub mod role;

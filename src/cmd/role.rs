@@ -160,7 +160,7 @@ fn line<R: Serialize + Clone>(error: Option<String>, r: &R, layout: &str) -> (Op
 /// A supervised role dies with its supervisor: the kernel sends it SIGTERM when the parent
 /// goes (a termination request, which the role answers by leaving at its next wait). Returns
 /// the parent's pid, to tell later whether the role was orphaned.
-fn orphan_guard(supervised: bool) -> i32 {
+pub(crate) fn orphan_guard(supervised: bool) -> i32 {
     // The supervisor names itself (it may be gone already, and the parent then a reaper).
     let named = std::env::var("KAIROS_SUPERVISOR")
         .ok()
@@ -182,7 +182,7 @@ fn orphan_guard(supervised: bool) -> i32 {
 /// the run removes what it left in /dev/shm and its directory (iceoryx2 keeps its global
 /// management segment), but its trace files when `traces` (the demo collects them) and its
 /// supervisor lives.
-fn leave(scope: &RunScope, supervised: bool, traces: bool, parent: i32) {
+pub(crate) fn leave(scope: &RunScope, supervised: bool, traces: bool, parent: i32) {
     // SAFETY: getppid has no failure mode.
     let orphaned = unsafe { libc::getppid() } != parent;
     if !supervised || orphaned {

@@ -222,7 +222,7 @@ pub struct RunReport {
 }
 
 /// The counts per service from the three reports.
-fn messages(r: &Roles) -> Messages {
+pub(crate) fn messages(r: &Roles) -> Messages {
     let s = r.sensor.as_ref().map(|p| &p.report);
     let c = r.controller.as_ref().map(|p| &p.report);
     let a = r.actuator.as_ref().map(|p| &p.report);

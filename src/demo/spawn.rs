@@ -39,38 +39,50 @@ impl Spawner {
 
     /// Start `role` (resuming a dead one's checkpoint when `resume`).
     pub fn spawn(&self, role: Role, resume: bool) -> Result<Child> {
+        let mut cmd = self.command(role, resume)?;
+        cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+        cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
+    }
+
+    /// The command that starts `role` (its output not yet directed).
+    pub fn command(&self, role: Role, resume: bool) -> Result<Command> {
         let opts = LoopOptions { resume, ..self.opts };
-        let mut cmd = Command::new(&self.exe);
+        let mut cmd = supervised_command(&self.exe);
         cmd.arg(role.name())
             .args(["--run-id", &self.run_id])
             .arg("--root")
             .arg(&self.root)
             .args(["--run-config", &self.run_config])
-            .args(["--loop-options", &serde_json::to_string(&opts)?])
-            .env("KAIROS_SUPERVISOR", std::process::id().to_string())
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped());
+            .args(["--loop-options", &serde_json::to_string(&opts)?]);
         if self.pin {
             cmd.arg("--pin");
         }
-        let supervisor = std::process::id() as i32;
-        // SAFETY: only async-signal-safe calls between fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                // The supervisor's own handlers must not swallow the child's signals.
-                for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
-                    libc::signal(sig, libc::SIG_DFL);
-                }
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                if libc::getppid() != supervisor {
-                    libc::raise(libc::SIGTERM); // the supervisor died before the guard was set
-                }
-                Ok(())
-            });
-        }
-        cmd.spawn().with_context(|| format!("cannot start the {}", role.name()))
+        Ok(cmd)
     }
+}
+
+/// A command of `exe` whose process dies with this one (the kernel sends it SIGTERM when the
+/// supervisor goes) and knows its supervisor, with the supervisor's signal handlers undone.
+pub fn supervised_command(exe: &std::path::Path) -> Command {
+    let mut cmd = Command::new(exe);
+    cmd.env("KAIROS_SUPERVISOR", std::process::id().to_string())
+        .stdin(Stdio::null());
+    let supervisor = std::process::id() as i32;
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            // The supervisor's own handlers must not swallow the child's signals.
+            for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+                libc::signal(sig, libc::SIG_DFL);
+            }
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            if libc::getppid() != supervisor {
+                libc::raise(libc::SIGTERM); // the supervisor died before the guard was set
+            }
+            Ok(())
+        });
+    }
+    cmd
 }
 
 /// What a child printed, read as it goes (a child blocked on a full pipe would otherwise

@@ -1,0 +1,235 @@
+//! `kairos fleet --find-max`: the largest fleet that holds — every loop's commands within
+//! their deadlines, the pooled p99 within `--max-p99-ms`, nothing lost, every process ending
+//! well — for the chosen trigger and for periodic at the same period. Doubling from one loop
+//! to the first that fails, then bisection to within 1/16 of the answer; each probe is a
+//! fleet run of its own (no baseline).
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+use kairos_core::trigger::TriggerKind;
+use serde::Serialize;
+
+use super::report::FleetReport;
+use super::{run, FleetArgs, Plan};
+use crate::args::{LoopArgs, RunArgs};
+use crate::error::user_msg;
+use crate::options::link_err;
+
+/// One probe of the search.
+#[derive(Debug, Clone, Serialize)]
+pub struct Probe {
+    /// The trigger.
+    pub trigger: String,
+    /// Loops.
+    pub loops: usize,
+    /// Whether it held.
+    pub held: bool,
+    /// Why not.
+    pub why: Option<String>,
+    /// Deadline misses.
+    pub deadline_misses: u64,
+    /// Pooled latency p99, µs.
+    pub p99_us: Option<f64>,
+    /// Pooled latency max, µs.
+    pub max_us: Option<f64>,
+    /// Messages per second.
+    pub messages_per_s: f64,
+    /// The busiest controller process's busy share.
+    pub controller_busy: Option<f64>,
+    /// Loop CPU of sensors, controllers, actuators, s.
+    pub cpu_s: [f64; 3],
+    /// Wall time of the probe, s.
+    pub duration_s: f64,
+}
+
+/// The largest fleets.
+#[derive(Debug, Clone, Serialize)]
+pub struct MaxLoops {
+    /// The chosen trigger's.
+    pub self_triggered: usize,
+    /// Periodic's.
+    pub periodic: usize,
+    /// The period, plant s.
+    pub period_s: f64,
+    /// The ratio self_triggered / periodic.
+    pub ratio: Option<f64>,
+}
+
+/// What `--find-max` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct FindMax {
+    /// The answer.
+    pub max_loops: MaxLoops,
+    /// The trigger searched beside periodic.
+    pub trigger: String,
+    /// Why each search stopped where it did (the first probe that did not hold, or the
+    /// ceiling).
+    pub stopped: [String; 2],
+    /// The search's ceiling and what set it.
+    pub ceiling: (usize, String),
+    /// The bound on the pooled p99, ms.
+    pub max_p99_ms: f64,
+    /// Plant seconds per wall second.
+    pub speed: f64,
+    /// Plant seconds each probe ran.
+    pub t_end_s: f64,
+    /// Every probe, in order.
+    pub probes: Vec<Probe>,
+}
+
+/// Why a fleet did not hold (None: it held).
+fn verdict(r: &FleetReport, max_p99_us: f64) -> Option<String> {
+    if r.status != "ok" {
+        return Some(format!(
+            "{}: {}",
+            r.status,
+            r.errors.first().map_or("no message", String::as_str)
+        ));
+    }
+    if r.deadline_misses > 0 {
+        return Some(format!("{} deadline misses", r.deadline_misses));
+    }
+    if r.lost {
+        return Some("messages lost".into());
+    }
+    match r.latency_us.map(|l| l.p99) {
+        Some(p) if p > max_p99_us => Some(format!("pooled p99 {:.0} µs > {:.0} µs", p, max_p99_us)),
+        None => Some("no latency measured".into()),
+        _ => None,
+    }
+}
+
+fn probe(r: &FleetReport, why: Option<String>) -> Probe {
+    Probe {
+        trigger: r.trigger.clone(),
+        loops: r.loops,
+        held: why.is_none(),
+        why,
+        deadline_misses: r.deadline_misses,
+        p99_us: r.latency_us.map(|l| l.p99),
+        max_us: r.latency_us.map(|l| l.max),
+        messages_per_s: r.messages_per_s,
+        controller_busy: r.controller_busy,
+        cpu_s: [r.cpu_s.sensor, r.cpu_s.controller, r.cpu_s.actuator],
+        duration_s: r.duration_s,
+    }
+}
+
+/// Search one trigger's largest fleet; returns it and why the search stopped there.
+fn search(
+    plan: &Plan,
+    periodic: bool,
+    fa: &FleetArgs,
+    seed: u64,
+    ceiling: usize,
+    probes: &mut Vec<Probe>,
+) -> Result<(usize, String)> {
+    let max_p99_us = fa.max_p99_ms * 1e3;
+    let try_n = |n: usize, probes: &mut Vec<Probe>| -> Result<Option<String>> {
+        let p = plan.with_loops(n, seed, fa.sync);
+        let r = run::run_fleet(&p, periodic)?;
+        let why = verdict(&r, max_p99_us);
+        let pr = probe(&r, why.clone());
+        eprintln!(
+            "  {:<10} {:>5} loops: {}",
+            pr.trigger,
+            n,
+            why.as_deref().unwrap_or("held")
+        );
+        probes.push(pr);
+        if crate::demo::supervisor::interrupted().is_some() {
+            return Err(user_msg("interrupted"));
+        }
+        Ok(why)
+    };
+    let (mut good, mut bad, mut why_bad) = (0usize, None::<usize>, String::new());
+    let mut n = 1;
+    while n <= ceiling {
+        match try_n(n, probes)? {
+            None => good = n,
+            Some(why) => {
+                bad = Some(n);
+                why_bad = format!("{n} loops: {why}");
+                break;
+            }
+        }
+        if n == ceiling {
+            break;
+        }
+        n = (n * 2).min(ceiling);
+    }
+    let Some(mut hi) = bad else {
+        return Ok((good, format!("the ceiling ({ceiling} loops) held")));
+    };
+    while hi - good > (good / 16).max(1) {
+        let mid = good + (hi - good) / 2;
+        match try_n(mid, probes)? {
+            None => good = mid,
+            Some(why) => {
+                hi = mid;
+                why_bad = format!("{mid} loops: {why}");
+            }
+        }
+    }
+    Ok((good, why_bad))
+}
+
+/// `kairos fleet --find-max`.
+pub fn cmd(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool) -> Result<ExitCode> {
+    let mut run = run.clone();
+    // A probe runs 10 plant seconds at real time unless told otherwise: --period is then the
+    // wall period the loops run at.
+    run.t_end = run.t_end.or(Some(10.0));
+    let mut lp = lp.clone();
+    lp.speed = lp.speed.or(Some(1.0));
+    let limit = super::system_limit(fa.controllers);
+    let ceiling = match fa.max_loops {
+        Some(0) => return Err(user_msg("--max-loops: must be at least 1")),
+        Some(m) if m > limit.0 => {
+            return Err(user_msg(format!(
+                "--max-loops: {m} is more than this system allows: {}",
+                limit.1
+            )))
+        }
+        Some(m) => (m, "--max-loops".to_string()),
+        None => limit,
+    };
+    let plan = Plan::check(&run, &lp, fa, fa.controllers)?;
+    if plan.setup.trigger.kind == TriggerKind::Periodic {
+        return Err(user_msg(
+            "--trigger: --find-max compares a self-trigger with periodic; choose paper, event, predictive or guarded",
+        ));
+    }
+    let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.id).map_err(link_err)?;
+    crate::demo::supervisor::catch_signals();
+    let mut probes = Vec::new();
+    let (st, why_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
+    let (pe, why_pe) = search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?;
+    let out = FindMax {
+        max_loops: MaxLoops {
+            self_triggered: st,
+            periodic: pe,
+            period_s: plan.setup.trigger.period_s,
+            ratio: (pe > 0).then(|| st as f64 / pe as f64),
+        },
+        trigger: plan.setup.trigger.kind.name().into(),
+        stopped: [why_st, why_pe],
+        ceiling,
+        max_p99_ms: fa.max_p99_ms,
+        speed: plan.opts.speed,
+        t_end_s: plan.setup.sim.t_end_s,
+        probes,
+    };
+    if json {
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        println!(
+            "largest fleet at period {} s (no deadline miss, pooled p99 ≤ {} ms): {} {} loops, periodic {} loops",
+            out.max_loops.period_s, fa.max_p99_ms, out.trigger, st, pe
+        );
+        println!("  {} stopped at {}", out.trigger, out.stopped[0]);
+        println!("  periodic stopped at {}", out.stopped[1]);
+    }
+    Ok(ExitCode::SUCCESS)
+}
