@@ -208,7 +208,7 @@ pub struct RunArgs {
     pub extrapolate: bool,
     /// The initial state V1,V2,… of the plant (default: the plant's x0; training boxes and
     /// the trigger's constants stay the plant's).
-    #[arg(long, allow_negative_numbers = true, value_delimiter = ',')]
+    #[arg(long, allow_hyphen_values = true, value_delimiter = ',')]
     pub x0: Option<Vec<f64>>,
 }
 

@@ -17,17 +17,41 @@ use crate::role::{Answer, Controller, Wire};
 pub struct Ports<S: Transport> {
     samples: Rx<S, Sample>,
     commands: Tx<S, Command>,
-    schedules: Tx<S, Schedule>,
+    /// Opened last: the sensor starts its loop once it sees this publisher (a fleet
+    /// controller opens it for each loop only when it is ready to answer that loop).
+    schedules: std::cell::OnceCell<Tx<S, Schedule>>,
 }
 
 impl<S: Transport> Ports<S> {
     /// Open the controller's channels on `node`.
     pub fn open(node: &iceoryx2::node::Node<S>) -> Result<Ports<S>, LinkError> {
+        let p = Ports::open_but_schedule(node)?;
+        p.open_schedule(node)?;
+        Ok(p)
+    }
+
+    /// Open the sample receiver and the command sender; the schedule sender comes with
+    /// [`Ports::open_schedule`].
+    pub fn open_but_schedule(node: &iceoryx2::node::Node<S>) -> Result<Ports<S>, LinkError> {
         Ok(Ports {
             samples: Rx::open(node, names::SAMPLE, Qos::QUEUE)?,
             commands: Tx::open(node, names::COMMAND, Qos::QUEUE)?,
-            schedules: Tx::open(node, names::SCHEDULE, Qos::QUEUE)?,
+            schedules: std::cell::OnceCell::new(),
         })
+    }
+
+    /// Open the schedule sender (once; the sensor joins when it sees it).
+    pub fn open_schedule(&self, node: &iceoryx2::node::Node<S>) -> Result<(), LinkError> {
+        if self.schedules.get().is_none() {
+            let _ = self.schedules.set(Tx::open(node, names::SCHEDULE, Qos::QUEUE)?);
+        }
+        Ok(())
+    }
+
+    fn schedules(&self) -> Result<&Tx<S, Schedule>, LinkError> {
+        self.schedules
+            .get()
+            .ok_or_else(|| LinkError::ipc("send a schedule", "the schedule sender is not open"))
     }
 
     /// The sample receiver (to attach to a waiter).
@@ -41,13 +65,15 @@ impl<S: Transport> Ports<S> {
             sample_received: self.samples.received(),
             sample_skipped: 0,
             command_sent: self.commands.sent(),
-            schedule_sent: self.schedules.sent(),
+            schedule_sent: self.schedules.get().map_or(0, |s| s.sent()),
         }
     }
 
     fn preload(&self) {
         let _ = self.commands.preload();
-        let _ = self.schedules.preload();
+        if let Some(s) = self.schedules.get() {
+            let _ = s.preload();
+        }
     }
 }
 
@@ -116,7 +142,9 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// The sensor publishes samples and the actuator and the sensor take what this sends.
     pub fn peers_connected(&self) -> bool {
         let p = self.ports;
-        p.samples.publishers() >= 1 && p.commands.subscribers() >= 1 && p.schedules.subscribers() >= 1
+        p.samples.publishers() >= 1
+            && p.commands.subscribers() >= 1
+            && p.schedules.get().is_some_and(|s| s.subscribers() >= 1)
     }
 
     /// A sample came: with a backlog behind it (the controller was stalled, or late), the
@@ -210,6 +238,16 @@ impl<'a, S: Transport> Driver<'a, S> {
         false
     }
 
+    /// The peers are there: the wait for a sample starts now.
+    pub fn joined(&mut self) {
+        self.last_rx = Instant::now();
+    }
+
+    /// Consume the sample event's pending notifications (a loop that is over).
+    pub fn clear_events(&self) {
+        self.ports.samples.clear_events();
+    }
+
     /// How long to sleep on the sample event: until the due sample is late, at most 100 ms
     /// (and at least 1 ms).
     pub fn wait_timeout(&self) -> Duration {
@@ -256,7 +294,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             // The actuator may be spinning on this core: hand it the CPU now.
             std::thread::yield_now();
         }
-        self.ports.schedules.send(a.schedule, Wake::Now)?;
+        self.ports.schedules()?.send(a.schedule, Wake::Now)?;
         if self.prewake_on {
             // The actuator is spinning for the command: wake it (in case it is blocked) only
             // after the schedule is out.

@@ -238,7 +238,17 @@ impl RunScope {
         resumed: bool,
         await_peers: impl FnOnce(&mut dyn FnMut() -> Result<(), LinkError>) -> Result<(), LinkError>,
     ) -> Result<Result<(), LinkError>, LinkError> {
-        let mut check = || self.verify_peers(role);
+        // The peers' claims are read at most every 50 ms (and once more at the end): hundreds
+        // of processes starting together (a fleet) would otherwise spend both cores reading
+        // each other's files at every 2 ms poll.
+        let mut last: Option<Instant> = None;
+        let mut check = || match last.is_some_and(|t| t.elapsed() < Duration::from_millis(50)) {
+            true => Ok(()),
+            false => {
+                last = Some(Instant::now());
+                self.verify_peers(role)
+            }
+        };
         let joined = match resumed {
             true => Ok(()),
             false => await_peers(&mut check),

@@ -94,6 +94,22 @@ fn refuse_loop_flags(lp: &LoopArgs) -> Result<()> {
     Ok(())
 }
 
+/// A fleet's default root: on tmpfs (`/dev/shm/kairos-<uid>`) when there is one. iceoryx2
+/// syncs each port's and node's files to disk as it creates them; hundreds of loops starting
+/// at once on a disk root wait seconds on those syncs (128 loops did not start in 10 s with
+/// the root on ext4, and did in 3 s on tmpfs — docs/fleet.md).
+pub fn fleet_root() -> PathBuf {
+    let shm = std::path::Path::new("/dev/shm");
+    match shm.is_dir() {
+        true => {
+            // SAFETY: geteuid has no failure mode.
+            let uid = unsafe { libc::geteuid() };
+            shm.join(format!("kairos-{uid}"))
+        }
+        false => default_root(),
+    }
+}
+
 /// The most loops this system allows: processes (RLIMIT_NPROC), the fleet controller's file
 /// descriptors (RLIMIT_NOFILE, hard limit: kairos raises the soft one), and the run ids.
 pub fn system_limit(controllers: usize) -> (usize, String) {
@@ -162,7 +178,7 @@ impl Plan {
                 kairos_link::MAX_RUN_ID - room
             )));
         }
-        let root = lp.root.clone().unwrap_or_else(default_root);
+        let root = lp.root.clone().unwrap_or_else(fleet_root);
         if !root.is_absolute() {
             return Err(user_msg(format!(
                 "--root: '{}' must be an absolute path",

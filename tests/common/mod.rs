@@ -4,7 +4,7 @@
 
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// A unique run id for a test (prefix kairos_<id>_ in /dev/shm).
@@ -109,4 +109,71 @@ pub fn demo(tag: &str, extra: &[&str], timeout: Duration) -> serde_json::Value {
     assert!(left.is_empty(), "files left behind: {left:?}");
     let _ = std::fs::remove_dir_all(&root);
     v
+}
+
+/// A kairos child in its own process group, killed (group and all) if it outlives `timeout`
+/// or the test.
+pub struct Group {
+    child: Option<Child>,
+    pgid: i32,
+    what: String,
+}
+
+impl Group {
+    pub fn spawn(args: &[&str]) -> Group {
+        let child = Command::new(env!("CARGO_BIN_EXE_kairos"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .expect("spawn kairos");
+        Group {
+            pgid: child.id() as i32,
+            child: Some(child),
+            what: format!("kairos {args:?}"),
+        }
+    }
+
+    /// Send `sig` to the leader only.
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.pgid, sig) };
+    }
+
+    /// The leader's pid.
+    pub fn pid(&self) -> i32 {
+        self.pgid
+    }
+
+    /// Wait for it (at most `timeout`, then kill it and fail) and collect its output.
+    pub fn wait(mut self, timeout: Duration) -> Output {
+        let mut child = self.child.take().expect("waited once");
+        let t0 = Instant::now();
+        while child.try_wait().expect("try_wait").is_none() {
+            if t0.elapsed() > timeout {
+                // SAFETY: our own child's process group.
+                unsafe { libc::kill(-self.pgid, libc::SIGKILL) };
+                let _ = child.wait();
+                panic!("{} exceeded its {timeout:?} timeout and was killed", self.what);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let out = child.wait_with_output().expect("output");
+        // SAFETY: probing the group with signal 0.
+        let alive = unsafe { libc::kill(-self.pgid, 0) } == 0;
+        assert!(!alive, "processes of {} outlived it", self.what);
+        out
+    }
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // SAFETY: our own child's process group (a test that failed before waiting).
+            unsafe { libc::kill(-self.pgid, libc::SIGKILL) };
+            let _ = c.wait();
+        }
+    }
 }
