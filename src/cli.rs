@@ -104,6 +104,10 @@ pub enum Cmd {
         /// Skip the periodic fleet (`baseline` is then null).
         #[arg(long)]
         no_baseline: bool,
+        /// Write fleet.json (or, with --find-max, find_max.json for `kairos plot`) to this
+        /// directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// One controller process serving many loops (started by `kairos fleet`).
     #[command(hide = true)]

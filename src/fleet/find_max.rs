@@ -176,7 +176,13 @@ fn search(
 }
 
 /// `kairos fleet --find-max`.
-pub fn cmd(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool) -> Result<ExitCode> {
+pub fn cmd(
+    run: &RunArgs,
+    lp: &LoopArgs,
+    fa: &FleetArgs,
+    json: bool,
+    out: Option<std::path::PathBuf>,
+) -> Result<ExitCode> {
     let mut run = run.clone();
     // A probe runs 10 plant seconds at real time unless told otherwise: --period is then the
     // wall period the loops run at.
@@ -202,10 +208,12 @@ pub fn cmd(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool) -> Result<E
         ));
     }
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.id).map_err(link_err)?;
+    let out = out.map(|d| crate::cmd::sim::OutDir::prepare("--out", &d)).transpose()?;
     crate::demo::supervisor::catch_signals();
     let mut probes = Vec::new();
     let (st, why_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
     let (pe, why_pe) = search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?;
+    let out_dir = out;
     let out = FindMax {
         max_loops: MaxLoops {
             self_triggered: st,
@@ -221,6 +229,9 @@ pub fn cmd(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool) -> Result<E
         t_end_s: plan.setup.sim.t_end_s,
         probes,
     };
+    if let Some(dir) = &out_dir {
+        std::fs::write(dir.path().join("find_max.json"), serde_json::to_string_pretty(&out)?)?;
+    }
     if json {
         println!("{}", serde_json::to_string(&out)?);
     } else {

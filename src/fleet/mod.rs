@@ -241,14 +241,26 @@ pub fn spread(setup: &Setup, loops: usize, seed: u64, sync: bool) -> Vec<Vec<f64
 }
 
 /// `kairos fleet`.
-pub fn cmd_fleet(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool, no_baseline: bool) -> Result<ExitCode> {
+pub fn cmd_fleet(
+    run: &RunArgs,
+    lp: &LoopArgs,
+    fa: &FleetArgs,
+    json: bool,
+    no_baseline: bool,
+    out: Option<PathBuf>,
+) -> Result<ExitCode> {
     if fa.find_max {
         if fa.loops.is_some() {
             return Err(user_msg(
                 "--loops: not with --find-max (it searches for it; --max-loops caps it)",
             ));
         }
-        return find_max::cmd(run, lp, fa, json);
+        if no_baseline {
+            return Err(user_msg(
+                "--no-baseline: not with --find-max (it searches periodic too)",
+            ));
+        }
+        return find_max::cmd(run, lp, fa, json, out);
     }
     if fa.max_loops.is_some() {
         return Err(user_msg("--max-loops: only with --find-max"));
@@ -256,6 +268,7 @@ pub fn cmd_fleet(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool, no_ba
     let loops = fa.loops.ok_or_else(|| user_msg("--loops: required (or --find-max)"))?;
     let plan = Plan::check(run, lp, fa, loops)?;
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.id).map_err(link_err)?;
+    let out = out.map(|d| crate::cmd::sim::OutDir::prepare("--out", &d)).transpose()?;
     crate::demo::supervisor::catch_signals();
     if !json {
         eprintln!(
@@ -275,6 +288,9 @@ pub fn cmd_fleet(run: &RunArgs, lp: &LoopArgs, fa: &FleetArgs, json: bool, no_ba
     let mut main = run::run_fleet(&plan, false)?;
     if !no_baseline && crate::demo::supervisor::interrupted().is_none() {
         main.baseline = Some(Box::new(run::run_fleet(&plan, true)?));
+    }
+    if let Some(dir) = &out {
+        std::fs::write(dir.path().join("fleet.json"), serde_json::to_string_pretty(&main)?)?;
     }
     if json {
         println!("{}", serde_json::to_string(&main)?);

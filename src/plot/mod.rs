@@ -12,6 +12,7 @@
 //!   `sweep_samples`, `sweep_intervals` ([`sweep`]);
 //! - `demo.json`, `latency_st.csv`, `latency_pe.csv` (`demo --out`): `latency` ([`latency`]);
 //! - `robust.json` (`robust --out`): `robust_<parameter>` ([`robust`]).
+//! - `find_max.json` (`fleet --find-max --out`): `fleet_max` ([`fleet`]).
 //!
 //! Given two or more directories, `kairos plot` overlays their runs instead ([`overlay`]).
 //!
@@ -22,6 +23,7 @@
 mod axes;
 mod chart;
 mod draw;
+mod fleet;
 mod input;
 mod latency;
 mod legend;
@@ -74,7 +76,7 @@ pub fn cmd_plot(
     };
     if figs.is_empty() {
         return Err(user_msg(format!(
-            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json or sigma_*_report.json) `demo --out` (demo.json) or `robust --out` (robust.json)",
+            "plot: nothing to plot in {}: expected the files of `sim --out` (samples.csv), `sweep --out` (delta_*_report.json or sigma_*_report.json) `demo --out` (demo.json) `robust --out` (robust.json) or `fleet --find-max --out` (find_max.json)",
             dir.display()
         )));
     }
@@ -138,6 +140,13 @@ fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
         let report: Value = serde_json::from_str(&text)
             .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", robust_path.display())))?;
         figs.extend(robust::robust_figures(&report));
+    }
+    let max_path = dir.join("find_max.json");
+    if max_path.is_file() {
+        let text = fs::read_to_string(&max_path)?;
+        let report: Value = serde_json::from_str(&text)
+            .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", max_path.display())))?;
+        figs.extend(fleet::fleet_figures(&report));
     }
     Ok(figs)
 }
