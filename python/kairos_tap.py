@@ -37,7 +37,7 @@ from typing import Iterator, Optional
 import numpy as np
 
 # kairos_core::{MAX_N, MAX_M} (core/src/plant/mod.rs): the payloads' fixed array bounds.
-MAX_N = 8
+MAX_N = 16
 MAX_M = 4
 # kairos_core::integrate::MAX_MOMENTS: ∫x (MAX_N) and ∫x_i x_j, i ≤ j (MAX_N(MAX_N+1)/2) of `irl`.
 MAX_MOMENTS = MAX_N + MAX_N * (MAX_N + 1) // 2
@@ -73,7 +73,7 @@ class Sample(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "kairos.sample.v2"
+        return "kairos.sample.v3"
 
 
 class Command(ctypes.Structure):
@@ -131,7 +131,7 @@ class PlantState(ctypes.Structure):
 
     @staticmethod
     def type_name() -> str:
-        return "kairos.plant.v2"
+        return "kairos.plant.v3"
 
 
 def dtype_of(t: type) -> np.dtype:

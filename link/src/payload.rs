@@ -17,7 +17,7 @@ pub const PLANT_SAFE: u32 = 1;
 /// sensor → controller: the state x_k read at t_k.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.sample.v2")]
+#[type_name("kairos.sample.v3")]
 pub struct Sample {
     /// k, from 0.
     pub seq: u64,
@@ -92,7 +92,7 @@ pub struct Schedule {
 /// actuator → sensor (latest value): the physical plant's state.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.plant.v2")]
+#[type_name("kairos.plant.v3")]
 pub struct PlantState {
     /// Updates written.
     pub seq: u64,

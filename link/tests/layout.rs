@@ -119,7 +119,7 @@ fn the_python_mirror_declares_these_fields() {
 
 #[test]
 fn the_array_bounds_the_payloads_are_built_on() {
-    assert_eq!((MAX_N, MAX_M), (8, 4));
+    assert_eq!((MAX_N, MAX_M), (16, 4));
 }
 
 #[test]
@@ -140,18 +140,18 @@ fn sample_layout() {
         ("seq", 0, 8),
         ("step", 8, 8),
         ("t_s", 16, 8),
-        ("x", 24, 64),
-        ("n", 88, 4),
-        ("flags", 92, 4),
-        ("t_wake_ns", 96, 8),
-        ("t_pub_ns", 104, 8),
-        ("cost", 112, 8),
-        ("moments", 120, 352),
+        ("x", 24, 128),
+        ("n", 152, 4),
+        ("flags", 156, 4),
+        ("t_wake_ns", 160, 8),
+        ("t_pub_ns", 168, 8),
+        ("cost", 176, 8),
+        ("moments", 184, 1216),
     ];
     check("Sample", &f, &want, size_of::<Sample>(), align_of::<Sample>());
     python_mirror("Sample", &want, type_name::<Sample>());
-    assert_eq!(size_of::<Sample>(), 472);
-    assert_eq!(type_name::<Sample>(), "kairos.sample.v2");
+    assert_eq!(size_of::<Sample>(), 1400);
+    assert_eq!(type_name::<Sample>(), "kairos.sample.v3");
 }
 
 #[test]
@@ -227,13 +227,13 @@ fn plant_state_layout() {
     let want = [
         ("seq", 0, 8),
         ("step", 8, 8),
-        ("x", 16, 64),
-        ("n", 80, 4),
-        ("flags", 84, 4),
-        ("cost", 88, 8),
-        ("epoch_ns", 96, 8),
-        ("t_pub_ns", 104, 8),
-        ("moments", 112, 352),
+        ("x", 16, 128),
+        ("n", 144, 4),
+        ("flags", 148, 4),
+        ("cost", 152, 8),
+        ("epoch_ns", 160, 8),
+        ("t_pub_ns", 168, 8),
+        ("moments", 176, 1216),
     ];
     check(
         "PlantState",
@@ -243,8 +243,8 @@ fn plant_state_layout() {
         align_of::<PlantState>(),
     );
     python_mirror("PlantState", &want, type_name::<PlantState>());
-    assert_eq!(size_of::<PlantState>(), 464);
-    assert_eq!(type_name::<PlantState>(), "kairos.plant.v2");
+    assert_eq!(size_of::<PlantState>(), 1392);
+    assert_eq!(type_name::<PlantState>(), "kairos.plant.v3");
 }
 
 #[test]

@@ -22,7 +22,7 @@ pub use presets::{Crane, Pendulum};
 use crate::error::{printable, ConfigError};
 
 /// Largest state dimension kairos carries on the wire (fixed-size payloads).
-pub const MAX_N: usize = 8;
+pub const MAX_N: usize = 16;
 /// Largest input dimension kairos carries on the wire.
 pub const MAX_M: usize = 4;
 /// Largest |x0_i| and largest half-width of Ω (`--region`) accepted. Far below the point
