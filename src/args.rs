@@ -1,6 +1,6 @@
 //! Command-line flags shared by `sim`, `sweep`, `robust`, `demo` and the three loop processes
 //! ([`RunArgs`], [`LoopArgs`]), and those of `train` ([`TrainArgs`]), which shares only the
-//! plant and its critic's training box ([`ModelArgs`]).
+//! plant and its critic's training box ([`ModelArgs`]), and those of `plant` ([`PlantGenArgs`]).
 
 use clap::Args;
 use kairos_core::critic::CriticLaw;
@@ -130,6 +130,18 @@ impl TrainArgs {
         c.dt_s = self.dt;
         c
     }
+}
+
+/// Flags of `kairos plant`: which generated plant to print.
+#[derive(Debug, Clone, Args)]
+pub struct PlantGenArgs {
+    /// A linear test plant of N states (1..=16, MAX_N): a controllable chain with random
+    /// bounded couplings, Q = I, R = I (core/src/plant/linear_gen.rs).
+    #[arg(long, value_name = "N", allow_negative_numbers = true)]
+    pub linear: usize,
+    /// Seed of the plant's coefficients and x0.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
 
 /// Flags that configure a run (the `RunConfig` of kairos-core). Unset values take the plant's defaults,

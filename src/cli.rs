@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 
-use crate::args::{LoopArgs, RunArgs, TrainArgs};
+use crate::args::{LoopArgs, PlantGenArgs, RunArgs, TrainArgs};
 use crate::demo;
 
 /// kairos — self-triggered ADP control as a real multi-process loop.
@@ -159,6 +159,9 @@ pub enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Print a generated test plant as a TOML plant file on stdout (`--linear N`: a
+    /// stabilisable linear chain of N states), for `sim --plant FILE` and `train --plant FILE`.
+    Plant(PlantGenArgs),
     /// Loop latency: the iceoryx2 transport floor (event-driven, busy-polled) and the same loop over Unix sockets.
     Bench(kairos_bench::BenchArgs),
 }

@@ -105,6 +105,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Controller { run, lp } => cmd::role::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => cmd::role::cmd_role(Role::Actuator, &run, &lp),
         Cmd::Bench(args) => cmd::bench::run(args),
+        Cmd::Plant(args) => cmd::plant::run(&args),
         Cmd::Watch {
             run_id,
             root,

@@ -22,6 +22,7 @@ const SUBCOMMANDS: &[&str] = &[
     "plot",
     "robust",
     "watch",
+    "plant",
 ];
 
 const FLAGS: &[&str] = &[
@@ -74,6 +75,7 @@ const FLAGS: &[&str] = &[
     "--label",
     "--root",
     "--wait",
+    "--linear",
 ];
 
 const VALUES: &[&str] = &[
@@ -132,6 +134,8 @@ const VALUES: &[&str] = &[
     "x y",
     "é",
     "\u{0}",
+    "16",
+    "17",
 ];
 
 fn arg() -> impl Strategy<Value = String> {
@@ -187,6 +191,9 @@ fn check(cmd: &Cmd) {
         Cmd::Watch { run_id, root, wait, .. } => {
             // The flags' checks only: watching waits for a run, which is not a check.
             let _ = crate::cmd::watch::check_flags(run_id, root.as_deref(), *wait);
+        }
+        Cmd::Plant(args) => {
+            let _ = crate::cmd::plant::check(args);
         }
         Cmd::Plot { .. } | Cmd::Bench(_) => {}
     }

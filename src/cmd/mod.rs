@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod demo;
+pub mod plant;
 pub mod plot;
 pub mod robust;
 pub mod role;

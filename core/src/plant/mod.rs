@@ -5,6 +5,7 @@
 pub mod dynamics;
 pub mod expr;
 pub mod file;
+pub mod linear_gen;
 pub mod names;
 pub mod params;
 pub mod presets;
