@@ -71,7 +71,7 @@ fn rk4_with<const COST: bool, const MOM: bool>(
         if stage == 0 {
             s.tmp[..n].copy_from_slice(&x[..n]);
         } else {
-            let prev = s.k[stage - 1];
+            let prev = &s.k[stage - 1];
             for ((t, xi), ki) in s.tmp[..n].iter_mut().zip(&x[..n]).zip(&prev[..n]) {
                 *t = xi + offsets[stage] * dt * ki;
             }

@@ -26,6 +26,8 @@ use crate::error::{printable, ConfigError};
 pub const MAX_N: usize = 16;
 /// Largest input dimension kairos carries on the wire.
 pub const MAX_M: usize = 4;
+/// Entries of g(x) (n × m) up to which ẋ uses a small stack buffer (the presets: 2 and 4).
+const SMALL_G: usize = 8;
 /// Largest |x0_i| and largest half-width of Ω (`--region`) accepted. Far below the point
 /// where squares overflow (|x| ≈ 1.3e154), with room for the quartic terms of the critic's
 /// least squares (docs/method.md, "Input bounds").
@@ -286,7 +288,20 @@ impl Plant {
 
     #[inline(always)]
     fn xdot_of<D: Dynamics + ?Sized>(&self, d: &D, x: &[f64], u: &[f64], out: &mut [f64]) {
-        let mut g = [0.0; MAX_N * MAX_M];
+        // g goes into a stack buffer that is zeroed on every call: one sized for small plants
+        // when g fits. Zeroing all MAX_N × MAX_M = 64 entries four times per RK4 step was part
+        // of the pendulum's step going from 100 to 190 ns when MAX_N went from 8 to 16; with
+        // the small buffer it is 141 ns (docs/bench-dimension.md, "What the lift costs").
+        if self.n * self.m <= SMALL_G {
+            self.xdot_in::<D, SMALL_G>(d, x, u, out)
+        } else {
+            self.xdot_in::<D, { MAX_N * MAX_M }>(d, x, u, out)
+        }
+    }
+
+    #[inline(always)]
+    fn xdot_in<D: Dynamics + ?Sized, const L: usize>(&self, d: &D, x: &[f64], u: &[f64], out: &mut [f64]) {
+        let mut g = [0.0; L];
         d.g(x, &mut g);
         d.f(x, out);
         for i in 0..self.n {
