@@ -55,6 +55,7 @@ fn rk4<const COST: bool>(plant: &Plant, x: &mut [f64], u: &[f64], dt: f64, s: &m
 /// The RK4 step; with `MOM`, also ∫x and ∫x xᵀ over the step into `mom` (the stages
 /// weighted as the cost is).
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // a stage's indexed loop stays scalar on purpose (below)
 fn rk4_with<const COST: bool, const MOM: bool>(
     plant: &Plant,
     x: &mut [f64],
@@ -71,9 +72,12 @@ fn rk4_with<const COST: bool, const MOM: bool>(
         if stage == 0 {
             s.tmp[..n].copy_from_slice(&x[..n]);
         } else {
-            let prev = &s.k[stage - 1];
-            for ((t, xi), ki) in s.tmp[..n].iter_mut().zip(&x[..n]).zip(&prev[..n]) {
-                *t = xi + offsets[stage] * dt * ki;
+            // Indexed, with its bounds checks, on purpose: LLVM then keeps the loop scalar. The
+            // zipped form was vectorised once MAX_N was 16, and its 16-byte loads of k_{i−1},
+            // stored 8 bytes at a time by ẋ just before, cost the pendulum ≈ +40 % per step
+            // (docs/bench-dimension.md, "What the lift costs the presets").
+            for i in 0..n {
+                s.tmp[i] = x[i] + offsets[stage] * dt * s.k[stage - 1][i];
             }
         }
         let (tmp, k) = (&s.tmp, &mut s.k[stage]);
