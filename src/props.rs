@@ -79,6 +79,7 @@ const FLAGS: &[&str] = &[
     "--quick",
     "--json",
     "--no-baseline",
+    "--out",
     "--t-max",
     "--label",
     "--root",

@@ -122,7 +122,9 @@ fn a_realtime_fleet_on_two_controllers_counts_every_message() {
         .map(|l| u(&l["latency_us"]["count"]))
         .sum();
     assert_eq!(pooled, per);
-    assert_eq!(pooled, u(&r["messages"]["command"]["received"]));
+    // (A command superseded by a newer one before it was applied has no latency.)
+    let cmd = &r["messages"]["command"];
+    assert_eq!(pooled, u(&cmd["received"]) - u(&cmd["skipped"]));
     let busy = r["controller_busy"].as_f64().unwrap();
     assert!(busy > 0.0 && busy < 1.0, "busy {busy}");
     assert!(r["baseline"].is_null());
@@ -356,5 +358,66 @@ fn a_killed_sensor_fails_its_loop_only_and_a_stalled_controller_recovers() {
         "the stall missed deadlines in the other loops too"
     );
     assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// `--find-max` under a small ceiling: the answer is the largest probe that held, every held
+/// probe met the bounds, and a probe that did not hold says why.
+#[test]
+fn find_max_reports_the_largest_fleet_that_held() {
+    let _s = serial();
+    let id = run_id("fmax");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let dir = root.join("out");
+    let dir_s = dir.to_str().unwrap().to_string();
+    let args = [
+        "fleet",
+        "--find-max",
+        "--max-loops",
+        "2",
+        "--t-end",
+        "2",
+        "--speed",
+        "4",
+        "--json",
+        "--out",
+        &dir_s,
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+    ];
+    let out = kairos(&args, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = json(&out);
+    assert_eq!(r["ceiling"][0], 2);
+    let probes = r["probes"].as_array().unwrap();
+    for (trigger, key) in [("paper", "self_triggered"), ("periodic", "periodic")] {
+        let mine: Vec<&Value> = probes.iter().filter(|p| p["trigger"] == trigger).collect();
+        assert_eq!(mine[0]["loops"], 1, "{trigger} starts at one loop");
+        let best = mine
+            .iter()
+            .filter(|p| p["held"] == true)
+            .map(|p| u(&p["loops"]))
+            .max()
+            .unwrap_or(0);
+        assert_eq!(u(&r["max_loops"][key]), best, "{trigger}");
+        for p in &mine {
+            match p["held"].as_bool().unwrap() {
+                true => {
+                    assert_eq!(p["deadline_misses"], 0);
+                    assert!(p["p99_us"].as_f64().unwrap() <= 2000.0, "{p}");
+                    assert!(p["why"].is_null());
+                }
+                false => assert!(p["why"].is_string()),
+            }
+        }
+    }
+    // The figure's input is there.
+    let saved: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("find_max.json")).unwrap()).unwrap();
+    assert_eq!(saved["max_loops"], r["max_loops"]);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -73,6 +73,8 @@ pub struct Driver<'a, S: Transport> {
     /// The pre-wake's statistics and margins.
     pub prewake: Prewake,
     due: Option<u64>,
+    /// The plant step the next command is due at (t_{k+1} of the last one), when known.
+    next_step: Option<u64>,
     next_deadline: Option<u64>,
     missed: Option<u64>,
     last_rx: Instant,
@@ -109,6 +111,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             dt: setup.sim.dt_s,
             prewake: Prewake::default(),
             due: None,
+            next_step: None,
             next_deadline: None,
             missed: None,
             last_rx: Instant::now(),
@@ -310,6 +313,7 @@ impl<'a, S: Transport> Driver<'a, S> {
         }
         let next_wall = self.clock.wall_of(c.next_t_s);
         self.due = next_wall.map(|w| w + self.margin_ns());
+        self.next_step = a.schedule_known().then_some(c.step + c.interval_steps);
         if self.prewake_on && c.step + c.interval_steps < a.end() {
             self.next_deadline = next_wall;
         }
@@ -339,10 +343,38 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// The run ended (realtime: a last state and checkpoint).
-    pub fn finish(&mut self, a: &Actuator) -> Result<(), LinkError> {
+    pub fn finish(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
         if !self.clock.lockstep() {
+            self.take_late(a)?;
             self.publish(a)?;
             self.save(a);
+        }
+        Ok(())
+    }
+
+    /// The plant reached its end on the wall clock while commands for samples before it may
+    /// still be on their way (a loaded host; the loops of a fleet all ending at once): each is
+    /// taken until its deadline like any command (counted and applied; the plant does not move
+    /// past its end), and one that does not come in time is a missed deadline.
+    fn take_late(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+        while !a.is_safe() && self.next_step.is_some_and(|s| s < a.end()) {
+            let Some(due) = self.due else { break };
+            if let Some(Event::Command(c)) = self.receive()? {
+                self.on_command(a, &c)?;
+                continue;
+            }
+            if now_ns() > due {
+                a.on_deadline(a.end());
+                break;
+            }
+            self.ports.commands.clear_events();
+            if let Some(Event::Command(c)) = self.receive()? {
+                self.on_command(a, &c)?;
+                continue;
+            }
+            let left = Duration::from_nanos(due.saturating_sub(now_ns()));
+            self.waiter
+                .wait(left.clamp(Duration::from_micros(100), Duration::from_millis(10)))?;
         }
         Ok(())
     }

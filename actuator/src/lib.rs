@@ -138,7 +138,7 @@ fn serve<S: Transport>(a: &mut Actuator, driver: &mut Driver<S>) -> Result<(), L
                 driver.advance(a)?;
             }
             Event::Deadline => driver.on_deadline(a)?,
-            _ => return driver.finish(a),
+            _ => return driver.finish(&mut *a),
         }
     }
 }

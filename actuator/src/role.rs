@@ -189,6 +189,11 @@ impl Actuator {
         self.integ.step() >= self.end
     }
 
+    /// Every t_{k+1} is known when a command arrives (not `event`).
+    pub fn schedule_known(&self) -> bool {
+        self.schedule_known
+    }
+
     /// Whether the safe input is applied.
     pub fn is_safe(&self) -> bool {
         self.safe.is_some()

@@ -117,8 +117,18 @@ pub fn system_limit(controllers: usize) -> (usize, String) {
     let by_fd = (nofile.saturating_sub(64) / run::FDS_PER_LOOP) * controllers.max(1);
     // Leave room for what the user already runs: half of the processes they may start.
     let by_proc = (nproc / 2).saturating_sub(controllers) / 2;
+    // A role process holds 11–12 MB resident (measured; docs/fleet.md): three quarters of
+    // the memory available now, at 12 MB a process.
+    let by_mem = run::mem_available_mb() * 3 / 4 / 12 / 2;
     let mut limits = vec![
         (MAX_LOOPS, format!("{MAX_LOOPS} (kairos's run ids)")),
+        (
+            by_mem,
+            format!(
+                "{by_mem} (3/4 of the {} MB of memory available, 12 MB a process)",
+                run::mem_available_mb()
+            ),
+        ),
         (
             by_fd,
             format!(
@@ -169,6 +179,9 @@ impl Plan {
         let base_setup = Setup::build(&base_cfg).map_err(user)?;
         let mut opts = loop_options(lp, default_speed(setup.sim.t_end_s))?;
         opts.startup_timeout = startup_timeout(opts.startup_timeout, loops);
+        // A loop's actuator joins when the controller opens its command sender and then waits
+        // for a first command while the other loops are opened: as long as start-up may take.
+        opts.peer_timeout = opts.peer_timeout.max(opts.startup_timeout);
         let id = lp.run_id.clone().unwrap_or_else(|| format!("fl{}", std::process::id()));
         kairos_link::check_run_id(&id).map_err(link_err)?;
         let room = 2 + (loops - 1).to_string().len();
@@ -212,6 +225,7 @@ impl Plan {
     pub fn with_loops(&self, loops: usize, seed: u64, sync: bool) -> Plan {
         let mut opts = self.opts;
         opts.startup_timeout = startup_timeout(opts.startup_timeout, loops);
+        opts.peer_timeout = opts.peer_timeout.max(opts.startup_timeout);
         Plan {
             x0s: spread(&self.setup, loops, seed, sync),
             controllers: self.controllers.min(loops),
@@ -221,9 +235,11 @@ impl Plan {
     }
 }
 
-/// Hundreds of processes take a while to start on two cores: at least 10 s + 50 ms a loop.
+/// Hundreds of processes take a while to start on two cores (each builds the whole setup,
+/// pi's training included: 256 loops' 512 processes took more than 23 s): at least 10 s +
+/// 150 ms a loop.
 fn startup_timeout(given: std::time::Duration, loops: usize) -> std::time::Duration {
-    given.max(std::time::Duration::from_secs_f64(10.0 + 0.05 * loops as f64))
+    given.max(std::time::Duration::from_secs_f64(10.0 + 0.15 * loops as f64))
 }
 
 /// The initial states: the plant's x0 for every loop with `sync`, else drawn uniformly from

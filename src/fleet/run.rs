@@ -40,6 +40,18 @@ pub fn rlimit(which: libc::__rlimit_resource_t) -> usize {
     r.rlim_cur as usize
 }
 
+/// MemAvailable of /proc/meminfo, MB (a large number where it cannot be read).
+pub fn mem_available_mb() -> usize {
+    std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            m.lines()
+                .find(|l| l.starts_with("MemAvailable:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<usize>().ok())
+        })
+        .map_or(usize::MAX / 4, |kb| kb / 1024)
+}
+
 /// Raise this process's soft limit of open files to its hard limit (children inherit it);
 /// returns the limit now in force.
 pub fn raise_nofile() -> usize {
