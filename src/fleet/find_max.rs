@@ -138,10 +138,8 @@ fn search(
             why.as_deref().unwrap_or("held")
         );
         probes.push(pr);
-        if crate::demo::supervisor::interrupted().is_some() {
-            return Err(user_msg("interrupted"));
-        }
-        Ok(why)
+        // A signal ends the search: the probe counts as not held, and `cmd` exits 128 + it.
+        Ok(why.or_else(|| crate::demo::supervisor::interrupted().map(|s| format!("interrupted by signal {s}"))))
     };
     let (mut good, mut bad, mut why_bad) = (0usize, None::<usize>, String::new());
     let mut n = 1;
@@ -212,7 +210,15 @@ pub fn cmd(
     crate::demo::supervisor::catch_signals();
     let mut probes = Vec::new();
     let (st, why_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
+    if let Some(sig) = crate::demo::supervisor::interrupted() {
+        eprintln!("kairos fleet: --find-max interrupted by signal {sig}");
+        return Ok(ExitCode::from((128 + sig) as u8));
+    }
     let (pe, why_pe) = search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?;
+    if let Some(sig) = crate::demo::supervisor::interrupted() {
+        eprintln!("kairos fleet: --find-max interrupted by signal {sig}");
+        return Ok(ExitCode::from((128 + sig) as u8));
+    }
     let out_dir = out;
     let out = FindMax {
         max_loops: MaxLoops {

@@ -35,6 +35,8 @@ pub struct ControllerSummary {
     pub cpu_s: Option<f64>,
     /// Wall time of its serving loop, s.
     pub serve_wall_s: f64,
+    /// Wall time until every loop's processes were up, then to open every loop's ports, s.
+    pub start_s: (f64, f64),
 }
 
 /// Hand each loop its report from the fleet controllers' (controller k serves loops k, k + K,
@@ -62,6 +64,7 @@ pub fn spread_controllers(
             busy: r.busy,
             cpu_s: r.cpu_s,
             serve_wall_s: r.serve_wall_s,
+            start_s: (r.gather_s, r.open_s),
         });
         for (j, lr) in r.loops.into_iter().enumerate() {
             if let Some(o) = outs.get_mut(k + j * k_all) {
@@ -148,6 +151,9 @@ pub struct FleetReport {
     pub controller_busy: Option<f64>,
     /// Each controller process's.
     pub controller_busy_each: Vec<Option<f64>>,
+    /// Each controller process's start: (until every loop's processes were up, then to open
+    /// every loop's ports), wall s.
+    pub controller_start_s: Vec<(f64, f64)>,
     /// Every loop's trajectory is the simulator's (virtual clock only).
     pub matches_sim: Option<bool>,
     /// ok | diverged | failed | interrupted.
@@ -291,6 +297,7 @@ pub fn build(plan: &Plan, setup: &Setup, run_ids: &[String], o: Outcome) -> Flee
         cpu_s: cpu,
         controller_busy: ctls.iter().filter_map(|c| c.busy).reduce(f64::max),
         controller_busy_each: ctls.iter().map(|c| c.busy).collect(),
+        controller_start_s: ctls.iter().map(|c| c.start_s).collect(),
         matches_sim: virt.then(|| rows.iter().all(|r| r.matches_sim == Some(true))),
         status: status.into(),
         errors,
