@@ -18,23 +18,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 /// `kairos fleet --json ARGS` under a fresh id and root; succeeded, nothing left.
 fn fleet(tag: &str, extra: &[&str]) -> Value {
-    let id = run_id(tag);
-    let root = root(&id);
-    let root_s = root.to_str().unwrap().to_string();
-    let mut args = vec!["fleet", "--json", "--run-id", &id, "--root", &root_s];
-    args.extend_from_slice(extra);
-    let out = kairos(&args, Duration::from_secs(180));
-    assert!(
-        out.status.success(),
-        "fleet failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    let v = json(&out);
-    let left = leftovers(&id, &root);
-    assert!(left.is_empty(), "files left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(&root);
-    v
+    common::run_json("fleet", tag, extra, Duration::from_secs(180))
 }
 
 fn u(v: &Value) -> u64 {
@@ -166,21 +150,26 @@ fn bad_fleet_flags_exit_2_naming_the_flag() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
-/// Wait until `n` processes of the group `pgid` run (the fleet's children are up).
+/// The pids of process group `pgid` (field 5 of /proc/PID/stat, after the parenthesised name).
+fn group_pids(pgid: i32) -> Vec<i32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().parse::<i32>().ok())
+        .filter(|pid| {
+            let st = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+            st.rsplit_once(") ")
+                .and_then(|(_, rest)| rest.split(' ').nth(2).map(|g| g == pgid.to_string()))
+                .unwrap_or(false)
+        })
+        .collect()
+}
+
+/// Wait until more than `n` processes of the group `pgid` run (the fleet's children are up).
 fn wait_for_children(pgid: i32, n: usize, timeout: Duration) {
     let t0 = Instant::now();
     loop {
-        let count = std::fs::read_dir("/proc")
-            .unwrap()
-            .flatten()
-            .filter_map(|e| std::fs::read_to_string(e.path().join("stat")).ok())
-            .filter(|st| {
-                // Field 5 of /proc/PID/stat (after the parenthesised name) is the pgid.
-                st.rsplit_once(") ")
-                    .and_then(|(_, rest)| rest.split(' ').nth(2).map(|g| g == pgid.to_string()))
-                    .unwrap_or(false)
-            })
-            .count();
+        let count = group_pids(pgid).len();
         if count > n {
             return;
         }
@@ -259,18 +248,11 @@ fn a_second_fleet_on_the_same_id_is_refused() {
 
 /// Pids of the group's processes whose command line contains `needle`.
 fn pids_of(pgid: i32, needle: &str) -> Vec<i32> {
-    std::fs::read_dir("/proc")
-        .unwrap()
-        .flatten()
-        .filter_map(|e| e.file_name().to_string_lossy().parse::<i32>().ok())
+    group_pids(pgid)
+        .into_iter()
         .filter(|pid| {
-            let st = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-            let in_group = st
-                .rsplit_once(") ")
-                .and_then(|(_, rest)| rest.split(' ').nth(2).map(|g| g == pgid.to_string()))
-                .unwrap_or(false);
             let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            in_group && String::from_utf8_lossy(&cmd).replace('\0', " ").contains(needle)
+            String::from_utf8_lossy(&cmd).replace('\0', " ").contains(needle)
         })
         .collect()
 }

@@ -92,15 +92,21 @@ pub fn leftovers(id: &str, root: &std::path::Path) -> Vec<PathBuf> {
 /// Run `kairos demo --json` with `extra` flags under a fresh run id and root (killed after
 /// `timeout`); assert it succeeded and left no file behind; return its report.
 pub fn demo(tag: &str, extra: &[&str], timeout: Duration) -> serde_json::Value {
+    run_json("demo", tag, extra, timeout)
+}
+
+/// `kairos SUB --json --run-id ID --root ROOT EXTRA…` under a fresh id and root (killed after
+/// `timeout`): it succeeded and left no file behind; its report.
+pub fn run_json(sub: &str, tag: &str, extra: &[&str], timeout: Duration) -> serde_json::Value {
     let id = run_id(tag);
     let root = root(&id);
     let root_s = root.to_str().unwrap().to_string();
-    let mut args = vec!["demo", "--json", "--run-id", &id, "--root", &root_s];
+    let mut args = vec![sub, "--json", "--run-id", &id, "--root", &root_s];
     args.extend_from_slice(extra);
     let out = kairos(&args, timeout);
     assert!(
         out.status.success(),
-        "demo failed: {}\n{}",
+        "{sub} failed: {}\n{}",
         String::from_utf8_lossy(&out.stderr),
         String::from_utf8_lossy(&out.stdout)
     );
