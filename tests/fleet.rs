@@ -131,6 +131,8 @@ fn bad_fleet_flags_exit_2_naming_the_flag() {
         (&["--find-max", "--loops", "2"], "--loops"),
         (&["--find-max", "--max-loops", "0"], "--max-loops"),
         (&["--find-max", "--trigger", "periodic"], "--trigger"),
+        (&["--find-max", "--max-p99-ms", "-1"], "--max-p99-ms"),
+        (&["--find-max", "--max-p99-ms", "NaN"], "--max-p99-ms"),
         (&[], "--loops"),
         (&["--loops", "2", "--speed", "-1"], "--speed"),
         (&["--loops", "abc"], "--loops"),

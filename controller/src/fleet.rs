@@ -31,7 +31,7 @@ pub struct FleetControllerReport {
     pub loops: Vec<ControllerReport>,
     /// Share of the serving loop's wall time spent handling (not sleeping in the waiter).
     pub busy: Option<f64>,
-    /// Wall time from the first loop joined to the last loop answered, s.
+    /// Wall time of the serving loop (its loops' joining included) to the last answer, s.
     pub serve_wall_s: f64,
     /// Wake-ups of the waiter.
     pub wakeups: u64,

@@ -187,6 +187,12 @@ pub fn cmd(
     run.t_end = run.t_end.or(Some(10.0));
     let mut lp = lp.clone();
     lp.speed = lp.speed.or(Some(1.0));
+    if !(fa.max_p99_ms.is_finite() && fa.max_p99_ms > 0.0 && fa.max_p99_ms <= 60_000.0) {
+        return Err(user_msg(format!(
+            "--max-p99-ms: must be in (0, 60000] ms, got {}",
+            fa.max_p99_ms
+        )));
+    }
     let limit = super::system_limit(fa.controllers);
     let ceiling = match fa.max_loops {
         Some(0) => return Err(user_msg("--max-loops: must be at least 1")),
