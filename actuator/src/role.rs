@@ -154,9 +154,7 @@ impl Actuator {
         self.last_sample_step = c.last_sample_step;
         self.events = c.safe_events;
         for &(v, k) in &c.latency_buckets {
-            for _ in 0..k.min(1_000_000) {
-                self.latency.record_ns(v);
-            }
+            self.latency.record_n_ns(v, k.min(1_000_000));
         }
     }
 

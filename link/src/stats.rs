@@ -40,6 +40,18 @@ impl DurationHistogram {
     pub fn record_ns(&mut self, ns: u64) {
         self.h.saturating_record(ns.max(1));
     }
+    /// Record `n` durations of `ns` each (a bucket of [`DurationHistogram::buckets`] read back).
+    pub fn record_n_ns(&mut self, ns: u64, n: u64) {
+        self.h.saturating_record_n(ns.max(1), n);
+    }
+    /// The histogram whose [`DurationHistogram::buckets`] these are.
+    pub fn from_buckets(buckets: &[(u64, u64)]) -> DurationHistogram {
+        let mut h = DurationHistogram::default();
+        for &(v, k) in buckets {
+            h.record_n_ns(v, k);
+        }
+        h
+    }
     /// Record a signed difference, clamping negatives to 0.
     pub fn record_diff_ns(&mut self, later: u64, earlier: u64) {
         self.record_ns(later.saturating_sub(earlier));

@@ -173,6 +173,35 @@ fn search(
     Ok((good, why_bad))
 }
 
+/// `--max-p99-ms` and the search's ceiling (`--max-loops`, else what the system allows),
+/// checked before anything starts.
+fn check_bounds(fa: &FleetArgs) -> Result<(usize, String)> {
+    if !(fa.max_p99_ms.is_finite() && fa.max_p99_ms > 0.0 && fa.max_p99_ms <= 60_000.0) {
+        return Err(user_msg(format!(
+            "--max-p99-ms: must be in (0, 60000] ms, got {}",
+            fa.max_p99_ms
+        )));
+    }
+    let limit = super::system_limit(fa.controllers);
+    match fa.max_loops {
+        Some(0) => Err(user_msg("--max-loops: must be at least 1")),
+        Some(m) if m > limit.0 => Err(user_msg(format!(
+            "--max-loops: {m} is more than this system allows: {}",
+            limit.1
+        ))),
+        Some(m) => Ok((m, "--max-loops".to_string())),
+        None => Ok(limit),
+    }
+}
+
+/// 128 + the signal if one came (the search stops at it).
+fn interrupted() -> Option<ExitCode> {
+    crate::demo::supervisor::interrupted().map(|sig| {
+        eprintln!("kairos fleet: --find-max interrupted by signal {sig}");
+        ExitCode::from((128 + sig) as u8)
+    })
+}
+
 /// `kairos fleet --find-max`.
 pub fn cmd(
     run: &RunArgs,
@@ -187,24 +216,7 @@ pub fn cmd(
     run.t_end = run.t_end.or(Some(10.0));
     let mut lp = lp.clone();
     lp.speed = lp.speed.or(Some(1.0));
-    if !(fa.max_p99_ms.is_finite() && fa.max_p99_ms > 0.0 && fa.max_p99_ms <= 60_000.0) {
-        return Err(user_msg(format!(
-            "--max-p99-ms: must be in (0, 60000] ms, got {}",
-            fa.max_p99_ms
-        )));
-    }
-    let limit = super::system_limit(fa.controllers);
-    let ceiling = match fa.max_loops {
-        Some(0) => return Err(user_msg("--max-loops: must be at least 1")),
-        Some(m) if m > limit.0 => {
-            return Err(user_msg(format!(
-                "--max-loops: {m} is more than this system allows: {}",
-                limit.1
-            )))
-        }
-        Some(m) => (m, "--max-loops".to_string()),
-        None => limit,
-    };
+    let ceiling = check_bounds(fa)?;
     let plan = Plan::check(&run, &lp, fa, fa.controllers)?;
     if plan.setup.trigger.kind == TriggerKind::Periodic {
         return Err(user_msg(
@@ -212,20 +224,17 @@ pub fn cmd(
         ));
     }
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.id).map_err(link_err)?;
-    let out = out.map(|d| crate::cmd::sim::OutDir::prepare("--out", &d)).transpose()?;
+    let out_dir = out.map(|d| crate::cmd::sim::OutDir::prepare("--out", &d)).transpose()?;
     crate::demo::supervisor::catch_signals();
     let mut probes = Vec::new();
     let (st, why_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
-    if let Some(sig) = crate::demo::supervisor::interrupted() {
-        eprintln!("kairos fleet: --find-max interrupted by signal {sig}");
-        return Ok(ExitCode::from((128 + sig) as u8));
+    if let Some(code) = interrupted() {
+        return Ok(code);
     }
     let (pe, why_pe) = search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?;
-    if let Some(sig) = crate::demo::supervisor::interrupted() {
-        eprintln!("kairos fleet: --find-max interrupted by signal {sig}");
-        return Ok(ExitCode::from((128 + sig) as u8));
+    if let Some(code) = interrupted() {
+        return Ok(code);
     }
-    let out_dir = out;
     let out = FindMax {
         max_loops: MaxLoops {
             self_triggered: st,
@@ -244,15 +253,19 @@ pub fn cmd(
     if let Some(dir) = &out_dir {
         std::fs::write(dir.path().join("find_max.json"), serde_json::to_string_pretty(&out)?)?;
     }
-    if json {
-        println!("{}", serde_json::to_string(&out)?);
-    } else {
-        println!(
-            "largest fleet at period {} s (no deadline miss, pooled p99 ≤ {} ms): {} {} loops, periodic {} loops",
-            out.max_loops.period_s, fa.max_p99_ms, out.trigger, st, pe
-        );
-        println!("  {} stopped at {}", out.trigger, out.stopped[0]);
-        println!("  periodic stopped at {}", out.stopped[1]);
+    match json {
+        true => println!("{}", serde_json::to_string(&out)?),
+        false => print_text(&out),
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn print_text(out: &FindMax) {
+    let m = &out.max_loops;
+    println!(
+        "largest fleet at period {} s (no deadline miss, pooled p99 ≤ {} ms): {} {} loops, periodic {} loops",
+        m.period_s, out.max_p99_ms, out.trigger, m.self_triggered, m.periodic
+    );
+    println!("  {} stopped at {}", out.trigger, out.stopped[0]);
+    println!("  periodic stopped at {}", out.stopped[1]);
 }

@@ -192,12 +192,7 @@ fn row(plan: &Plan, setup: &Setup, i: usize, run_id: &str, out: &LoopOutput) -> 
     let c = r.controller.as_ref().map(|p| &p.report);
     let a = r.actuator.as_ref().map(|p| &p.report);
     let msgs = messages(r);
-    let mut hist = DurationHistogram::default();
-    for &(v, k) in a.map(|a| a.latency_buckets.as_slice()).unwrap_or(&[]) {
-        for _ in 0..k {
-            hist.record_ns(v);
-        }
-    }
+    let hist = DurationHistogram::from_buckets(a.map_or(&[], |a| a.latency_buckets.as_slice()));
     let sim = (plan.opts.clock == kairos_link::ClockMode::Virtual).then(|| {
         let mut world = setup.world.clone();
         world.x0 = Some(plan.x0s[i].clone());

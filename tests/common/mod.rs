@@ -17,36 +17,10 @@ pub fn root(id: &str) -> PathBuf {
     std::env::temp_dir().join(format!("kt-{id}"))
 }
 
-/// Run `kairos ARGS` in its own process group; kill the whole group after `timeout`.
+/// Run `kairos ARGS` in its own process group; kill the whole group after `timeout`; nothing
+/// of the group may outlive it.
 pub fn kairos(args: &[&str], timeout: Duration) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_kairos"))
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .process_group(0)
-        .spawn()
-        .expect("spawn kairos");
-    let pgid = child.id() as i32;
-    let t0 = Instant::now();
-    loop {
-        if child.try_wait().expect("try_wait").is_some() {
-            break;
-        }
-        if t0.elapsed() > timeout {
-            // SAFETY: signalling our own child's process group.
-            unsafe { libc::kill(-pgid, libc::SIGKILL) };
-            let _ = child.wait();
-            panic!("kairos {args:?} exceeded its {timeout:?} timeout and was killed");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let out = child.wait_with_output().expect("output");
-    // Reap check: nothing of the group may survive its leader.
-    // SAFETY: probing the group with signal 0.
-    let alive = unsafe { libc::kill(-pgid, 0) } == 0;
-    assert!(!alive, "processes of kairos {args:?} outlived it");
-    out
+    Group::spawn(args).wait(timeout)
 }
 
 /// Parse the JSON object on stdout.
