@@ -87,6 +87,11 @@ pub enum Cmd {
         /// Skip the periodic baseline run (`baseline` is then null).
         #[arg(long)]
         no_baseline: bool,
+        /// 2: the loop across two hosts on this machine — sensor and actuator on host a, the
+        /// controller on host b, each in its own network namespace with its own iceoryx2 root,
+        /// a `kairos link` on each carrying the run over zenoh on a veth pair (needs root).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=2))]
+        hosts: u32,
     },
     /// N independent loops (a sensor and an actuator process each) served by --controllers
     /// controller processes, then the periodic fleet of the same N; or --find-max, the largest
@@ -178,6 +183,29 @@ pub enum Cmd {
         /// One JSON object per line: each second's, and one per run when it ends (docs/watch.md).
         #[arg(long)]
         json: bool,
+    },
+    /// Carry a run to another host: one link per host and run, beside the roles of that host
+    /// (started as usual, same --run-id); iceoryx2's tunnel over zenoh, to the endpoints named
+    /// and nowhere else (no scouting). Prints its report as one JSON line when the run ends.
+    Link {
+        /// The run id (the roles' --run-id).
+        #[arg(long)]
+        run_id: String,
+        /// Root path of the run on this host (default /tmp/kairos-<uid>).
+        #[arg(long)]
+        root: Option<PathBuf>,
+        /// Accept the other host on this address: tcp/ADDR:PORT (repeatable).
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Connect to the other host's link: tcp/ADDR:PORT (repeatable).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// This host's name in reports (default: the hostname).
+        #[arg(long)]
+        host: Option<String>,
+        /// Seconds the other host may be silent before its roles count as gone.
+        #[arg(long, allow_negative_numbers = true, default_value_t = 5.0)]
+        peer_timeout: f64,
     },
     /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
     Train {

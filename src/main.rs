@@ -92,8 +92,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
             fault,
             restart,
             no_baseline,
+            hosts,
         } => cmd::demo::with_progress(&run, &lp, json, || {
-            demo::cmd_demo_with(&run, &lp, &fault, restart, json, out, !no_baseline)
+            let how = demo::How {
+                faults: &fault,
+                restart,
+                json,
+                with_baseline: !no_baseline,
+                hosts,
+            };
+            demo::cmd_demo_with(&run, &lp, &how, out)
         }),
         Cmd::Plot {
             dirs,
@@ -122,5 +130,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
             wait,
             json,
         } => cmd::watch::run(&run_id, root.as_deref(), wait, json),
+        Cmd::Link {
+            run_id,
+            root,
+            listen,
+            connect,
+            host,
+            peer_timeout,
+        } => cmd::link::run(&cmd::link::LinkArgs {
+            run_id: &run_id,
+            root: root.as_deref(),
+            endpoints: kairos_link::tunnel::Endpoints { listen, connect },
+            host: host.as_deref(),
+            peer_timeout_s: peer_timeout,
+        }),
     }
 }

@@ -22,11 +22,16 @@ const SUBCOMMANDS: &[&str] = &[
     "plot",
     "robust",
     "watch",
+    "link",
     "fleet",
     "plant",
 ];
 
 const FLAGS: &[&str] = &[
+    "--listen",
+    "--connect",
+    "--host",
+    "--hosts",
     "--loops",
     "--controllers",
     "--sync",
@@ -204,6 +209,25 @@ fn check(cmd: &Cmd) {
         }
         Cmd::Plant(args) => {
             let _ = crate::cmd::plant::check(args);
+        }
+        Cmd::Link {
+            run_id,
+            root,
+            listen,
+            connect,
+            host,
+            peer_timeout,
+        } => {
+            let _ = crate::cmd::link::check(&crate::cmd::link::LinkArgs {
+                run_id,
+                root: root.as_deref(),
+                endpoints: kairos_link::tunnel::Endpoints {
+                    listen: listen.clone(),
+                    connect: connect.clone(),
+                },
+                host: host.as_deref(),
+                peer_timeout_s: *peer_timeout,
+            });
         }
         Cmd::Plot { .. } | Cmd::Bench(_) | Cmd::FleetController { .. } => {}
     }

@@ -129,15 +129,17 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Wait (start-up) for the controller and the sensor.
-    /// `check` runs at every poll (the peers' configuration) and ends the wait with its error.
-    pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
+    /// `check` runs at every poll (the peers' configuration: its error ends the wait; false while
+    /// a role of the run is not claimed yet).
+    pub fn await_peers(&self, mut check: impl FnMut() -> Result<bool, LinkError>) -> Result<(), LinkError> {
         let p = self.ports;
         wait_until(
             "the controller and sensor to connect",
             self.opts.startup_timeout,
             || {
-                check()?;
-                Ok(p.commands.publishers() >= 1
+                let claimed = check()?;
+                Ok(claimed
+                    && p.commands.publishers() >= 1
                     && p.plant.subscribers() >= 1
                     && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1))
             },

@@ -131,11 +131,12 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Wait (start-up) for the sensor and the actuator.
-    /// `check` runs at every poll (the peers' configuration) and ends the wait with its error.
-    pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
+    /// `check` runs at every poll (the peers' configuration: its error ends the wait; false while
+    /// a role of the run is not claimed yet).
+    pub fn await_peers(&self, mut check: impl FnMut() -> Result<bool, LinkError>) -> Result<(), LinkError> {
         wait_until("the sensor and actuator to connect", self.opts.startup_timeout, || {
-            check()?;
-            Ok(self.peers_connected())
+            let claimed = check()?;
+            Ok(claimed && self.peers_connected())
         })
     }
 

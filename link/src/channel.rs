@@ -98,7 +98,7 @@ fn open_err(name: &str, e: PublishSubscribeOpenOrCreateError) -> LinkError {
     }
 }
 
-fn open_pubsub<S: Service, T: Payload>(
+pub(crate) fn open_pubsub<S: Service, T: Payload>(
     node: &Node<S>,
     name: &str,
     qos: Qos,
@@ -123,6 +123,21 @@ fn open_pubsub<S: Service, T: Payload>(
         .open_or_create()
         .map_err(|e| LinkError::ipc(format!("open event {name}/event"), e))?;
     Ok((ps, ev))
+}
+
+/// A listener on the event service of channel `name`, opened (or created) with the settings
+/// the roles use (`kairos link`'s local wake-ups, link/src/tunnel/mod.rs).
+pub(crate) fn open_listener(node: &Node<crate::Ipc>, name: &str) -> Result<Listener<crate::Ipc>, LinkError> {
+    let ev_name = ServiceName::new(&format!("{name}/event")).map_err(|e| LinkError::ipc("service name", e))?;
+    node.service_builder(&ev_name)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(4)
+        .open_or_create()
+        .map_err(|e| LinkError::ipc(format!("open event {name}/event"), e))?
+        .listener_builder()
+        .create()
+        .map_err(|e| LinkError::ipc(format!("listener {name}/event"), e))
 }
 
 /// Whether a send wakes the receivers at once.

@@ -46,6 +46,9 @@ pub enum LinkError {
         /// The fields that differ, with both values.
         fields: String,
     },
+    /// The network between hosts (zenoh, `kairos link`) failed.
+    #[error("{0}")]
+    Net(String),
     /// A termination request (SIGINT, SIGTERM) arrived while waiting.
     #[error("terminated by a signal")]
     Terminated,

@@ -11,6 +11,7 @@
 //! - [`event`]: what a role's driver hands its role.
 //! - [`options`]: the loop options every process shares; [`error`]: [`LinkError`].
 //! - [`prewake`]: schedule-aware wake-up; [`stats`]: bounded hdrhistograms.
+//! - [`tunnel`]: a run across hosts (`kairos link`: iceoryx2's tunnel over zenoh).
 
 pub mod channel;
 pub mod checkpoint;
@@ -25,6 +26,7 @@ pub mod prewake;
 pub mod root;
 pub mod scope;
 pub mod stats;
+pub mod tunnel;
 
 pub use channel::{attach, wait_for, wait_once, wait_until, waitset, Payload, Qos, Rx, Transport, Tx, Waiter, Wake};
 pub use clock::Clock;

@@ -178,6 +178,62 @@ impl RunScope {
         ROLES.into_iter().filter(|r| held(&self.lock_path(r))).collect()
     }
 
+    /// The claim `role` holds now (`pid`, `config`, `ready`), if a live process holds it.
+    pub fn held_claim(&self, role: &str) -> Option<Value> {
+        let path = self.lock_path(role);
+        match held(&path) {
+            true => read_holder(&path),
+            false => None,
+        }
+    }
+
+    /// Hold `role`'s claim here for a role that runs on another host (`kairos link`,
+    /// link/src/tunnel/roster.rs): its configuration as it claimed it there, marked ready, with
+    /// the host and pid it runs as. Refused while a process of this host holds the role.
+    pub fn claim_proxy(&self, role: &str, claim: &Value, host: &str, pid: u32) -> Result<Claim, LinkError> {
+        let what = format!("the {role} of run '{}'", self.run_id());
+        let c = claim_file(self.lock_path(role), what, claim["config"].clone(), false)?;
+        self.mark_ready_with(role, serde_json::json!({"host": host, "pid": pid}));
+        Ok(c)
+    }
+
+    /// Say in this role's claim that its ports are open (a link tells the other host only
+    /// then that the role is there, so a first message cannot go before its reader exists).
+    pub fn mark_ready(&self, role: &str) {
+        self.mark_ready_with(role, Value::Null);
+    }
+
+    fn mark_ready_with(&self, role: &str, remote: Value) {
+        let path = self.lock_path(role);
+        let Some(mut body) = read_holder(&path) else { return };
+        if body["pid"].as_u64() != Some(u64::from(std::process::id())) {
+            return; // not this process's claim
+        }
+        body["ready"] = Value::Bool(true);
+        if !remote.is_null() {
+            body["remote"] = remote;
+        }
+        // One write of the whole body (readers retry a body that does not parse).
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .write(true)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+            .open(&path)
+        {
+            let bytes = body.to_string();
+            let _ = f.set_len(0);
+            let _ = f.write_all(bytes.as_bytes());
+        }
+    }
+
+    /// Whether every role of the run is claimed by a live process (here, or on another host
+    /// through a link), or this process claimed nothing (the roles' in-process tests).
+    pub fn all_claimed(&self, role: &str) -> bool {
+        if read_holder(&self.lock_path(role)).is_none() {
+            return true;
+        }
+        ROLES.iter().all(|r| held(&self.lock_path(r)))
+    }
+
     /// The configuration `role` claimed the run with (its fingerprint, src/cmd/role.rs), if
     /// its claim is written (one look, no waiting).
     pub fn claimed_config(&self, role: &str) -> Option<Value> {
@@ -228,25 +284,31 @@ impl RunScope {
         }
     }
 
-    /// Join the run before the first message: wait for the peers (`await_peers`, skipped when
-    /// `resumed`) while comparing their configuration at every poll, then once more. A
+    /// Join the run before the first message: mark this role's claim ready (its ports are
+    /// open), wait for the peers (`await_peers`, skipped when `resumed`) while comparing their
+    /// configuration at every poll, then once more. `await_peers`'s check says whether every
+    /// role is claimed (a peer on another host only once its link holds its claim here). A
     /// mismatch is the caller's error (`Err`: refuse, exit 2); anything else that ends the
     /// wait (a timeout, a signal) is the run's (`Ok(Err(..))`: reported).
     pub fn join(
         &self,
         role: &str,
         resumed: bool,
-        await_peers: impl FnOnce(&mut dyn FnMut() -> Result<(), LinkError>) -> Result<(), LinkError>,
+        await_peers: impl FnOnce(&mut dyn FnMut() -> Result<bool, LinkError>) -> Result<(), LinkError>,
     ) -> Result<Result<(), LinkError>, LinkError> {
         // The peers' claims are read at most every 50 ms (and once more at the end): hundreds
         // of processes starting together (a fleet) would otherwise spend both cores reading
         // each other's files at every 2 ms poll.
         let mut last: Option<Instant> = None;
+        self.mark_ready(role);
+        let mut claimed = false;
         let mut check = || match last.is_some_and(|t| t.elapsed() < Duration::from_millis(50)) {
-            true => Ok(()),
+            true => Ok(claimed),
             false => {
                 last = Some(Instant::now());
-                self.verify_peers(role)
+                self.verify_peers(role)?;
+                claimed = self.all_claimed(role);
+                Ok(claimed)
             }
         };
         let joined = match resumed {

@@ -99,11 +99,11 @@ impl<'a, S: Transport> Link<'a, S> {
 
     /// Wait (start-up) for the controller and the actuator; `check` runs at every poll (the
     /// peers' configuration) and ends the wait with its error.
-    pub fn await_peers(&self, mut check: impl FnMut() -> Result<(), LinkError>) -> Result<(), LinkError> {
+    pub fn await_peers(&self, mut check: impl FnMut() -> Result<bool, LinkError>) -> Result<(), LinkError> {
         wait_until(
             "the controller and actuator to connect",
             self.opts.startup_timeout,
-            || check().map(|_| self.ports.connected()),
+            || check().map(|claimed| claimed && self.ports.connected()),
         )
     }
 

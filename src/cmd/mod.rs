@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod demo;
 pub mod fleet_controller;
+pub mod link;
 pub mod plant;
 pub mod plot;
 pub mod robust;

@@ -7,13 +7,57 @@ use serde::{Deserialize, Serialize};
 use super::report::Roles;
 use crate::cmd::role::Role;
 
-/// An injected fault: SIGKILL a role at plant time `at_s`.
+/// An injected fault: SIGKILL a role at plant time `at_s`, or (`net`, with `demo --hosts 2`)
+/// a fault of the network between the hosts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fault {
-    /// Which process.
+    /// Which process (a network fault's is the controller, the role beyond the network).
     pub role: Role,
     /// Plant time, s.
     pub at_s: f64,
+    /// A network fault instead of a kill.
+    pub net: Option<NetFault>,
+}
+
+/// What can happen to the network between two hosts (src/demo/hosts.rs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum NetFault {
+    /// Host a's end of the veth pair down for `duration_s` plant seconds.
+    LinkDown {
+        /// How long, plant s.
+        duration_s: f64,
+    },
+    /// Host a's `kairos link` SIGKILLed (and started again at once).
+    KillLink,
+}
+
+impl NetFault {
+    /// Its name in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            NetFault::LinkDown { .. } => "link-down",
+            NetFault::KillLink => "kill-link",
+        }
+    }
+}
+
+impl Fault {
+    /// How the fault is written on the command line.
+    pub fn spec(&self) -> String {
+        match self.net {
+            Some(NetFault::LinkDown { duration_s }) => format!("link-down@{}:{duration_s}", self.at_s),
+            Some(NetFault::KillLink) => format!("kill-link@{}", self.at_s),
+            None => format!("kill-{}@{}", self.role.name(), self.at_s),
+        }
+    }
+}
+
+fn seconds(s: &str, what: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("'{s}' is not a time in seconds"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("{what} must be > 0, got {s}"));
+    }
+    Ok(v)
 }
 
 impl std::str::FromStr for Fault {
@@ -22,21 +66,33 @@ impl std::str::FromStr for Fault {
         let (what, at) = s
             .split_once('@')
             .ok_or_else(|| format!("'{s}' must look like kill-controller@T (T in plant seconds)"))?;
-        let role = match what {
-            "kill-sensor" => Role::Sensor,
-            "kill-controller" => Role::Controller,
-            "kill-actuator" => Role::Actuator,
+        let (role, net) = match what {
+            "kill-sensor" => (Role::Sensor, None),
+            "kill-controller" => (Role::Controller, None),
+            "kill-actuator" => (Role::Actuator, None),
+            "kill-link" => (Role::Controller, Some(NetFault::KillLink)),
+            "link-down" => {
+                let (t, d) = at
+                    .split_once(':')
+                    .ok_or_else(|| format!("'{s}' must look like link-down@T:D (from T for D plant seconds)"))?;
+                let duration_s = seconds(d, "the duration")?;
+                return Ok(Fault {
+                    role: Role::Controller,
+                    at_s: seconds(t, "time")?,
+                    net: Some(NetFault::LinkDown { duration_s }),
+                });
+            }
             o => {
                 return Err(format!(
-                    "unknown fault '{o}' (kill-sensor, kill-controller, kill-actuator)"
+                    "unknown fault '{o}' (kill-sensor, kill-controller, kill-actuator; with --hosts 2 link-down@T:D, kill-link@T)"
                 ))
             }
         };
-        let at_s: f64 = at.parse().map_err(|_| format!("'{at}' is not a time in seconds"))?;
-        if !(at_s.is_finite() && at_s > 0.0) {
-            return Err(format!("time must be > 0, got {at}"));
-        }
-        Ok(Fault { role, at_s })
+        Ok(Fault {
+            role,
+            at_s: seconds(at, "time")?,
+            net,
+        })
     }
 }
 

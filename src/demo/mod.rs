@@ -7,9 +7,12 @@
 //! - [`report`]: the typed report of a run; [`table`]: its text form;
 //! - [`faults`]: `--fault` and `--restart`, and the fault records; [`died`]: reports of dead
 //!   roles from their checkpoints.
+//! - [`hosts`]: `--hosts 2`, the loop across two hosts ([`netns`]: the two namespaces).
 
 pub mod died;
 pub mod faults;
+pub mod hosts;
+pub mod netns;
 pub mod report;
 pub mod spawn;
 pub mod supervisor;
@@ -33,8 +36,22 @@ use crate::args::{LoopArgs, RunArgs};
 use crate::cmd::sim::OutDir;
 use crate::error::{user, user_msg};
 
+/// How a demo runs (besides the run's and the loop's flags).
+pub struct How<'a> {
+    /// `--fault`.
+    pub faults: &'a [Fault],
+    /// `--restart`.
+    pub restart: Restart,
+    /// `--json`.
+    pub json: bool,
+    /// Not `--no-baseline`.
+    pub with_baseline: bool,
+    /// `--hosts`: 1, or 2 (src/demo/hosts.rs).
+    pub hosts: u32,
+}
+
 /// A demo checked before anything starts.
-struct Plan {
+pub struct Plan {
     cfg: RunConfig,
     base_cfg: RunConfig,
     base_setup: Setup,
@@ -43,37 +60,59 @@ struct Plan {
     run_id: String,
     root: PathBuf,
     pin: bool,
+    /// The two hosts of `--hosts 2`, once made.
+    hosts: Option<hosts::Hosts>,
 }
 
-fn check_faults(faults: &[Fault], setup: &Setup, opts: &LoopOptions) -> Result<()> {
+fn check_faults(faults: &[Fault], setup: &Setup, opts: &LoopOptions, hosts: u32) -> Result<()> {
     if !faults.is_empty() && opts.clock == ClockMode::Virtual {
         return Err(user_msg(
             "--fault: needs --clock realtime (the virtual clock has no time to miss a deadline in)",
         ));
     }
+    if let Some(f) = faults.iter().find(|f| f.net.is_some() && hosts < 2) {
+        return Err(user_msg(format!(
+            "--fault: {} needs --hosts 2 (there is no network on one host)",
+            f.spec()
+        )));
+    }
     if let Some(f) = faults.iter().find(|f| f.at_s >= setup.sim.t_end_s) {
         return Err(user_msg(format!(
-            "--fault: kill-{}@{} is not before --t-end {}",
-            f.role.name(),
-            f.at_s,
+            "--fault: {} is not before --t-end {}",
+            f.spec(),
             setup.sim.t_end_s
         )));
     }
     for (i, f) in faults.iter().enumerate() {
         if faults[..i].contains(f) {
-            return Err(user_msg(format!(
-                "--fault: kill-{}@{} is given twice",
-                f.role.name(),
-                f.at_s
-            )));
+            return Err(user_msg(format!("--fault: {} is given twice", f.spec())));
         }
     }
     Ok(())
 }
 
+/// `--hosts 2`'s own refusals, before anything starts.
+fn check_hosts(hosts: u32, opts: &LoopOptions, restart: Restart) -> Result<()> {
+    if hosts < 2 {
+        return Ok(());
+    }
+    if opts.prewake {
+        return Err(user_msg(
+            "--prewake: not with --hosts 2 (a spin for a message that crosses a network only burns the core)",
+        ));
+    }
+    if restart == Restart::OnFailure {
+        return Err(user_msg(
+            "--restart: not with --hosts 2 (a restarted role would resume on one host's checkpoint only)",
+        ));
+    }
+    netns::check_rights()
+}
+
 impl Plan {
     /// Validate everything before anything is started.
-    fn check(run: &RunArgs, lp: &LoopArgs, faults: &[Fault], restart: Restart) -> Result<Plan> {
+    fn check(run: &RunArgs, lp: &LoopArgs, how: &How) -> Result<Plan> {
+        let (faults, restart) = (how.faults, how.restart);
         let cfg = run.to_config();
         let setup = Setup::build(&cfg).map_err(user)?;
         let mut base = run.clone();
@@ -81,7 +120,8 @@ impl Plan {
         let base_cfg = base.to_config();
         let base_setup = Setup::build(&base_cfg).map_err(user)?;
         let mut opts = loop_options(lp, default_speed(setup.sim.t_end_s))?;
-        check_faults(faults, &setup, &opts)?;
+        check_faults(faults, &setup, &opts, how.hosts)?;
+        check_hosts(how.hosts, &opts, restart)?;
         // Checkpoints and supervision when processes may die and come back.
         let supervised = !faults.is_empty() || restart == Restart::OnFailure;
         opts.checkpoint |= supervised;
@@ -118,43 +158,37 @@ impl Plan {
             run_id,
             root,
             pin: lp.pin,
+            hosts: None,
         })
     }
 }
 
 /// `kairos demo`: the chosen trigger, then (unless `--no-baseline`) the periodic baseline.
-pub fn cmd_demo_with(
-    run: &RunArgs,
-    lp: &LoopArgs,
-    faults: &[Fault],
-    restart: Restart,
-    json_out: bool,
-    out: Option<PathBuf>,
-    with_baseline: bool,
-) -> Result<ExitCode> {
-    let mut plan = Plan::check(run, lp, faults, restart)?;
+pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBuf>) -> Result<ExitCode> {
+    let (faults, restart, json_out) = (how.faults, how.restart, how.json);
+    let mut plan = Plan::check(run, lp, how)?;
     // The run id first: a demo refused on a live id creates nothing, not even its --out.
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.run_id).map_err(link_err)?;
     let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
     // With --out the roles record the run's traces for it.
     plan.opts.trace = out.is_some();
     supervisor::catch_signals();
+    if how.hosts == 2 {
+        plan.hosts = Some(hosts::Hosts::create(&plan.root, &plan.run_id)?);
+    }
     if !json_out {
-        eprintln!(
-            "kairos demo: {} with {} then the periodic baseline, {} clock{} …",
-            plan.setup.plant.name,
-            plan.setup.trigger.kind.name(),
-            plan.opts.clock.name(),
-            match plan.opts.clock {
-                ClockMode::Realtime => format!(" at {:.2}× speed", plan.opts.speed),
-                ClockMode::Virtual => String::new(),
-            }
-        );
+        banner(&plan, how);
     }
     // Faults are injected into the self-triggered run; the baseline is the clean reference.
-    let (mut main, main_traces) = run_once(&plan, (&plan.cfg, &plan.setup), "st", faults, restart)?;
-    let baseline = match with_baseline && supervisor::interrupted().is_none() {
-        true => Some(run_once(&plan, (&plan.base_cfg, &plan.base_setup), "pe", &[], restart)?),
+    let (mut main, main_traces) = run_either(&plan, (&plan.cfg, &plan.setup), "st", faults, restart)?;
+    let baseline = match how.with_baseline && supervisor::interrupted().is_none() {
+        true => Some(run_either(
+            &plan,
+            (&plan.base_cfg, &plan.base_setup),
+            "pe",
+            &[],
+            restart,
+        )?),
         false => None,
     };
     let (baseline, base_traces) = baseline.unzip();
@@ -181,6 +215,40 @@ pub fn cmd_demo_with(
         table::print_table(&main);
     }
     Ok(code)
+}
+
+fn banner(plan: &Plan, how: &How) {
+    eprintln!(
+        "kairos demo: {} with {} then the periodic baseline, {} clock{}{} …",
+        plan.setup.plant.name,
+        plan.setup.trigger.kind.name(),
+        plan.opts.clock.name(),
+        match plan.opts.clock {
+            ClockMode::Realtime => format!(" at {:.2}× speed", plan.opts.speed),
+            ClockMode::Virtual => String::new(),
+        },
+        match how.hosts {
+            2 => ", across two hosts (network namespaces, zenoh)",
+            _ => "",
+        }
+    );
+}
+
+/// One run on one host, or across the two.
+fn run_either(
+    plan: &Plan,
+    run: (&RunConfig, &Setup),
+    suffix: &str,
+    faults: &[Fault],
+    restart: Restart,
+) -> Result<(RunReport, traces::RunTraces)> {
+    match &plan.hosts {
+        Some(h) => {
+            let port = hosts::PORT + u16::from(suffix == "pe");
+            hosts::run_once(plan, run, suffix, faults, restart, h, port)
+        }
+        None => run_once(plan, run, suffix, faults, restart),
+    }
 }
 
 /// 128 + signal when interrupted, 1 when a run failed, 3 when the self-triggered run

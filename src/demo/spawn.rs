@@ -12,7 +12,30 @@ use kairos_link::LoopOptions;
 
 use crate::cmd::role::Role;
 
+/// Where each role runs when a run spans two hosts (`demo --hosts 2`, src/demo/hosts.rs):
+/// host a (index 0) has the sensor and the actuator, host b the controller.
+#[derive(Debug, Clone)]
+pub struct Placement {
+    /// Each host's root.
+    pub roots: [PathBuf; 2],
+    /// Each host's network namespace.
+    pub netns: [String; 2],
+    /// Each host's /dev/shm.
+    pub shm: [PathBuf; 2],
+}
+
+impl Placement {
+    /// The host `role` runs on.
+    pub fn host(role: Role) -> usize {
+        match role {
+            Role::Controller => 1,
+            Role::Sensor | Role::Actuator => 0,
+        }
+    }
+}
+
 /// How one run's processes are started.
+#[derive(Clone)]
 pub struct Spawner {
     exe: PathBuf,
     /// The run id.
@@ -22,6 +45,7 @@ pub struct Spawner {
     /// The loop options every role of the run gets.
     pub opts: LoopOptions,
     pin: bool,
+    placement: Option<Placement>,
 }
 
 impl Spawner {
@@ -34,7 +58,14 @@ impl Spawner {
             run_config: serde_json::to_string(cfg)?,
             opts,
             pin,
+            placement: None,
         })
+    }
+
+    /// The roles on two hosts as `p` says.
+    pub fn placed(mut self, p: Placement) -> Spawner {
+        self.placement = Some(p);
+        self
     }
 
     /// Start `role` (resuming a dead one's checkpoint when `resume`).
@@ -48,10 +79,18 @@ impl Spawner {
     pub fn command(&self, role: Role, resume: bool) -> Result<Command> {
         let opts = LoopOptions { resume, ..self.opts };
         let mut cmd = supervised_command(&self.exe);
+        let root = match &self.placement {
+            Some(p) => {
+                let h = Placement::host(role);
+                super::netns::enter(&mut cmd, &p.netns[h], &p.shm[h])?;
+                &p.roots[h]
+            }
+            None => &self.root,
+        };
         cmd.arg(role.name())
             .args(["--run-id", &self.run_id])
             .arg("--root")
-            .arg(&self.root)
+            .arg(root)
             .args(["--run-config", &self.run_config])
             .args(["--loop-options", &serde_json::to_string(&opts)?]);
         if self.pin {
