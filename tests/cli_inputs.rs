@@ -1,6 +1,7 @@
 //! Inputs a user controls that must be refused (exit 2, one stderr line naming the flag,
-//! nothing started, nothing written) and the exit code of a run that diverged (3). Every
-//! command runs the real binary under a hard timeout that kills its process group.
+//! nothing started, nothing written), the exit code of a run that diverged (3) and the words
+//! of one that did not settle. Every command runs the real binary under a hard timeout that
+//! kills its process group.
 
 mod common;
 
@@ -297,4 +298,75 @@ fn a_sweep_with_a_diverged_row_exits_3_and_says_which_first() {
     assert_eq!(common::json(&out)["rows"][0]["status"], "diverged");
     let out = kairos(&["sweep", "--deltas", "0.7", "--t-end", "5"], Duration::from_secs(120));
     assert_eq!(out.status.code(), Some(0), "{:?}", lines(&out));
+}
+
+/// README's van der Pol plant file ("Plant files"), written into `tmp`.
+fn van_der_pol(tmp: &TempDir) -> String {
+    let file = tmp.join("vdp.toml");
+    std::fs::write(
+        &file,
+        "name = \"van-der-pol\"\nx0 = [1.0, -1.0]\n[dynamics]\n\
+         f = [\"x2\", \"-x1 + mu*(1 - x1^2)*x2\"]\ng = [[\"0\"], [\"1\"]]\n\
+         [cost]\nq = [1.0, 1.0]\nr = [1.0]\n[params]\nmu = 0.5\n",
+    )
+    .unwrap();
+    file
+}
+
+/// `kairos demo ARGS` under a fresh run id and root; nothing may be left behind.
+fn demo_text(tag: &str, args: &[&str]) -> Output {
+    let id = run_id(tag);
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let mut a = vec!["demo", "--run-id", id.as_str(), "--root", root_s.as_str()];
+    a.extend_from_slice(args);
+    let out = kairos(&a, Duration::from_secs(120));
+    let left = leftovers(&id, &root);
+    let _ = std::fs::remove_dir_all(&root);
+    assert!(left.is_empty(), "{a:?} left {left:?}");
+    out
+}
+
+#[test]
+fn a_run_that_does_not_settle_says_so_in_sim_and_in_demo() {
+    // With the nested critic van der Pol ends "ok" but far from 0 (‖x‖ ≈ 2.2 at 50 s from
+    // x0 = [1, −1]); with pi it settles (4.5 s).
+    let tmp = TempDir::new("settle");
+    let vdp = van_der_pol(&tmp);
+    let nested = ["--plant", vdp.as_str(), "--critic", "nested", "--clock", "virtual"];
+    let sim = kairos(
+        &["sim", "--json", "--plant", &vdp, "--critic", "nested"],
+        Duration::from_secs(60),
+    );
+    assert_eq!(sim.status.code(), Some(0));
+    let s = common::json(&sim);
+    assert_eq!(s["status"], "ok");
+    assert_eq!(s["settled"], false, "{s}");
+    let out = demo_text("nsj", &[&nested[..], &["--json"]].concat());
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    let d = common::json(&out);
+    assert_eq!(d["status"], "ok");
+    assert_eq!(d["settled"], false, "{d}");
+    assert_eq!(d["trajectory_hash"], s["trajectory_hash"]);
+    // The text says it once per run that did not settle (the periodic baseline does not
+    // either: settling time "-" in its column).
+    let out = demo_text("nst", &nested);
+    assert_eq!(out.status.code(), Some(0));
+    let text = lines(&out);
+    let said: Vec<&String> = text.iter().filter(|l| l.contains("NOT SETTLED")).collect();
+    assert_eq!(said.len(), 2, "{text:?}");
+    assert!(
+        said[0].contains("(predictive)") && said[1].contains("(periodic)"),
+        "{said:?}"
+    );
+    let sim_text = kairos(&["sim", "--plant", &vdp, "--critic", "nested"], Duration::from_secs(60));
+    assert!(String::from_utf8_lossy(&sim_text.stdout).contains("NOT SETTLED"));
+    // A run that settles does not say it.
+    let out = demo_text("st", &["--plant", &vdp, "--critic", "pi", "--clock", "virtual"]);
+    assert_eq!(out.status.code(), Some(0));
+    assert!(
+        !String::from_utf8_lossy(&out.stdout).contains("NOT SETTLED"),
+        "{:?}",
+        lines(&out)
+    );
 }

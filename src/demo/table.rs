@@ -80,11 +80,22 @@ pub fn print_table(r: &RunReport) {
         );
     }
     print_events(r);
+    // As `kairos sim` says it (src/cmd/sim.rs): a run that ended "ok" need not have settled.
+    not_settled(r, &r.trigger);
+    if let Some(b) = b {
+        not_settled(b, "periodic");
+    }
     if r.lost || b.is_some_and(|b| b.lost) {
         println!("  ! messages were lost: sent ≠ received above");
     }
     for e in r.errors.iter().chain(b.into_iter().flat_map(|b| b.errors.iter())) {
         println!("  ! {e}");
+    }
+}
+
+fn not_settled(r: &RunReport, name: &str) {
+    if r.status == "ok" && !r.settled {
+        println!("  NOT SETTLED ({name}): ‖x‖ did not end within 2% of ‖x0‖ (settled: false)");
     }
 }
 
