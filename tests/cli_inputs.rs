@@ -370,3 +370,25 @@ fn a_run_that_does_not_settle_says_so_in_sim_and_in_demo() {
         lines(&out)
     );
 }
+
+#[test]
+fn the_demo_banner_names_the_baseline_only_when_it_runs() {
+    let banner = |out: &Output| {
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert_eq!(out.status.code(), Some(0), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        err
+    };
+    let with = banner(&demo_text("bw", &["--clock", "virtual", "--t-end", "2"]));
+    assert!(with.starts_with("kairos demo: pendulum with "), "{with}");
+    assert!(with.contains("then the periodic baseline"), "{with}");
+    let out = demo_text("bn", &["--clock", "virtual", "--t-end", "2", "--no-baseline"]);
+    let without = banner(&out);
+    assert!(without.starts_with("kairos demo: pendulum with "), "{without}");
+    assert!(!without.contains("baseline"), "{without}");
+    assert!(without.contains("virtual clock"), "{without}");
+    // Nor does the table have a baseline to show: its column is all "-".
+    let text = lines(&out);
+    let status = text.iter().find(|l| l.trim_start().starts_with("status")).unwrap();
+    assert!(status.trim_end().ends_with('-'), "{status}");
+}

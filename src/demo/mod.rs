@@ -141,9 +141,14 @@ pub fn cmd_demo_with(
     supervisor::catch_signals();
     if !json_out {
         eprintln!(
-            "kairos demo: {} with {} then the periodic baseline, {} clock{} …",
+            "kairos demo: {} with {}{}, {} clock{} …",
             plan.setup.plant.name,
             plan.setup.trigger.kind.name(),
+            if with_baseline {
+                " then the periodic baseline"
+            } else {
+                ""
+            },
             plan.opts.clock.name(),
             match plan.opts.clock {
                 ClockMode::Realtime => format!(" at {:.2}× speed", plan.opts.speed),
