@@ -75,6 +75,11 @@ impl DurationHistogram {
             max: self.h.max() as f64 / 1000.0,
         }
     }
+    /// The summary, or None when nothing was recorded (a report's null: an empty histogram
+    /// has no percentiles, and zeros would read as measured ones).
+    pub fn summary(&self) -> Option<Percentiles> {
+        (!self.h.is_empty()).then(|| self.percentiles())
+    }
     /// Merge another histogram.
     pub fn add(&mut self, other: &DurationHistogram) {
         let _ = self.h.add(&other.h);
@@ -85,5 +90,22 @@ impl DurationHistogram {
             .iter_recorded()
             .map(|v| (v.value_iterated_to(), v.count_at_value()))
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_histogram_has_no_summary_and_one_value_has_its_own() {
+        let mut h = DurationHistogram::default();
+        assert_eq!(h.summary(), None);
+        assert_eq!(serde_json::to_value(h.summary()).unwrap(), serde_json::Value::Null);
+        h.record_ns(250_000);
+        let p = h.summary().expect("one value recorded");
+        assert_eq!(p.count, 1);
+        assert!((p.p50 - 250.0).abs() < 0.25 && (p.max - 250.0).abs() < 0.25, "{p:?}");
+        assert_eq!(p, h.percentiles());
     }
 }

@@ -20,7 +20,7 @@ use kairos_core::Setup;
 use kairos_link::checkpoint::Checkpointer;
 use kairos_link::clock::cpu_time_s;
 use kairos_link::prewake::PrewakeStats;
-use kairos_link::stats::Percentiles;
+use kairos_link::stats::{DurationHistogram, Percentiles};
 use kairos_link::{Event, LinkError, LoopOptions, RunScope, Transport, Waiter};
 use serde::{Deserialize, Serialize};
 
@@ -163,6 +163,12 @@ fn drive<S: Transport>(
     }
 }
 
+/// The report's `wake_jitter_us`: null under the virtual clock (no deadlines) and when no wake
+/// was measured (a realtime run that ended before its first deadline), never zeros.
+fn wake_jitter(h: &DurationHistogram, lockstep: bool) -> Option<Percentiles> {
+    h.summary().filter(|_| !lockstep)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn report<S: Transport>(
     sensor: &Sensor,
@@ -184,7 +190,7 @@ fn report<S: Transport>(
         wakeups: c.wakeups,
         overruns: c.overruns,
         stale_reads: c.stale,
-        wake_jitter_us: (!link.lockstep()).then(|| sensor.jitter().percentiles()),
+        wake_jitter_us: wake_jitter(sensor.jitter(), link.lockstep()),
         prewake,
         controller_silent_at_s: c.controller_silent_at_s,
         actuator_silent_at_s: c.actuator_silent_at_s,
@@ -196,5 +202,24 @@ fn report<S: Transport>(
         cpu_total_s: cpu_time_s(),
         wall_s: t0.elapsed().as_secs_f64(),
         error: error.map(|e| e.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wake_jitter_is_null_when_empty_or_virtual_and_measured_otherwise() {
+        let mut h = DurationHistogram::default();
+        // Realtime with no wake measured: null, as the virtual clock's (it was all zeros).
+        assert_eq!(wake_jitter(&h, false), None);
+        assert_eq!(wake_jitter(&h, true), None);
+        h.record_ns(40_000);
+        h.record_ns(60_000);
+        let p = wake_jitter(&h, false).expect("two wakes measured");
+        assert_eq!(p.count, 2);
+        assert!((p.max - 60.0).abs() < 0.1, "{p:?}");
+        assert_eq!(wake_jitter(&h, true), None);
     }
 }

@@ -285,7 +285,7 @@ pub fn build(plan: &Plan, setup: &Setup, run_ids: &[String], o: Outcome) -> Flee
         controllers: plan.controllers,
         samples: rows.iter().filter_map(|r| r.samples).sum(),
         deadline_misses: rows.iter().map(|r| r.deadline_misses).sum(),
-        latency_us: (pooled.count() > 0).then(|| pooled.percentiles()),
+        latency_us: pooled.summary(),
         lost: rows.iter().any(|r| r.lost),
         messages: total,
         messages_per_s: if serve_s > 0.0 { sent as f64 / serve_s } else { 0.0 },
