@@ -639,6 +639,16 @@ impl ModeRuns {
     }
 }
 
+/// Before anything runs: the runs' roots fit their socket paths under $TMPDIR or /tmp
+/// ([`procs::run_root`]); otherwise the error names TMPDIR. A role (`--role`) is given its root.
+pub fn check_roots(args: &BenchArgs) -> Result<()> {
+    if args.role.is_none() {
+        procs::run_root(&procs::longest_run_id(), 0)?;
+        procs::run_root(modes::LONGEST_RUN_ID, 3)?;
+    }
+    Ok(())
+}
+
 /// `kairos bench` (and, with the hidden `--role`, one process of a measured loop).
 pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     if let Some(part) = args.role {
@@ -711,7 +721,9 @@ fn print_table(m: &Value, floors: &Floors, modes: &Map<String, Value>) {
 
 #[cfg(test)]
 mod tests {
-    use super::{parse_mode_seconds, targets, verdict, Floors, MIN_JUDGED_SAMPLES};
+    use super::{
+        check_roots, modes, parse_mode_seconds, procs, targets, verdict, BenchArgs, Floors, MIN_JUDGED_SAMPLES,
+    };
     use serde_json::{json, Map, Value};
 
     /// A loop mode's JSON as `targets` reads it.
@@ -753,6 +765,14 @@ mod tests {
         let pred = &t["predictive_sensor_cpu_over_periodic"];
         assert_eq!(pred["met"], true, "0.1 <= 0.2: {pred}");
         assert_eq!(verdict(pred), "met");
+    }
+
+    #[test]
+    fn the_roots_are_checked_up_front_and_a_modes_demo_fits_under_tmp() {
+        let tmp = [std::path::PathBuf::from("/tmp")];
+        assert!(procs::run_root_in(&tmp, modes::LONGEST_RUN_ID, 3).is_ok());
+        // Under the test's own TMPDIR (or /tmp, the fallback) the check passes.
+        assert!(check_roots(&BenchArgs::default()).is_ok());
     }
 
     #[test]

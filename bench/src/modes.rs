@@ -2,7 +2,7 @@
 //! trigger, no baseline) per mode, end to end (sensor publish → actuator apply), with wake
 //! jitter, CPU per process and message counts — measured in the same invocation as the floors.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -48,12 +48,29 @@ pub const MODES: &[Mode] = &[
     },
 ];
 
+/// The longest run id [`run_mode`] gives a mode's demo (for checking the room up front).
+pub const LONGEST_RUN_ID: &str = "b99999m99";
+
+/// A directory removed (when empty) on drop.
+struct RemoveDir(PathBuf);
+
+impl Drop for RemoveDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}
+
 /// Run one mode for `t_end_s` plant seconds at real time (speed 1).
 pub fn run_mode(exe: &Path, mode: &Mode, t_end_s: f64, tag: &str) -> Result<Value> {
     let run_id = format!("b{}{}", std::process::id() % 100_000, tag);
+    // A root of the bench's choosing (the demo's default, under $TMPDIR, may not fit); the
+    // demo creates it and leaves it, empty, for the bench to remove.
+    let root = RemoveDir(crate::procs::run_root(&run_id, 3)?);
     let t0 = Instant::now();
     let mut child = Command::new(exe)
         .args(["demo", "--json", "--no-baseline", "--speed", "1", "--run-id", &run_id])
+        .arg("--root")
+        .arg(&root.0)
         .args(["--t-end", &t_end_s.to_string()])
         .args(mode.flags)
         .stdin(Stdio::null())

@@ -1,6 +1,6 @@
 //! One measured loop as three real processes: the current binary re-executed as
 //! `… bench --role sensor|controller|actuator --transport …`, each run under its own
-//! [`RunScope`] (unique run id, its own root under the temp dir), a hard timeout on the
+//! [`RunScope`] (unique run id, its own root under the temp dir or /tmp), a hard timeout on the
 //! children, every child reaped and the run's files removed on every path out. This is the
 //! parent's side; what the roles share with it is [`crate::measure`], and the roles
 //! themselves start in `crate::role`.
@@ -121,10 +121,40 @@ fn new_run_id(t: Transport) -> String {
     format!("b{}{c}{k}x{:04x}", std::process::id(), (now_ns() >> 10) & 0xffff)
 }
 
-/// The run's root, its own directory under the temp dir (kept short: iceoryx2's event
-/// sockets and ours live there, and a Unix socket path has at most 107 bytes).
-fn run_root(run_id: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("kairos-bench-{run_id}"))
+/// Where a run's root may go, in order: the temp dir ($TMPDIR, else /tmp), then /tmp.
+fn root_bases() -> [PathBuf; 2] {
+    [std::env::temp_dir(), PathBuf::from("/tmp")]
+}
+
+/// A run's root: its own directory `kb-<run id>` under the first of `bases` where the run's
+/// socket paths fit (iceoryx2's event sockets and ours live there, and a Unix socket path has
+/// at most 107 bytes: `kairos_link::scope::check_socket_room_with`, `suffix_len` as there).
+/// The bench has no `--root`: when none fits the error names TMPDIR, which chose the first.
+pub fn run_root_in(bases: &[PathBuf], run_id: &str, suffix_len: usize) -> Result<PathBuf> {
+    let fits = |b: &PathBuf| {
+        let root = b.join(format!("kb-{run_id}"));
+        kairos_link::scope::check_socket_room_with(&root, run_id, suffix_len)
+            .is_ok()
+            .then_some(root)
+    };
+    match bases.iter().find_map(fits) {
+        Some(root) => Ok(root),
+        None => bail!(
+            "TMPDIR: '{}' is too long for the bench's socket paths (at most 107 bytes), and so is {}: set TMPDIR to a shorter directory",
+            bases.first().map_or(String::new(), |b| b.display().to_string()),
+            bases.get(1..).unwrap_or_default().iter().map(|b| b.display().to_string()).collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
+/// [`run_root_in`] under the temp dir, else /tmp.
+pub fn run_root(run_id: &str, suffix_len: usize) -> Result<PathBuf> {
+    run_root_in(&root_bases(), run_id, suffix_len)
+}
+
+/// The longest run id this process gives a floor or UDS run (for checking the room up front).
+pub fn longest_run_id() -> String {
+    format!("b{}u999x{:04x}", std::process::id(), 0xffff)
 }
 
 /// Children and scope of a run: killed, reaped and cleaned up however the run ends.
@@ -302,7 +332,7 @@ pub fn run_loop(transport: Transport, spec: &LoopSpec, spawn: &Spawn) -> Result<
         bail!("--samples must be at least 1");
     }
     let run_id = new_run_id(transport);
-    let root = run_root(&run_id);
+    let root = run_root(&run_id, 0)?;
     let scope = RunScope::new(&run_id, &root).map_err(|e| anyhow!("{e}"))?;
     let mut run = Run {
         scope,
@@ -342,4 +372,38 @@ pub fn run_loop(transport: Transport, spec: &LoopSpec, spawn: &Spawn) -> Result<
         removed,
         leftovers,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ID: &str = "b4194303u12xffff";
+
+    #[test]
+    fn a_run_root_goes_under_tmpdir_when_it_fits_else_under_tmp_else_the_error_names_tmpdir() {
+        let short = PathBuf::from("/tmp/k");
+        let long = PathBuf::from(format!("/tmp/{}", "d".repeat(40)));
+        let tmp = PathBuf::from("/tmp");
+        assert_eq!(
+            run_root_in(&[short.clone(), tmp.clone()], ID, 0).unwrap(),
+            short.join(format!("kb-{ID}"))
+        );
+        // A TMPDIR too long for the socket paths: /tmp instead (it was refused, naming
+        // a --root the bench does not have).
+        assert_eq!(
+            run_root_in(&[long.clone(), tmp.clone()], ID, 0).unwrap(),
+            tmp.join(format!("kb-{ID}"))
+        );
+        let e = run_root_in(&[long.clone(), long.clone()], ID, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("TMPDIR: '/tmp/ddd"), "{e}");
+        assert!(!e.contains("--root") && e.lines().count() == 1, "{e}");
+        // The chosen root leaves room for the run's sockets, as the scope checks them.
+        let r = run_root_in(&[long, tmp], ID, 3).unwrap();
+        assert!(kairos_link::scope::check_socket_room_with(&r, ID, 3).is_ok());
+        // The longest ids this process makes fit under /tmp (a 7-digit pid included, above).
+        assert!(run_root_in(&[PathBuf::from("/tmp")], &longest_run_id(), 0).is_ok());
+    }
 }

@@ -7,5 +7,7 @@ use anyhow::Result;
 
 /// `kairos bench …`.
 pub fn run(args: kairos_bench::BenchArgs) -> Result<ExitCode> {
+    // A TMPDIR too long for the runs' socket paths is the user's to change: exit 2.
+    kairos_bench::check_roots(&args).map_err(|e| crate::error::user_msg(e.to_string()))?;
     kairos_bench::cmd_bench(args)
 }
