@@ -71,19 +71,15 @@ fn offline_irl_reaches_the_worlds_care_where_model_based_pi_reaches_the_models()
         );
     }
     // Over a wide region there is no CARE to reach: IRL lands where policy iteration on the
-    // world itself (f known) does.
-    let wide = run(&[
-        "train",
-        "--json",
-        "--critic",
-        "irl",
-        "--world",
-        HEAVIER_GRAVITY,
-        "--region",
-        "1",
-    ]);
-    let e = f(&wide, &["error_vs_world_pi"]);
-    assert!(e <= 0.02, "irl {e:.4} off the world's policy iteration over ±1");
+    // world itself (f and g known) does, where g differs too (mass: 0.50 %).
+    for world in [HEAVIER_GRAVITY, "pendulum:mass*1.2"] {
+        let wide = run(&["train", "--json", "--critic", "irl", "--world", world, "--region", "1"]);
+        let e = f(&wide, &["error_vs_world_pi"]);
+        assert!(
+            e <= 0.02,
+            "{world}: irl {e:.4} off the world's policy iteration over ±1"
+        );
+    }
 }
 
 #[test]
@@ -112,6 +108,25 @@ fn online_irl_converges_from_w0_in_one_self_triggered_run_to_the_worlds_care() {
     assert!(em >= 0.08, "only {em:.4} off the model's: it did not learn the world");
     assert!(heavy["settled"].as_bool().unwrap());
     assert!(heavy["critic_updates"].as_u64().unwrap() >= 3);
+    // f only (friction × 2: 2.55 % off the world's CARE, 16.5 % off the model's), and g too
+    // (length × 0.8: g × 1.56, 3.81 % and 16.9 %): within the 5 % target (docs/learning.md).
+    for world in ["pendulum:friction*2", "pendulum:length*0.8"] {
+        let v = sim(world);
+        let (ew, em) = (
+            f(&v, &["learning", "error_vs_world_care"]),
+            f(&v, &["learning", "error_vs_model_care"]),
+        );
+        assert!(ew <= 0.05, "{world}: {ew:.4} off the world's CARE");
+        assert!(em >= 0.08, "{world}: only {em:.4} off the model's");
+        assert!(v["settled"].as_bool().unwrap(), "{world}");
+    }
+    // mass × 1.2 (g × 0.83) misses the 5 % target: 9.24 % off the world's CARE
+    // (docs/learning.md: the evaluation's B = g(0) of the model). This fences the present
+    // value, not the target.
+    let mass = sim("pendulum:mass*1.2");
+    let ew = f(&mass, &["learning", "error_vs_world_care"]);
+    assert!(ew < 0.12, "mass × 1.2: {ew:.4} off the world's CARE (was 0.0924)");
+    assert!(mass["settled"].as_bool().unwrap());
     // Its default trigger is predictive (the paper's is refused, see below), and a push or a
     // little noise does not stop it learning.
     let default = run(&["sim", "--json", "--critic", "irl"]);
