@@ -219,9 +219,13 @@ pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBu
 
 fn banner(plan: &Plan, how: &How) {
     eprintln!(
-        "kairos demo: {} with {} then the periodic baseline, {} clock{}{} …",
+        "kairos demo: {} with {}{}, {} clock{}{} …",
         plan.setup.plant.name,
         plan.setup.trigger.kind.name(),
+        match how.with_baseline {
+            true => " then the periodic baseline",
+            false => "",
+        },
         plan.opts.clock.name(),
         match plan.opts.clock {
             ClockMode::Realtime => format!(" at {:.2}× speed", plan.opts.speed),
