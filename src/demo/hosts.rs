@@ -114,6 +114,17 @@ pub struct HostReport {
     pub link_errors: Vec<String>,
 }
 
+/// What a run across two hosts adds to the demo's report.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Hosted {
+    /// Each host's roles' messages and its link.
+    pub hosts: Vec<HostReport>,
+    /// What crossed the network (null when a link gave no report).
+    pub network: Option<NetworkReport>,
+    /// The network faults injected, and when the loop went safe and resumed.
+    pub net_faults: Vec<NetFaultRecord>,
+}
+
 /// One service across the network.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct Crossing {
@@ -147,6 +158,9 @@ pub struct NetworkReport {
     pub host_b_us: Option<Percentiles>,
     /// Host a's link taking the sample from the sensor (a shared-memory hop).
     pub sensor_to_link_us: Option<Percentiles>,
+    /// Host a's link was killed and restarted (`--fault kill-link@T`): its counts are the
+    /// restarted link's only, what the killed one carried went with it.
+    pub link_a_restarted: bool,
 }
 
 /// A link process and what it printed.
@@ -319,14 +333,19 @@ fn add_hosts(rep: &mut RunReport, hosts: &Hosts, links: [(Option<LinkReport>, St
             link_errors,
         });
     }
-    if let [(Some(a), _), (Some(b), _)] = &links {
-        rep.network = Some(network(a, b, wire));
-    }
+    let network = match &links {
+        [(Some(a), _), (Some(b), _)] => Some(network(a, b, wire)),
+        _ => None,
+    };
     for h in &out {
         rep.errors
             .extend(h.link_errors.iter().map(|e| format!("link {}: {e}", h.name)));
     }
-    rep.hosts = Some(out);
+    rep.hosted = Some(Hosted {
+        hosts: out,
+        network,
+        net_faults: Vec::new(),
+    });
 }
 
 /// One run of the loop across the two hosts (`port`: host a's link listens on it).
@@ -401,7 +420,13 @@ pub fn run_once(
         scopes[0].cleanup() + scopes[1].cleanup() + hosts.cleanup_shm(0, &scopes[0]) + hosts.cleanup_shm(1, &scopes[1]);
     let mut rep = report::build(setup, &sp, res?, removed);
     add_hosts(&mut rep, hosts, links, wire);
-    rep.net_faults = Some(judge(net_records, rep.safe_events.as_deref().unwrap_or(&[])));
+    let judged = judge(net_records, rep.safe_events.as_deref().unwrap_or(&[]));
+    if let Some(h) = rep.hosted.as_mut() {
+        if let Some(n) = h.network.as_mut() {
+            n.link_a_restarted = judged.iter().any(|r| r.what == "kill-link");
+        }
+        h.net_faults = judged;
+    }
     Ok((rep, traces))
 }
 
@@ -478,6 +503,11 @@ impl Injector {
             }
             rec.back_at_s = self.now_s(&mut epoch);
             records.push(rec);
+        }
+        // A link this thread restarted dies with the thread that started it (its parent-death
+        // signal is the thread's, src/demo/spawn.rs): stay until the run is over.
+        while !self.stop.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(20));
         }
         records
     }

@@ -216,15 +216,9 @@ pub struct RunReport {
     /// Latency histogram (written to `--out`, not printed).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub latency_buckets: Option<Vec<(u64, u64)>>,
-    /// `--hosts 2`: each host's roles' messages and its link (src/demo/hosts.rs).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub hosts: Option<Vec<super::hosts::HostReport>>,
-    /// `--hosts 2`: what crossed the network.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub network: Option<super::hosts::NetworkReport>,
-    /// `--hosts 2`: the network faults injected, and when the loop went safe and resumed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub net_faults: Option<Vec<super::hosts::NetFaultRecord>>,
+    /// `--hosts 2`: `hosts`, `network`, `net_faults` (src/demo/hosts.rs).
+    #[serde(flatten)]
+    pub hosted: Option<super::hosts::Hosted>,
     /// The periodic baseline (on the main run only).
     #[serde(skip_deserializing)]
     pub baseline: Option<Box<RunReport>>,
@@ -378,9 +372,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         safe_events: a.map(|a| a.safe_events.clone()),
         saturated_commands: a.map(|a| a.saturated_commands),
         latency_buckets: a.map(|a| a.latency_buckets.clone()),
-        hosts: None,
-        network: None,
-        net_faults: None,
+        hosted: None,
         baseline: None,
     }
 }

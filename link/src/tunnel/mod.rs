@@ -235,7 +235,7 @@ pub fn run(scope: &RunScope, opts: &LinkOptions) -> Result<LinkReport, LinkError
     let cpu0 = os::cpu_time_s();
     let session = zenoh::open(opts.endpoints.zenoh_config()?)
         .wait()
-        .map_err(|e| LinkError::Net(format!("zenoh: cannot open the session: {e}")))?;
+        .map_err(|e| LinkError::Net(format!("zenoh: cannot open the session: {}", one_line(&e.to_string()))))?;
     let tally = Arc::new(count::Tally::default());
     let carrier = ZenohCarrier::open(session.clone()).map_err(|e| LinkError::Net(format!("zenoh carrier: {e}")))?;
     let carrier = count::Counted::new(carrier, tally.clone());
@@ -308,6 +308,11 @@ pub fn run(scope: &RunScope, opts: &LinkOptions) -> Result<LinkReport, LinkError
     report.wall_s = t0.elapsed().as_secs_f64();
     report.cpu_s = os::cpu_time_s() - cpu0;
     Ok(report)
+}
+
+/// A message on one line (zenoh's errors span several).
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
 }
 
 /// Keep one line per distinct error (a link down repeats the same one every cycle).
