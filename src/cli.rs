@@ -207,6 +207,28 @@ pub enum Cmd {
         #[arg(long, allow_negative_numbers = true, default_value_t = 5.0)]
         peer_timeout: f64,
     },
+    /// One side of `kairos bench --hosts 2`'s network floor (a plain zenoh ping-pong).
+    #[command(hide = true)]
+    NetFloor {
+        /// ping | pong.
+        #[arg(long)]
+        side: String,
+        /// pong listens here, ping connects here: tcp/ADDR:PORT.
+        #[arg(long)]
+        endpoint: String,
+        /// Pings measured.
+        #[arg(long, default_value_t = 2000)]
+        count: u64,
+        /// Pings sent first, not measured.
+        #[arg(long, default_value_t = 20)]
+        warmup: u64,
+        /// One ping every this many ms.
+        #[arg(long, default_value_t = 5.0)]
+        interval_ms: f64,
+        /// pong: leave this many s after the first ping.
+        #[arg(long, default_value_t = 600.0)]
+        seconds: f64,
+    },
     /// Policy iteration (Algorithm 1) over states drawn from [−R, R]ⁿ.
     Train {
         #[command(flatten)]

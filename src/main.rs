@@ -122,6 +122,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sensor { run, lp } => cmd::role::cmd_role(Role::Sensor, &run, &lp),
         Cmd::Controller { run, lp } => cmd::role::cmd_role(Role::Controller, &run, &lp),
         Cmd::Actuator { run, lp } => cmd::role::cmd_role(Role::Actuator, &run, &lp),
+        Cmd::Bench(args) if args.hosts == 2 => demo::bench_hosts::run(&args),
         Cmd::Bench(args) => cmd::bench::run(args),
         Cmd::Plant(args) => cmd::plant::run(&args),
         Cmd::Watch {
@@ -130,6 +131,13 @@ fn run(cli: Cli) -> Result<ExitCode> {
             wait,
             json,
         } => cmd::watch::run(&run_id, root.as_deref(), wait, json),
+        c @ (Cmd::NetFloor { .. } | Cmd::Link { .. }) => network(c),
+    }
+}
+
+/// The commands of a run across hosts: `kairos link` and the hidden `net-floor`.
+fn network(c: Cmd) -> Result<ExitCode> {
+    match c {
         Cmd::Link {
             run_id,
             root,
@@ -144,5 +152,14 @@ fn run(cli: Cli) -> Result<ExitCode> {
             host: host.as_deref(),
             peer_timeout_s: peer_timeout,
         }),
+        Cmd::NetFloor {
+            side,
+            endpoint,
+            count,
+            warmup,
+            interval_ms,
+            seconds,
+        } => demo::bench_hosts::net_floor(&side, &endpoint, count, warmup, interval_ms, seconds),
+        _ => unreachable!("network() is given kairos link or net-floor"),
     }
 }

@@ -229,7 +229,7 @@ fn check(cmd: &Cmd) {
                 peer_timeout_s: *peer_timeout,
             });
         }
-        Cmd::Plot { .. } | Cmd::Bench(_) | Cmd::FleetController { .. } => {}
+        Cmd::Plot { .. } | Cmd::Bench(_) | Cmd::FleetController { .. } | Cmd::NetFloor { .. } => {}
     }
 }
 

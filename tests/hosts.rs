@@ -156,14 +156,13 @@ fn a_realtime_two_host_run_counts_the_same_on_both_hosts_and_splits_its_latency(
     assert_eq!(r["lost"], false, "{r}");
     assert_eq!(r["settled"], true);
     counts_agree(&r);
-    // The network's share is measured for every sample answered, and is part of the loop.
+    // The network's share is measured for every command that came back across it (each one
+    // answers a sample that went out: four stamps on two hosts, matched by seq), and is part
+    // of the loop.
     let n = &r["network"];
-    let answered = u(&r, &["commands_applied"]);
-    let counted = u(n, &["latency_us", "count"]);
-    assert!(
-        counted + 1 >= answered && counted <= answered,
-        "{counted} of {answered}"
-    );
+    let came_back = u(n, &["services", "command", "received"]);
+    assert_eq!(u(n, &["latency_us", "count"]), came_back, "{n}");
+    assert!(u(&r, &["commands_applied"]) <= came_back);
     let (net, total) = (
         n["latency_us"]["p50"].as_f64().unwrap(),
         r["latency_us"]["p50"].as_f64().unwrap(),

@@ -58,6 +58,11 @@ pub struct BenchArgs {
     /// A short run (under a minute): 100 samples at 20 ms and 5000 at 1 ms per transport.
     #[arg(long)]
     pub quick: bool,
+    /// 2: the network's floor between two hosts on this machine (a plain zenoh ping-pong on a
+    /// veth pair, --samples pings every --interval-ms) against the loop across them (`kairos
+    /// demo --hosts 2`: the predictive trigger and periodic); needs root.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=2))]
+    pub hosts: u32,
     /// Print one JSON object: machine, floor {event, spin}, uds, modes.
     #[arg(long)]
     pub json: bool,
@@ -106,6 +111,7 @@ impl Default for BenchArgs {
     fn default() -> Self {
         BenchArgs {
             quick: false,
+            hosts: 1,
             json: false,
             samples: None,
             interval_ms: None,

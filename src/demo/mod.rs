@@ -9,6 +9,7 @@
 //!   roles from their checkpoints.
 //! - [`hosts`]: `--hosts 2`, the loop across two hosts ([`netns`]: the two namespaces).
 
+pub mod bench_hosts;
 pub mod died;
 pub mod faults;
 pub mod hosts;

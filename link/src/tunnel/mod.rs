@@ -18,6 +18,7 @@
 //! - counts and stamps of every frame ([`count`]).
 
 pub mod count;
+pub mod ping;
 pub mod roster;
 
 use std::collections::BTreeMap;
@@ -94,6 +95,8 @@ impl Endpoints {
             ("scouting/multicast/enabled", "false".into()),
             ("scouting/gossip/enabled", "false".into()),
             ("transport/link/tx/queue/batching/enabled", "false".into()),
+            ("transport/unicast/lowlatency", "true".into()),
+            ("transport/unicast/qos/enabled", "false".into()),
         ] {
             c.insert_json5(key, &value)
                 .map_err(|e| LinkError::Net(format!("zenoh configuration {key}: {e}")))?;
