@@ -77,23 +77,34 @@ fn u(v: &Value, path: &[&str]) -> u64 {
     x.as_u64().unwrap_or_else(|| panic!("{path:?} missing in {v}"))
 }
 
-/// Each host's roles' counts agree with the other host's and with what crossed.
+/// Each host's roles' counts agree with the other host's and with what crossed, nothing lost.
 fn counts_agree(r: &Value) {
+    counts_agree_but(r, false)
+}
+
+/// The same, but with `lossy` the network may have lost frames (a link down: zenoh's queues
+/// drop what they cannot hold), each counted: what the roles missed is what the network lost.
+fn counts_agree_but(r: &Value, lossy: bool) {
     let (a, b) = (&r["hosts"][0], &r["hosts"][1]);
     assert_eq!(a["name"], "a");
     assert_eq!(b["roles"], serde_json::json!(["controller"]));
-    let samples = u(a, &["messages", "sample", "sent"]);
-    assert_eq!(samples, u(b, &["messages", "sample", "received"]), "{r}");
-    assert_eq!(
-        u(b, &["messages", "command", "sent"]),
-        u(a, &["messages", "command", "received"])
-    );
-    assert_eq!(
-        u(b, &["messages", "schedule", "sent"]),
-        u(a, &["messages", "schedule", "received"])
-    );
-    // Every message the roles exchanged crossed, once, and none is counted lost.
     let n = &r["network"];
+    let lost = |s: &str| u(n, &["services", s, "lost"]);
+    let samples = u(a, &["messages", "sample", "sent"]);
+    let got = |h: &Value, s: &str| u(h, &["messages", s, "received"]);
+    assert_eq!(samples - lost("sample"), got(b, "sample"), "{r}");
+    assert_eq!(
+        u(b, &["messages", "command", "sent"]) - lost("command"),
+        got(a, "command")
+    );
+    assert_eq!(
+        u(b, &["messages", "schedule", "sent"]) - lost("schedule"),
+        got(a, "schedule")
+    );
+    if lossy {
+        return;
+    }
+    // Every message the roles exchanged crossed, once, and none is counted lost.
     let crossed = samples + u(b, &["messages", "command", "sent"]) + u(b, &["messages", "schedule", "sent"]);
     assert_eq!(u(n, &["messages"]), crossed, "{n}");
     assert_eq!(u(n, &["lost"]), 0, "{n}");
@@ -187,6 +198,12 @@ fn a_link_taken_down_puts_the_plant_safe_and_the_loop_resumes() {
             "--trigger",
             "predictive",
             "--no-baseline",
+            // 3x real time: the 3 plant seconds to resume in are 1 s of wall time, room for
+            // TCP's retransmission once the link is back.
+            "--t-end",
+            "30",
+            "--speed",
+            "3",
             "--fault",
             "link-down@20:2",
         ],
@@ -209,7 +226,7 @@ fn a_link_taken_down_puts_the_plant_safe_and_the_loop_resumes() {
         resumed >= back - 0.1 && resumed < back + 3.0,
         "resumed at {resumed}, link back at {back}"
     );
-    counts_agree(&r);
+    counts_agree_but(&r, true);
 }
 
 #[test]
@@ -238,10 +255,15 @@ fn a_killed_link_process_is_restarted_and_the_loop_resumes() {
     let safe = f["safe_state_at_s"].as_f64().expect("went safe");
     let resumed = f["resumed_at_s"].as_f64().expect("resumed");
     assert!(safe >= at && resumed > safe && resumed < at + 10.0, "{f}");
-    // What the killed link held is lost and counted so: the sensor sent more than came.
+    // What the killed link held, and what the sensor sent while no link was there, is lost
+    // and counted so (the roles' own counts: host a's link counts only since its restart).
     let m = &r["messages"]["sample"];
-    assert!(u(m, &["sent"]) >= u(m, &["received"]), "{m}");
+    assert!(u(m, &["sent"]) > u(m, &["received"]), "{m}");
+    assert_eq!(r["lost"], true);
     assert_eq!(r["network"]["link_a_restarted"], true);
+    // Across hosts the hops are not measured apart (two clocks); the network's split is.
+    assert!(r["hop1_us"].is_null() && r["hop2_us"].is_null());
+    assert!(u(&r["network"], &["latency_us", "count"]) > 0);
 }
 
 #[test]

@@ -122,6 +122,7 @@ pub fn run_on<S: Transport>(
     let mut driver = Driver::new(&ports, &waiter, scope, setup, opts);
     // Before the first message: the peers are there and on this configuration.
     let joined = scope.join("actuator", resumed, |check| driver.await_peers(check))?;
+    a.remote_controller = scope.held_claim("controller").is_some_and(|c| !c["remote"].is_null());
     let result = joined.and_then(|_| serve(&mut a, &mut driver));
     driver.flush_trace(&a);
     Ok(report(&a, &ports, &driver, resumed, t0, result.err()))

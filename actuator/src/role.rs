@@ -95,6 +95,8 @@ pub struct Actuator {
     pub hop1: DurationHistogram,
     /// Controller publish → actuator apply.
     pub hop2: DurationHistogram,
+    /// The controller runs on another host (its claim is held by `kairos link`).
+    pub remote_controller: bool,
     safe: Option<usize>,
     events: Vec<SafeEvent>,
     ticks: VecDeque<Tick>,
@@ -126,6 +128,7 @@ impl Actuator {
             latency: DurationHistogram::default(),
             hop1: DurationHistogram::default(),
             hop2: DurationHistogram::default(),
+            remote_controller: false,
             safe: None,
             events: Vec::new(),
             ticks: VecDeque::new(),
@@ -265,8 +268,12 @@ impl Actuator {
     /// is enforced here as well.
     fn apply(&mut self, c: &Command, now_ns: u64) {
         self.latency.record_diff_ns(now_ns, c.t_sample_pub_ns);
-        self.hop1.record_diff_ns(c.t_pub_ns, c.t_sample_pub_ns);
-        self.hop2.record_diff_ns(now_ns, c.t_pub_ns);
+        // The controller's stamp is on its host's clock: with the controller on another host
+        // the two hops cannot be told apart here (the whole latency is on this host's clock).
+        if !self.remote_controller {
+            self.hop1.record_diff_ns(c.t_pub_ns, c.t_sample_pub_ns);
+            self.hop2.record_diff_ns(now_ns, c.t_pub_ns);
+        }
         self.last = Some(c.seq);
         self.last_sample_step = Some(c.step);
         let u = &c.u[..self.m];

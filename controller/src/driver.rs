@@ -104,6 +104,9 @@ pub struct Driver<'a, S: Transport> {
     pub skipped: u64,
     /// The sample in hand was caught by the pre-wake spin, on time: no backlog behind it.
     fresh: bool,
+    /// The sensor runs on another host (`kairos link` holds its claim here): its publish
+    /// times are on another clock, so the run's epoch is taken on this host's, at receipt.
+    pub remote_sensor: bool,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -125,6 +128,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             missed: None,
             last_rx: Instant::now(),
             cpu0: None,
+            remote_sensor: false,
             skipped: 0,
             fresh: false,
         }
@@ -305,9 +309,12 @@ impl<'a, S: Transport> Driver<'a, S> {
             self.prewake.arrived_late(d);
         }
         ctl.prepare_next(&a);
-        // The sensor's epoch: its sample 0 left at plant time 0 (within µs).
+        // The sensor's epoch: its sample 0 left at plant time 0 (within µs). A sensor on
+        // another host stamps another clock: then the epoch is this host's, from the receipt
+        // (later by one network hop, well inside the margin; docs/hosts.md).
+        let sent = if self.remote_sensor { t_start } else { s.t_pub_ns };
         self.clock
-            .set_epoch(s.t_pub_ns.saturating_sub(self.clock.wall_span_ns(s.t_s)));
+            .set_epoch(sent.saturating_sub(self.clock.wall_span_ns(s.t_s)));
         let next_wall = self.clock.wall_of(a.next_t_s);
         if self.prewake_on {
             self.next_deadline = next_wall.filter(|_| !a.last);

@@ -116,6 +116,7 @@ pub fn run_on<S: Transport>(
     };
     // Before the first message: the peers are there and on this configuration.
     let joined = scope.join("controller", resumed, |check| driver.await_peers(check))?;
+    driver.remote_sensor = scope.held_claim("sensor").is_some_and(|c| !c["remote"].is_null());
     let result = joined.and_then(|_| serve(&mut ctl, &mut driver, &mut saver));
     saver.flush(&ctl);
     let mut r = report(&ctl, &driver, setup.sim.dt_s, t0, result.err());

@@ -65,7 +65,8 @@ fn hostname() -> String {
 }
 
 /// `kairos link --run-id ID (--listen tcp/A:P | --connect tcp/A:P)…`: prints its report as
-/// one JSON line when the run ends here (or on SIGINT/SIGTERM: 128 + the signal).
+/// one JSON line when the run ends here, or on SIGINT/SIGTERM (then exit 143: iceoryx2's
+/// handler, which the link waits on, does not say which of the two came).
 pub fn run(a: &LinkArgs) -> Result<ExitCode> {
     kairos_link::os::termination_requested();
     // SAFETY: setting a signal's disposition (a gone reader must not kill the link mid-run).

@@ -60,7 +60,7 @@ pub fn net_floor(
             let (rtts, missing) = kairos_link::tunnel::ping::ping(&ep, count, warmup, interval).map_err(err)?;
             let mut h = DurationHistogram::default();
             rtts.iter().for_each(|r| h.record_ns(*r));
-            json!({"rtt_us": h.percentiles(), "missing": missing})
+            json!({"rtt_us": h.summary(), "missing": missing})
         }
     };
     println!("{out}");
@@ -90,7 +90,14 @@ fn floor(hosts: &Hosts, count: u64, interval_ms: f64) -> Result<Value> {
     };
     let mut pong = side("pong", 1)?;
     let mut pong_out = Output::read(&mut pong);
-    let mut ping = side("ping", 0)?;
+    let mut ping = match side("ping", 0) {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = pong.kill();
+            let _ = pong.wait();
+            return Err(e);
+        }
+    };
     let mut ping_out = Output::read(&mut ping);
     let status = ping.wait()?;
     // SAFETY: signalling our own child.

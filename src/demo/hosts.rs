@@ -147,8 +147,9 @@ pub struct NetworkReport {
     pub wire_bytes: Option<u64>,
     /// Per service.
     pub services: BTreeMap<String, Crossing>,
-    /// Frames lost in all.
-    pub lost: u64,
+    /// Frames lost in all (null when host a's link was restarted: what the killed one had
+    /// carried went with it, so the two links' counts no longer meet).
+    pub lost: Option<u64>,
     /// The network's share of each sample's loop: host a's link sending the sample to it
     /// receiving the command, less host b's link receiving the sample to it sending the
     /// command (each difference on one host's clock).
@@ -279,7 +280,7 @@ fn network(a: &LinkReport, b: &LinkReport, wire: Option<u64>) -> NetworkReport {
             received,
             lost: sent.saturating_sub(received),
         };
-        n.lost += c.lost;
+        *n.lost.get_or_insert(0) += c.lost;
         n.messages += received;
         n.services.insert(s.trim_start_matches("kairos/").to_string(), c);
     }
@@ -369,23 +370,16 @@ pub fn run_once(
     let link_a = Arc::new(Mutex::new(Some(start_link(&sp, hosts, 0, port)?)));
     let link_b = start_link(&sp, hosts, 1, port)?;
     let role_faults: Vec<Fault> = faults.iter().filter(|f| f.net.is_none()).copied().collect();
-    let net: Vec<(f64, NetFault)> = faults.iter().filter_map(|f| f.net.map(|n| (f.at_s, n))).collect();
     let stop = Arc::new(AtomicBool::new(false));
-    let injector = {
-        let restart_link = {
-            let (sp2, place) = (sp.clone(), hosts.placement());
-            move || start_link_in(&sp2, &place, 0, port).ok()
-        };
-        let ctx = Injector {
-            scope: scopes[0].clone(),
-            speed: plan.opts.speed,
-            netns: hosts.ns.names[0].clone(),
-            veth: hosts.ns.veths[0].clone(),
-            link: link_a.clone(),
-            stop: stop.clone(),
-        };
-        std::thread::spawn(move || ctx.run(net, restart_link))
-    };
+    let injector = Injector {
+        scope: scopes[0].clone(),
+        speed: plan.opts.speed,
+        netns: hosts.ns.names[0].clone(),
+        veth: hosts.ns.veths[0].clone(),
+        link: link_a.clone(),
+        stop: stop.clone(),
+    }
+    .start(faults, &sp, hosts, port);
     let expected = match plan.opts.clock {
         kairos_link::ClockMode::Realtime => setup.sim.t_end_s / plan.opts.speed,
         kairos_link::ClockMode::Virtual => 0.0,
@@ -419,22 +413,39 @@ pub fn run_once(
     let removed =
         scopes[0].cleanup() + scopes[1].cleanup() + hosts.cleanup_shm(0, &scopes[0]) + hosts.cleanup_shm(1, &scopes[1]);
     let mut rep = report::build(setup, &sp, res?, removed);
+    // The controller's stamps are on host b's clock: hops 1 and 2 are not measured across
+    // hosts (the actuator records none); `network` splits the latency instead.
+    (rep.hop1_us, rep.hop2_us) = (None, None);
     add_hosts(&mut rep, hosts, links, wire);
+    add_faults(&mut rep, net_records);
+    Ok((rep, traces))
+}
+
+/// The network faults judged against the actuator's safe events; after a kill-link the two
+/// links' counts no longer meet (what the killed one carried went with it).
+fn add_faults(rep: &mut RunReport, net_records: Vec<NetFaultRecord>) {
     let judged = judge(net_records, rep.safe_events.as_deref().unwrap_or(&[]));
     if let Some(h) = rep.hosted.as_mut() {
         if let Some(n) = h.network.as_mut() {
             n.link_a_restarted = judged.iter().any(|r| r.what == "kill-link");
+            if n.link_a_restarted {
+                n.lost = None;
+                n.services.clear();
+            }
         }
         h.net_faults = judged;
     }
-    Ok((rep, traces))
 }
 
 /// When the actuator went safe after each network fault, and when it left the safe state.
 fn judge(mut records: Vec<NetFaultRecord>, safe: &[kairos_actuator::SafeEvent]) -> Vec<NetFaultRecord> {
     for r in &mut records {
         let Some(at) = r.at_s else { continue };
-        if let Some(e) = safe.iter().find(|e| e.at_s >= at) {
+        // The first deadline miss after it that waited on a command sent before it.
+        let caused = |e: &&kairos_actuator::SafeEvent| {
+            e.at_s >= at && e.why == "deadline" && e.last_sample_s.is_none_or(|t| t <= at)
+        };
+        if let Some(e) = safe.iter().find(caused) {
             r.safe_state_at_s = Some(e.at_s);
             r.resumed_at_s = e.until_s;
         }
@@ -453,6 +464,21 @@ struct Injector {
 }
 
 impl Injector {
+    /// Run the network faults among `faults` (in time order) in a thread of their own.
+    fn start(
+        self,
+        faults: &[Fault],
+        sp: &spawn::Spawner,
+        hosts: &Hosts,
+        port: u16,
+    ) -> std::thread::JoinHandle<Vec<NetFaultRecord>> {
+        let mut net: Vec<(f64, NetFault)> = faults.iter().filter_map(|f| f.net.map(|n| (f.at_s, n))).collect();
+        net.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (sp, place) = (sp.clone(), hosts.placement());
+        let restart_link = move || start_link_in(&sp, &place, 0, port).ok();
+        std::thread::spawn(move || self.run(net, restart_link))
+    }
+
     /// Plant time of host a's run now, once its actuator published the epoch.
     fn now_s(&self, epoch: &mut Option<u64>) -> Option<f64> {
         if epoch.is_none() {

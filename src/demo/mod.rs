@@ -61,8 +61,6 @@ pub struct Plan {
     run_id: String,
     root: PathBuf,
     pin: bool,
-    /// The two hosts of `--hosts 2`, once made.
-    hosts: Option<hosts::Hosts>,
 }
 
 fn check_faults(faults: &[Fault], setup: &Setup, opts: &LoopOptions, hosts: u32) -> Result<()> {
@@ -159,7 +157,6 @@ impl Plan {
             run_id,
             root,
             pin: lp.pin,
-            hosts: None,
         })
     }
 }
@@ -174,17 +171,21 @@ pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBu
     // With --out the roles record the run's traces for it.
     plan.opts.trace = out.is_some();
     supervisor::catch_signals();
-    if how.hosts == 2 {
-        plan.hosts = Some(hosts::Hosts::create(&plan.root, &plan.run_id)?);
-    }
+    // Made after the run id is held, so dropped (namespaces, mounts) before it is released.
+    let two = match how.hosts {
+        2 => Some(hosts::Hosts::create(&plan.root, &plan.run_id)?),
+        _ => None,
+    };
+    let two = two.as_ref();
     if !json_out {
         banner(&plan, how);
     }
     // Faults are injected into the self-triggered run; the baseline is the clean reference.
-    let (mut main, main_traces) = run_either(&plan, (&plan.cfg, &plan.setup), "st", faults, restart)?;
+    let (mut main, main_traces) = run_either(&plan, two, (&plan.cfg, &plan.setup), "st", faults, restart)?;
     let baseline = match how.with_baseline && supervisor::interrupted().is_none() {
         true => Some(run_either(
             &plan,
+            two,
             (&plan.base_cfg, &plan.base_setup),
             "pe",
             &[],
@@ -242,12 +243,13 @@ fn banner(plan: &Plan, how: &How) {
 /// One run on one host, or across the two.
 fn run_either(
     plan: &Plan,
+    two: Option<&hosts::Hosts>,
     run: (&RunConfig, &Setup),
     suffix: &str,
     faults: &[Fault],
     restart: Restart,
 ) -> Result<(RunReport, traces::RunTraces)> {
-    match &plan.hosts {
+    match two {
         Some(h) => {
             let port = hosts::PORT + u16::from(suffix == "pe");
             hosts::run_once(plan, run, suffix, faults, restart, h, port)

@@ -99,9 +99,10 @@ impl Netns {
         let [va, vb] = [&self.veths[0], &self.veths[1]];
         ip(&["netns", "add", na])?;
         ip(&["netns", "add", nb])?;
-        ip(&["link", "add", va, "type", "veth", "peer", "name", vb])?;
-        ip(&["link", "set", va, "netns", na])?;
-        ip(&["link", "set", vb, "netns", nb])?;
+        // Made inside the namespaces at once: nothing of it is ever in this one's.
+        ip(&[
+            "link", "add", va, "netns", na, "type", "veth", "peer", "name", vb, "netns", nb,
+        ])?;
         for (n, v, a) in [(na, va, ADDR_A), (nb, vb, ADDR_B)] {
             ip(&["-n", n, "addr", "add", &format!("{a}/24"), "dev", v])?;
             ip(&["-n", n, "link", "set", v, "up"])?;

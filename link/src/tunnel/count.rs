@@ -196,13 +196,14 @@ impl<H: Channel> Channel for CountedChannel<H> {
     type Error = H::Error;
 
     fn send(&mut self, frame: Frame<'_>) -> Result<(), Self::Error> {
+        // Stamped as it is handed to zenoh (the put itself is part of the network's share).
+        self.tally.stamp(&self.service, frame.payload, true);
         self.inner.send(frame)?;
         if trace() {
             eprintln!("{TRACE}tx {} {} {}", self.service, frame.payload.len(), now_ns());
         }
         self.tally
             .count(&self.service, frame.header.len() + frame.payload.len(), true);
-        self.tally.stamp(&self.service, frame.payload, true);
         Ok(())
     }
 

@@ -302,6 +302,7 @@ pub fn run(scope: &RunScope, opts: &LinkOptions) -> Result<LinkReport, LinkError
     let _ = waker.join();
     report.local_roles = roster.local_roles();
     report.peers = roster.peers();
+    report.errors.extend(roster.conflicts.iter().cloned());
     drop(roster);
     drop(link);
     drop(anchor);

@@ -58,6 +58,9 @@ pub struct Roster {
     live_here: usize,
     peers: BTreeMap<String, BTreeSet<String>>,
     bridged: bool,
+    /// Roles that run on this host and on another at once (each host's roles see their own;
+    /// nothing refuses the second from here, so the link says so).
+    pub conflicts: BTreeSet<String>,
 }
 
 impl Roster {
@@ -111,6 +114,7 @@ impl Roster {
             live_here: 0,
             peers: BTreeMap::new(),
             bridged: false,
+            conflicts: BTreeSet::new(),
         })
     }
 
@@ -164,7 +168,19 @@ impl Roster {
         }
         self.proxies.retain(|role, _| remote.contains_key(role));
         for (role, (host, pid, claim)) in remote {
-            if self.proxies.contains_key(role) || self.local.contains(role) && self.scope.held_claim(role).is_some() {
+            if self.proxies.contains_key(role) {
+                continue;
+            }
+            if self.scope.held_claim(role).is_some() {
+                if self
+                    .conflicts
+                    .insert(format!("the {role} runs on this host and on {host} (link pid {pid})"))
+                {
+                    eprintln!(
+                        "kairos link: the {role} of run '{}' runs on this host and on {host}: one per run",
+                        self.scope.run_id()
+                    );
+                }
                 continue;
             }
             if let Ok(c) = self.scope.claim_proxy(role, &claim, &host, pid) {
