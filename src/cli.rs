@@ -243,3 +243,30 @@ pub enum Cmd {
     /// Loop latency: the iceoryx2 transport floor (event-driven, busy-polled) and the same loop over Unix sockets.
     Bench(kairos_bench::BenchArgs),
 }
+
+impl Cmd {
+    /// `kairos link`'s arguments as its body takes them (for running it, src/main.rs, and for
+    /// checking them, src/props.rs); None for another command.
+    pub fn link_args(&self) -> Option<crate::cmd::link::LinkArgs<'_>> {
+        match self {
+            Cmd::Link {
+                run_id,
+                root,
+                listen,
+                connect,
+                host,
+                peer_timeout,
+            } => Some(crate::cmd::link::LinkArgs {
+                run_id,
+                root: root.as_deref(),
+                endpoints: kairos_link::tunnel::Endpoints {
+                    listen: listen.clone(),
+                    connect: connect.clone(),
+                },
+                host: host.as_deref(),
+                peer_timeout_s: *peer_timeout,
+            }),
+            _ => None,
+        }
+    }
+}

@@ -137,21 +137,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
 
 /// The commands of a run across hosts: `kairos link` and the hidden `net-floor`.
 fn network(c: Cmd) -> Result<ExitCode> {
+    if let Some(a) = c.link_args() {
+        return cmd::link::run(&a);
+    }
     match c {
-        Cmd::Link {
-            run_id,
-            root,
-            listen,
-            connect,
-            host,
-            peer_timeout,
-        } => cmd::link::run(&cmd::link::LinkArgs {
-            run_id: &run_id,
-            root: root.as_deref(),
-            endpoints: kairos_link::tunnel::Endpoints { listen, connect },
-            host: host.as_deref(),
-            peer_timeout_s: peer_timeout,
-        }),
         Cmd::NetFloor {
             side,
             endpoint,

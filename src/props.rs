@@ -210,24 +210,10 @@ fn check(cmd: &Cmd) {
         Cmd::Plant(args) => {
             let _ = crate::cmd::plant::check(args);
         }
-        Cmd::Link {
-            run_id,
-            root,
-            listen,
-            connect,
-            host,
-            peer_timeout,
-        } => {
-            let _ = crate::cmd::link::check(&crate::cmd::link::LinkArgs {
-                run_id,
-                root: root.as_deref(),
-                endpoints: kairos_link::tunnel::Endpoints {
-                    listen: listen.clone(),
-                    connect: connect.clone(),
-                },
-                host: host.as_deref(),
-                peer_timeout_s: *peer_timeout,
-            });
+        Cmd::Link { .. } => {
+            if let Some(a) = cmd.link_args() {
+                let _ = crate::cmd::link::check(&a);
+            }
         }
         Cmd::Plot { .. } | Cmd::Bench(_) | Cmd::FleetController { .. } | Cmd::NetFloor { .. } => {}
     }

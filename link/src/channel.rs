@@ -114,27 +114,24 @@ pub(crate) fn open_pubsub<S: Service, T: Payload>(
         .max_subscribers(4)
         .open_or_create()
         .map_err(|e| open_err(name, e))?;
-    let ev_name = ServiceName::new(&format!("{name}/event")).map_err(|e| LinkError::ipc("service name", e))?;
-    let ev = node
-        .service_builder(&ev_name)
-        .event()
-        .max_notifiers(4)
-        .max_listeners(4)
-        .open_or_create()
-        .map_err(|e| LinkError::ipc(format!("open event {name}/event"), e))?;
-    Ok((ps, ev))
+    Ok((ps, open_event(node, name)?))
 }
 
-/// A listener on the event service of channel `name`, opened (or created) with the settings
-/// the roles use (`kairos link`'s local wake-ups, link/src/tunnel/mod.rs).
-pub(crate) fn open_listener(node: &Node<crate::Ipc>, name: &str) -> Result<Listener<crate::Ipc>, LinkError> {
+/// The event service of channel `name`, opened (or created) with the roles' settings.
+fn open_event<S: Service>(node: &Node<S>, name: &str) -> Result<EventSvc<S>, LinkError> {
     let ev_name = ServiceName::new(&format!("{name}/event")).map_err(|e| LinkError::ipc("service name", e))?;
     node.service_builder(&ev_name)
         .event()
         .max_notifiers(4)
         .max_listeners(4)
         .open_or_create()
-        .map_err(|e| LinkError::ipc(format!("open event {name}/event"), e))?
+        .map_err(|e| LinkError::ipc(format!("open event {name}/event"), e))
+}
+
+/// A listener on the event service of channel `name`, opened (or created) with the settings
+/// the roles use (`kairos link`'s local wake-ups, link/src/tunnel/mod.rs).
+pub(crate) fn open_listener(node: &Node<crate::Ipc>, name: &str) -> Result<Listener<crate::Ipc>, LinkError> {
+    open_event(node, name)?
         .listener_builder()
         .create()
         .map_err(|e| LinkError::ipc(format!("listener {name}/event"), e))

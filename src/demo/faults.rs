@@ -179,6 +179,15 @@ pub struct FaultReport {
 }
 
 /// The earliest of `times` at or after `after`.
+/// The deadline miss a fault at plant time `after` caused: the first after it that waited on a
+/// command sent before it (a later miss waited on one the recovered loop had sent).
+pub fn caused_miss(events: &[kairos_actuator::SafeEvent], after: f64) -> Option<&kairos_actuator::SafeEvent> {
+    events
+        .iter()
+        .filter(|e| e.at_s >= after && e.why == "deadline" && e.last_sample_s.is_none_or(|k| k <= after + 1e-9))
+        .min_by(|a, b| a.at_s.total_cmp(&b.at_s))
+}
+
 fn earliest_from(times: impl Iterator<Item = f64>, after: f64) -> Option<f64> {
     times.filter(|&t| t >= after).reduce(f64::min)
 }
@@ -189,18 +198,9 @@ fn first(a: Option<f64>, b: Option<f64>) -> Option<f64> {
 
 /// The faults of a run, with when the loop itself noticed each.
 pub fn fault_reports(roles: &Roles, records: &[FaultRecord]) -> Vec<FaultReport> {
-    // The deadline miss a fault at `after` caused: the first after it that waited on a
-    // command sent before it (a later miss waited on one the recovered loop had sent).
     let safe_after = |after: f64| -> Option<f64> {
         let a = roles.actuator.as_ref()?;
-        earliest_from(
-            a.report
-                .safe_events
-                .iter()
-                .filter(|e| e.why == "deadline" && e.last_sample_s.is_none_or(|k| k <= after + 1e-9))
-                .map(|e| e.at_s),
-            after,
-        )
+        caused_miss(&a.report.safe_events, after).map(|e| e.at_s)
     };
     let silent = |v: Option<&Vec<f64>>, after: f64| v.and_then(|v| earliest_from(v.iter().copied(), after));
     let sensor_saw = |at| silent(roles.sensor.as_ref().map(|s| &s.report.controller_silent_at_s), at);

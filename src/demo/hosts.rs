@@ -257,7 +257,7 @@ fn host_messages(m: &report::Messages, h: usize) -> BTreeMap<String, Count> {
 fn pct(v: impl IntoIterator<Item = u64>) -> Option<Percentiles> {
     let mut h = DurationHistogram::default();
     v.into_iter().for_each(|ns| h.record_ns(ns));
-    (h.count() > 0).then(|| h.percentiles())
+    h.summary()
 }
 
 /// What crossed, from the two links' reports (a: host a's, b: host b's).
@@ -307,10 +307,11 @@ fn network(a: &LinkReport, b: &LinkReport, wire: Option<u64>) -> NetworkReport {
 fn add_hosts(rep: &mut RunReport, hosts: &Hosts, links: [(Option<LinkReport>, String); 2], wire: Option<u64>) {
     let mut out = Vec::new();
     for (h, (link, err)) in links.iter().enumerate() {
-        let roles = match h {
-            0 => vec!["sensor".to_string(), "actuator".to_string()],
-            _ => vec!["controller".to_string()],
-        };
+        let roles = crate::cmd::role::Role::ALL
+            .iter()
+            .filter(|r| Placement::host(**r) == h)
+            .map(|r| r.name().to_string())
+            .collect();
         let mut link_errors = link.as_ref().map(|l| l.errors.clone()).unwrap_or_default();
         if link.is_none() {
             link_errors.push(format!("the link of host {} printed no report", ["a", "b"][h]));
@@ -380,13 +381,7 @@ pub fn run_once(
         stop: stop.clone(),
     }
     .start(faults, &sp, hosts, port);
-    let expected = match plan.opts.clock {
-        kairos_link::ClockMode::Realtime => setup.sim.t_end_s / plan.opts.speed,
-        kairos_link::ClockMode::Virtual => 0.0,
-    };
-    let o = &plan.opts;
-    let slack = 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0;
-    let timeout = Duration::from_secs_f64(expected + slack);
+    let timeout = plan.run_timeout(setup);
     let res =
         spawn::Loop::start(&sp).and_then(|l| supervisor::supervise(l, &sp, &scopes[0], &role_faults, restart, timeout));
     stop.store(true, Ordering::Relaxed);
@@ -441,11 +436,7 @@ fn add_faults(rep: &mut RunReport, net_records: Vec<NetFaultRecord>) {
 fn judge(mut records: Vec<NetFaultRecord>, safe: &[kairos_actuator::SafeEvent]) -> Vec<NetFaultRecord> {
     for r in &mut records {
         let Some(at) = r.at_s else { continue };
-        // The first deadline miss after it that waited on a command sent before it.
-        let caused = |e: &&kairos_actuator::SafeEvent| {
-            e.at_s >= at && e.why == "deadline" && e.last_sample_s.is_none_or(|t| t <= at)
-        };
-        if let Some(e) = safe.iter().find(caused) {
+        if let Some(e) = super::faults::caused_miss(safe, at) {
             r.safe_state_at_s = Some(e.at_s);
             r.resumed_at_s = e.until_s;
         }

@@ -109,6 +109,18 @@ fn check_hosts(hosts: u32, opts: &LoopOptions, restart: Restart) -> Result<()> {
 }
 
 impl Plan {
+    /// How long the supervisor lets one run of `setup` take before it kills it: the run's wall
+    /// time, two start-ups, a peer timeout and 30 s.
+    fn run_timeout(&self, setup: &Setup) -> Duration {
+        let o = &self.opts;
+        let expected = match o.clock {
+            ClockMode::Realtime => setup.sim.t_end_s / o.speed,
+            ClockMode::Virtual => 0.0,
+        };
+        let slack = 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0;
+        Duration::from_secs_f64(expected + slack)
+    }
+
     /// Validate everything before anything is started.
     fn check(run: &RunArgs, lp: &LoopArgs, how: &How) -> Result<Plan> {
         let (faults, restart) = (how.faults, how.restart);
@@ -301,13 +313,7 @@ fn run_once(
     let run_id = format!("{}-{suffix}", plan.run_id);
     let scope = RunScope::new(&run_id, &plan.root).map_err(link_err)?;
     let sp = spawn::Spawner::new(&run_id, plan.root.clone(), cfg, plan.opts, plan.pin)?;
-    let expected = match plan.opts.clock {
-        ClockMode::Realtime => setup.sim.t_end_s / plan.opts.speed,
-        ClockMode::Virtual => 0.0,
-    };
-    let o = &plan.opts;
-    let slack = 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0;
-    let timeout = Duration::from_secs_f64(expected + slack);
+    let timeout = plan.run_timeout(setup);
     let res = spawn::Loop::start(&sp).and_then(|l| supervisor::supervise(l, &sp, &scope, faults, restart, timeout));
     let res = res.map(|mut r| {
         r.roles.fill_from_checkpoints(&scope);
