@@ -89,11 +89,13 @@ class Command(ctypes.Structure):
         ("refusal", ctypes.c_uint32),
         ("t_sample_pub_ns", ctypes.c_uint64),
         ("t_pub_ns", ctypes.c_uint64),
+        ("wait", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "kairos.command.v1"
+        return "kairos.command.v2"
 
 
 class Schedule(ctypes.Structure):

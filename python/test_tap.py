@@ -43,7 +43,7 @@ def check_layout() -> list:
     """The ctypes mirror's sizes and offsets, against the table of link/tests/layout.rs."""
     want = {
         kairos_tap.Sample: (1400, {"seq": 0, "step": 8, "t_s": 16, "x": 24, "n": 152, "flags": 156, "t_wake_ns": 160, "t_pub_ns": 168, "cost": 176, "moments": 184}),
-        kairos_tap.Command: (88, {"seq": 0, "step": 8, "interval_steps": 16, "next_t_s": 24, "u": 32, "m": 64, "refusal": 68, "t_sample_pub_ns": 72, "t_pub_ns": 80}),
+        kairos_tap.Command: (96, {"seq": 0, "step": 8, "interval_steps": 16, "next_t_s": 24, "u": 32, "m": 64, "refusal": 68, "t_sample_pub_ns": 72, "t_pub_ns": 80, "wait": 88, "flags": 92}),
         kairos_tap.Schedule: (72, {"seq": 0, "next_step": 8, "next_t_s": 16, "u": 24, "m": 56, "flags": 60, "t_pub_ns": 64}),
         kairos_tap.PlantState: (1392, {"seq": 0, "step": 8, "x": 16, "n": 144, "flags": 148, "cost": 152, "epoch_ns": 160, "t_pub_ns": 168, "moments": 176}),
     }

@@ -53,6 +53,11 @@ pub struct LoopArgs {
     /// spins to it (realtime, scheduled triggers).
     #[arg(long)]
     pub prewake: bool,
+    /// The pre-wake's CPU budget per process, % of each interval: the wake-ahead margin is
+    /// capped at it (default 2; at 1 ms intervals the margin the wake-ups need is more than
+    /// that: docs/tails.md).
+    #[arg(long, value_name = "PCT", allow_negative_numbers = true, requires = "prewake")]
+    pub prewake_budget: Option<f64>,
     /// The run's configuration as one JSON `RunConfig` (set by a supervisor for its
     /// children; replaces the run flags).
     #[arg(long, hide = true)]

@@ -65,6 +65,9 @@ pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
         resume: lp.resume,
         supervised: lp.supervised,
         prewake: lp.prewake,
+        prewake_budget: lp
+            .prewake_budget
+            .map_or(kairos_link::prewake::DEFAULT_BUDGET, |pct| pct / 100.0),
         trace: false,
     };
     o.validate().map_err(user_msg)?;

@@ -79,6 +79,7 @@ const FLAGS: &[&str] = &[
     "--fault",
     "--restart",
     "--prewake",
+    "--prewake-budget",
     "--mode-seconds",
     "--modes",
     "--quick",

@@ -475,6 +475,12 @@ fn demo_flags_that_conflict_or_cannot_be_honoured_are_refused_before_the_run() {
     let root_s = root.to_str().unwrap().to_string();
     let cases: &[(&[&str], &str)] = &[
         (&["--prewake", "--clock", "virtual"], "--prewake"),
+        (&["--prewake-budget", "5"], "--prewake"),
+        (&["--prewake", "--prewake-budget", "0"], "--prewake-budget"),
+        (&["--prewake", "--prewake-budget", "-1"], "--prewake-budget"),
+        (&["--prewake", "--prewake-budget", "51"], "--prewake-budget"),
+        (&["--prewake", "--prewake-budget", "nan"], "--prewake-budget"),
+        (&["--prewake", "--prewake-budget", "x"], "--prewake-budget"),
         (
             &["--fault", "kill-controller@1", "--fault", "kill-controller@1"],
             "--fault",

@@ -56,6 +56,7 @@ fn virtual_clock_demo_is_the_simulator_distributed() {
     for run in [&r, b] {
         assert!(run["wake_jitter_us"].is_null(), "{}", run["wake_jitter_us"]);
         assert!(run["prewake"].is_null(), "{}", run["prewake"]);
+        assert!(run["tail"].is_null(), "virtual time has no tail: {}", run["tail"]);
         assert!(
             run["cpu_s"]["sensor"].as_f64().is_some_and(|c| c >= 0.0),
             "{}",
@@ -177,7 +178,51 @@ fn prewake_run_accounts_for_every_wait_and_prepares_every_update() {
         }
         // The sensor cannot miss its own clock.
         assert_eq!(run["prewake"]["sensor"]["misses"], 0);
+        assert_tail(run);
     }
+}
+
+/// The tail's anatomy (actuator/src/tail.rs) accounts for every applied command once, by the
+/// worse of its two waits, and agrees with each consumer's own pre-wake counts.
+fn assert_tail(run: &Value) {
+    let t = &run["tail"];
+    let n = |v: &Value| v.as_u64().unwrap_or_else(|| panic!("not a count: {v} in {t}"));
+    let cycles = n(&t["cycles"]);
+    assert_eq!(cycles, n(&run["commands_applied"]), "{t}");
+    let kinds = ["event", "caught", "late", "fell_back"];
+    let count = |k: &str| n(&t[k]["count"]);
+    assert_eq!(kinds.iter().map(|k| count(k)).sum::<u64>(), cycles, "{t}");
+    for role in ["controller", "actuator"] {
+        let w = &t[role];
+        assert_eq!(kinds.iter().map(|k| n(&w[k])).sum::<u64>(), cycles, "{role}: {t}");
+        // Every message a spin caught was answered (nothing was lost: assert_counts).
+        assert_eq!(n(&w["caught"]), n(&run["prewake"][role]["hits"]), "{role}: {t}");
+        assert!(n(&w["fell_back"]) <= n(&run["prewake"][role]["misses"]), "{role}: {t}");
+        // Only the first message is awaited without a deadline.
+        assert!(n(&w["event"]) <= 1, "{role}: {t}");
+    }
+    // A cycle is caught only when both waits were; it fell back when either did.
+    let (c, a) = (&t["controller"], &t["actuator"]);
+    assert!(count("caught") <= n(&c["caught"]).min(n(&a["caught"])), "{t}");
+    let fb = count("fell_back");
+    assert!(fb >= n(&c["fell_back"]).max(n(&a["fell_back"])), "{t}");
+    assert!(fb <= n(&c["fell_back"]) + n(&a["fell_back"]), "{t}");
+    for k in kinds {
+        let l = &t[k]["latency_us"];
+        assert_eq!(l.is_null(), count(k) == 0, "{k}: {t}");
+        if !l.is_null() {
+            assert_eq!(n(&l["count"]), count(k), "{k}: {t}");
+            assert!(l["max"].as_f64().unwrap() <= run["latency_us"]["max"].as_f64().unwrap() + 1.0);
+        }
+        assert!(t[k].get("buckets").is_none(), "buckets go to --out only: {t}");
+    }
+    let deadline = run["safe_events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["why"] == "deadline")
+        .count();
+    assert_eq!(n(&t["deadline_misses"]), deadline as u64, "{t}");
 }
 
 #[test]

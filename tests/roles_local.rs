@@ -19,6 +19,7 @@ fn opts() -> LoopOptions {
         resume: false,
         supervised: false,
         prewake: false,
+        prewake_budget: kairos_link::prewake::DEFAULT_BUDGET,
         clock: ClockMode::Virtual,
         speed: 1.0,
         startup_timeout: Duration::from_secs(20),

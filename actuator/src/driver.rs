@@ -9,10 +9,11 @@ use kairos_core::Setup;
 use kairos_link::checkpoint::{Checkpointer, TraceFile};
 use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
 use kairos_link::payload::{Command, PlantState, Tick};
-use kairos_link::prewake::{Prewake, PrewakeStats};
+use kairos_link::prewake::{Catch, Prewake, PrewakeStats};
 use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Actuator, Wire};
+use crate::tail::Tail;
 
 /// The actuator's ports. `ticks` exists in lockstep only.
 pub struct Ports<S: Transport> {
@@ -89,6 +90,10 @@ pub struct Driver<'a, S: Transport> {
     pub skipped: u64,
     /// The command in hand was caught by the pre-wake spin, on time: no backlog behind it.
     fresh: bool,
+    /// How the wait for the command in hand ended.
+    catch: Catch,
+    /// The latency tail by kind of cycle (realtime).
+    pub tail: Tail,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -101,15 +106,20 @@ impl<'a, S: Transport> Driver<'a, S> {
         opts: LoopOptions,
     ) -> Self {
         let clock = opts.make_clock();
+        let prewake_on = opts.prewake_on(clock.as_ref()) && setup.trigger.schedule_known();
         Driver {
-            prewake_on: opts.prewake_on(clock.as_ref()) && setup.trigger.schedule_known(),
+            prewake_on,
             ports,
             waiter,
             scope,
             opts,
             clock,
             dt: setup.sim.dt_s,
-            prewake: Prewake::default(),
+            prewake: if prewake_on {
+                Prewake::new(opts.prewake_budget)
+            } else {
+                Prewake::default()
+            },
             due: None,
             next_step: None,
             next_deadline: None,
@@ -125,6 +135,8 @@ impl<'a, S: Transport> Driver<'a, S> {
             ),
             skipped: 0,
             fresh: false,
+            catch: Catch::Event,
+            tail: Tail::default(),
         }
     }
 
@@ -200,6 +212,10 @@ impl<'a, S: Transport> Driver<'a, S> {
 
     fn receive(&mut self) -> Result<Option<Event>, LinkError> {
         if let Some(mut c) = self.ports.commands.next()? {
+            if self.next_deadline.take().is_some() {
+                // Due and pre-woken for, but there before the pre-wake began.
+                self.catch = Catch::Late;
+            }
             // In realtime a backlog (the actuator was stalled) is stale: the newest command
             // wins, the older ones are counted as skipped. In lockstep every command is in
             // force for its own ticks.
@@ -277,14 +293,13 @@ impl<'a, S: Transport> Driver<'a, S> {
             return false;
         };
         let commands = &self.ports.commands;
-        let hits = self.prewake.stats().hits;
-        if self.prewake.wait(deadline, || commands.take_one().unwrap_or(true)) {
-            // Caught while spinning (not already waiting when we woke, as after a stall).
-            self.fresh = self.prewake.stats().hits > hits;
-            return true;
+        self.catch = self.prewake.wait(deadline, || commands.take_one().unwrap_or(true));
+        // Caught while spinning (not already waiting when we woke, as after a stall).
+        self.fresh = self.catch == Catch::Caught;
+        if !self.catch.got() {
+            self.missed = Some(deadline);
         }
-        self.missed = Some(deadline);
-        false
+        self.catch.got()
     }
 
     /// Block on the command (and tick) events until one fires, the due command is late, or
@@ -308,7 +323,14 @@ impl<'a, S: Transport> Driver<'a, S> {
             }
         }
         let now_step = (!self.clock.lockstep()).then(|| self.now_step(a));
-        a.on_command(c, now_ns(), now_step);
+        let now = now_ns();
+        a.on_command(c, now, now_step);
+        let own = std::mem::take(&mut self.catch);
+        if !self.clock.lockstep() {
+            let overrun = self.clock.wall_of(c.next_t_s).is_some_and(|w| now > w);
+            let latency = now.saturating_sub(c.t_sample_pub_ns);
+            self.tail.record(Catch::from_code(c.wait), own, latency, overrun);
+        }
         self.cpu0.get_or_insert_with(cpu_time_s);
         if let Some(d) = self.missed.take() {
             self.prewake.arrived_late(d);

@@ -20,6 +20,7 @@
 
 pub mod driver;
 pub mod role;
+pub mod tail;
 
 use std::time::Instant;
 
@@ -79,6 +80,9 @@ pub struct ActuatorReport {
     pub resumed: bool,
     /// Pre-wake statistics (with --prewake).
     pub prewake: Option<PrewakeStats>,
+    /// The latency tail by kind of cycle (realtime; null under the virtual clock).
+    #[serde(default)]
+    pub tail: Option<tail::TailReport>,
     /// The first checkpoint that could not be written, if any (checkpoints on).
     pub checkpoint_error: Option<String>,
     /// The first write of the trace file that failed, if any (traces on).
@@ -176,6 +180,10 @@ fn report<S: Transport>(
         safe_events: a.safe_events().to_vec(),
         resumed,
         prewake: driver.prewake_stats(),
+        tail: (driver.tail.cycles() > 0).then(|| {
+            let misses = a.safe_events().iter().filter(|e| e.why == "deadline").count();
+            driver.tail.report(misses as u64)
+        }),
         checkpoint_error: driver.saver.error.clone(),
         trace_error: driver.trace.error.clone(),
         cpu_s: driver.cpu0.map(|cpu0| cpu_time_s() - cpu0),

@@ -426,6 +426,8 @@ mod tests {
             refusal: 0,
             t_sample_pub_ns: 1_000,
             t_pub_ns: 3_000,
+            wait: 0,
+            flags: 0,
         }
     }
 

@@ -129,6 +129,8 @@ pub fn decode_command(buf: &[u8; COMMAND_LEN]) -> Command {
         refusal: r.u32(),
         t_sample_pub_ns: r.u64(),
         t_pub_ns: r.u64(),
+        wait: 0,
+        flags: 0,
     }
 }
 
@@ -146,6 +148,8 @@ pub fn forward(s: &Sample, t_pub_ns: u64) -> Command {
         refusal: 0,
         t_sample_pub_ns: s.t_pub_ns,
         t_pub_ns,
+        wait: 0,
+        flags: 0,
     }
 }
 

@@ -41,7 +41,7 @@ Each transport (floor event, floor spin, uds) runs twice, as three processes eac
   at the loop's interval:  --samples 1000 --interval-ms 50      (50 s, the count of a 50 s periodic loop)
   dense, to quote p99.9:   --dense-samples 100000 --dense-interval-ms 1   (100 s; p99.9 needs >= 10^5)
   about 7.5 min in all, then the loop modes (periodic, paper, predictive, prewake,
-  prewake-paper, prewake-pin: 50 s each). --quick: 100 samples at 20 ms and 5000 at 1 ms,
+  prewake-paper, prewake-pin at 50 ms; prewake-1ms, prewake-1ms-b10 at 1 ms: 50 s each). --quick: 100 samples at 20 ms and 5000 at 1 ms,
   modes 3 s each, well under a minute.
   --dense-samples 0 skips the dense runs; explicit flags override --quick.
 Latency: the sensor's CLOCK_MONOTONIC timestamp written into the sample just before it is
@@ -82,7 +82,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
     /// Plant (= wall) seconds each loop mode runs: periodic, paper, predictive, prewake,
-    /// prewake-paper, prewake-pin, each a real `kairos demo` at speed 1: 0 (skip the modes) or
+    /// prewake-paper, prewake-pin, prewake-1ms, prewake-1ms-b10, each a real `kairos demo` at speed 1: 0 (skip the modes) or
     /// in [0.1, 3600] (default 50, --quick 3).
     #[arg(long, allow_negative_numbers = true, value_parser = parse_mode_seconds)]
     pub mode_seconds: Option<f64>,
@@ -90,7 +90,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "event,spin,uds")]
     pub transports: Vec<Transport>,
     /// Which loop modes to run (comma-separated) [default: all: periodic, paper, predictive,
-    /// prewake, prewake-paper, prewake-pin].
+    /// prewake, prewake-paper, prewake-pin, prewake-1ms, prewake-1ms-b10].
     #[arg(long, value_delimiter = ',', value_parser = parse_mode)]
     pub modes: Vec<String>,
     /// The role this process plays in one measured loop (internal: set by `kairos bench`).
@@ -543,7 +543,59 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
         let n = fewest(best.map(|b| b.1), n_floor(Transport::Uds));
         put(format!("best_kairos_{q}_over_uds"), r, n, 1.0, true);
     }
+    tail_targets(floors, modes, &mut out);
     Value::Object(out)
+}
+
+/// The pre-woken loop's tail (the issue of tails, docs/tails.md), against the floors measured
+/// at the same interval (none when the floors ran at another): p99 ≤ 2× the busy-poll floor's
+/// p99; the largest latency of the pre-woken cycles (the first cycle, awaited without a
+/// deadline, is left out as the floors leave out their warm-up) ≤ the event floor's p99; and
+/// ≤ 3 % of a core for the controller and the actuator (the 1 ms modes; the 50 ms ones have
+/// theirs above).
+fn tail_targets(floors: &Floors, modes: &Map<String, Value>, out: &mut Map<String, Value>) {
+    let at = |t: Transport, interval_ms: f64| {
+        let f = floors.get(t)?;
+        std::iter::once(&f.main)
+            .chain(&f.dense)
+            .find(|r| (r.spec.interval_ms - interval_ms).abs() < 1e-9)
+    };
+    for m in ["prewake", "prewake-pin", "prewake-1ms", "prewake-1ms-b10"] {
+        let Some(v) = modes.get(m) else { continue };
+        let n = v["latency_us"]["count"].as_u64();
+        let interval = modes::interval_ms(m);
+        let (spin, event) = (at(Transport::Spin, interval), at(Transport::Event, interval));
+        let p99 = v["latency_us"]["p99"].as_f64();
+        let prewoken_max = ["caught", "late", "fell_back"]
+            .iter()
+            .filter_map(|k| v["tail"][k]["latency_us"]["max"].as_f64())
+            .fold(None, |a: Option<f64>, x| Some(a.map_or(x, |a| a.max(x))));
+        let fewest = |r: Option<&procs::LoopResult>| n.zip(r.map(|r| r.latency.count)).map(|(a, b)| a.min(b));
+        let ratio = |a: Option<f64>, r: Option<&procs::LoopResult>| a.zip(r.map(|r| r.latency.p99)).map(|(a, b)| a / b);
+        put_target(
+            out,
+            format!("{m}_p99_over_spin_floor_p99"),
+            ratio(p99, spin).zip(fewest(spin)),
+            2.0,
+            true,
+        );
+        put_target(
+            out,
+            format!("{m}_prewoken_max_over_event_floor_p99"),
+            ratio(prewoken_max, event).zip(fewest(event)),
+            1.0,
+            true,
+        );
+        if m.contains("1ms") {
+            for role in ["controller", "actuator"] {
+                let share = v["cpu_s"][role]
+                    .as_f64()
+                    .zip(v["duration_s"].as_f64())
+                    .map(|(c, d)| c / d.max(1e-9));
+                put_target(out, format!("{m}_{role}_cpu_share"), share.zip(n), 0.03, true);
+            }
+        }
+    }
 }
 
 /// Record target `key`: a finite ratio from `count` samples against `target` (an upper bound

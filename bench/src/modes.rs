@@ -46,7 +46,36 @@ pub const MODES: &[Mode] = &[
         name: "prewake-pin",
         flags: &["--trigger", "periodic", "--prewake", "--pin"],
     },
+    // A 1 kHz loop, where the margin the wake-ups need is a larger share of the period: with
+    // the default budget (2 % of each interval) and with 10 % (docs/tails.md).
+    Mode {
+        name: "prewake-1ms",
+        flags: &["--trigger", "periodic", "--period", "0.001", "--prewake"],
+    },
+    Mode {
+        name: "prewake-1ms-b10",
+        flags: &[
+            "--trigger",
+            "periodic",
+            "--period",
+            "0.001",
+            "--prewake",
+            "--prewake-budget",
+            "10",
+        ],
+    },
 ];
+
+/// The interval of a mode's loop, ms (its `--period`; the demo's default is 50 ms).
+pub fn interval_ms(mode: &str) -> f64 {
+    let flags = MODES.iter().find(|m| m.name == mode).map_or(&[][..], |m| m.flags);
+    flags
+        .iter()
+        .position(|f| *f == "--period")
+        .and_then(|i| flags.get(i + 1))
+        .and_then(|v| v.parse::<f64>().ok())
+        .map_or(50.0, |s| s * 1e3)
+}
 
 /// The longest run id [`run_mode`] gives a mode's demo (for checking the room up front).
 pub const LONGEST_RUN_ID: &str = "b99999m99";
@@ -104,6 +133,7 @@ pub fn run_mode(exe: &Path, mode: &Mode, t_end_s: f64, tag: &str) -> Result<Valu
         "lost": v["lost"],
         "sensor_wakeups": v["sensor_wakeups"],
         "prewake": v["prewake"],
+        "tail": v["tail"],
         "critic_prepared": v["critic_prepared"],
         "controller_step_us": v["controller_step_us"],
         "hop1_us": v["hop1_us"],

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use kairos_core::Setup;
 use kairos_link::clock::{cpu_time_s, now_ns, Clock};
 use kairos_link::payload::{Command, Sample, Schedule};
-use kairos_link::prewake::{Prewake, PrewakeStats};
+use kairos_link::prewake::{Catch, Prewake, PrewakeStats};
 use kairos_link::stats::DurationHistogram;
 use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, Rx, Transport, Tx, Waiter, Wake};
 
@@ -104,6 +104,8 @@ pub struct Driver<'a, S: Transport> {
     pub skipped: u64,
     /// The sample in hand was caught by the pre-wake spin, on time: no backlog behind it.
     fresh: bool,
+    /// How the wait for the sample in hand ended (sent with its command).
+    catch: Catch,
     /// The sensor runs on another host (`kairos link` holds its claim here): its publish
     /// times are on another clock, so the run's epoch is taken on this host's, at receipt.
     pub remote_sensor: bool,
@@ -113,15 +115,20 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// Over `ports`, sleeping in `waiter`.
     pub fn new(ports: &'a Ports<S>, waiter: &'a Waiter<S>, setup: &Setup, opts: LoopOptions) -> Self {
         let clock = opts.make_clock();
+        let prewake_on = opts.prewake_on(clock.as_ref()) && setup.trigger.schedule_known();
         Driver {
-            prewake_on: opts.prewake_on(clock.as_ref()) && setup.trigger.schedule_known(),
+            prewake_on,
             schedule_known: setup.trigger.schedule_known(),
             late_t_s: 0.0,
             ports,
             waiter,
             opts,
             clock,
-            prewake: Prewake::default(),
+            prewake: if prewake_on {
+                Prewake::new(opts.prewake_budget)
+            } else {
+                Prewake::default()
+            },
             step_hist: DurationHistogram::default(),
             due: None,
             next_deadline: None,
@@ -131,6 +138,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             remote_sensor: false,
             skipped: 0,
             fresh: false,
+            catch: Catch::Event,
         }
     }
 
@@ -157,6 +165,10 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// delay the answer the sensor waits for.
     fn got(&mut self, s: Option<Sample>) -> Result<Option<Event>, LinkError> {
         let Some(mut s) = s else { return Ok(None) };
+        if self.next_deadline.take().is_some() {
+            // Due and pre-woken for, but there before the pre-wake began: it waited for us.
+            self.catch = Catch::Late;
+        }
         // (A sample the pre-wake spin caught on time has nothing behind it: the look for a
         // backlog would only add a receive call to the hop.)
         if !std::mem::take(&mut self.fresh) {
@@ -233,14 +245,13 @@ impl<'a, S: Transport> Driver<'a, S> {
             // (An error is surfaced by the receive that follows.)
             ports.samples.take_one().unwrap_or(true)
         };
-        let hits = self.prewake.stats().hits;
-        if self.prewake.wait(deadline, ready) {
-            // Caught while spinning (not already waiting when we woke, as after a stall).
-            self.fresh = self.prewake.stats().hits > hits;
-            return true;
+        self.catch = self.prewake.wait(deadline, ready);
+        // Caught while spinning (not already waiting when we woke, as after a stall).
+        self.fresh = self.catch == Catch::Caught;
+        if !self.catch.got() {
+            self.missed = Some(deadline);
         }
-        self.missed = Some(deadline);
-        false
+        self.catch.got()
     }
 
     /// The peers are there: the wait for a sample starts now.
@@ -291,7 +302,8 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// update and arm the next deadline. Returns the answer.
     pub fn answer(&mut self, ctl: &mut Controller, s: &Sample) -> Result<Answer, LinkError> {
         let t_start = now_ns();
-        let a = ctl.on_sample(s);
+        let mut a = ctl.on_sample(s);
+        a.command.wait = std::mem::take(&mut self.catch).code();
         let quiet = if self.prewake_on { Wake::Later } else { Wake::Now };
         let t_pub = self.ports.commands.send(a.command, quiet)?;
         self.step_hist.record_diff_ns(t_pub, t_start);

@@ -178,6 +178,8 @@ impl Controller {
                 refusal: refusal_code(d.refusal),
                 t_sample_pub_ns: s.t_pub_ns,
                 t_pub_ns: 0,
+                wait: 0,
+                flags: 0,
             },
             schedule: Schedule {
                 seq: s.seq,

@@ -63,6 +63,9 @@ pub struct LoopOptions {
     /// Controller and actuator sleep to just before the next message is due and spin for it;
     /// the sensor wakes ahead of t_k and spins to it (realtime, scheduled triggers).
     pub prewake: bool,
+    /// The pre-wake's spin budget: a share of each interval the wake-ahead margin is capped at.
+    #[serde(default = "default_budget")]
+    pub prewake_budget: f64,
     /// Realtime or virtual.
     pub clock: ClockMode,
     /// Plant seconds per wall second (realtime).
@@ -78,6 +81,10 @@ pub struct LoopOptions {
     /// [`RunScope::trace_path`]: crate::RunScope::trace_path
     #[serde(default)]
     pub trace: bool,
+}
+
+fn default_budget() -> f64 {
+    crate::prewake::DEFAULT_BUDGET
 }
 
 impl LoopOptions {
@@ -99,6 +106,12 @@ impl LoopOptions {
         let m = self.margin.as_secs_f64() * 1e3;
         if !(1.0..=60_000.0).contains(&m) {
             return Err(format!("--margin-ms: must be in [1, 60000] ms, got {m}"));
+        }
+        let b = self.prewake_budget * 100.0;
+        if !(b.is_finite() && b > 0.0 && b <= 50.0) {
+            return Err(format!(
+                "--prewake-budget: must be in (0, 50] % of the interval, got {b}"
+            ));
         }
         if self.prewake && self.clock == ClockMode::Virtual {
             return Err(

@@ -26,6 +26,13 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Set this thread's timer slack to 1 ns (prctl PR_SET_TIMERSLACK; the default is 50 µs, by
+/// which the kernel may delay a timed wake-up to batch it with others). Returns whether set.
+pub fn tight_timer_slack() -> bool {
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument; it affects this thread only.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
 /// This process's user + system CPU time, s.
 pub fn cpu_time_s() -> f64 {
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };

@@ -45,7 +45,7 @@ pub struct Sample {
 /// controller → actuator: u_k, to hold until the next command.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.command.v1")]
+#[type_name("kairos.command.v2")]
 pub struct Command {
     /// Sequence of commands (equals the sample's k).
     pub seq: u64,
@@ -65,6 +65,11 @@ pub struct Command {
     pub t_sample_pub_ns: u64,
     /// When the controller published this command, ns.
     pub t_pub_ns: u64,
+    /// How the controller's wait for the sample ended (`kairos_link::prewake::Catch` code:
+    /// 0 not pre-woken, 1 caught by the spin, 2 woke late, 3 fell back to the event).
+    pub wait: u32,
+    /// Reserved (0).
+    pub flags: u32,
 }
 
 /// controller → sensor: when to wake next, and the u_k now in force (the guarded sensor

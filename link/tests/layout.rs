@@ -166,6 +166,8 @@ fn command_layout() {
         field!(Command, refusal),
         field!(Command, t_sample_pub_ns),
         field!(Command, t_pub_ns),
+        field!(Command, wait),
+        field!(Command, flags),
     ];
     let want = [
         ("seq", 0, 8),
@@ -177,11 +179,13 @@ fn command_layout() {
         ("refusal", 68, 4),
         ("t_sample_pub_ns", 72, 8),
         ("t_pub_ns", 80, 8),
+        ("wait", 88, 4),
+        ("flags", 92, 4),
     ];
     check("Command", &f, &want, size_of::<Command>(), align_of::<Command>());
     python_mirror("Command", &want, type_name::<Command>());
-    assert_eq!(size_of::<Command>(), 88);
-    assert_eq!(type_name::<Command>(), "kairos.command.v1");
+    assert_eq!(size_of::<Command>(), 96);
+    assert_eq!(type_name::<Command>(), "kairos.command.v2");
 }
 
 #[test]

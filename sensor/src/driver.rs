@@ -185,7 +185,7 @@ impl WallPace {
         WallPace {
             clock: Monotonic::new(opts.speed),
             dt: setup.sim.dt_s,
-            prewake: (opts.prewake && setup.trigger.schedule_known()).then(Prewake::default),
+            prewake: (opts.prewake && setup.trigger.schedule_known()).then(|| Prewake::new(opts.prewake_budget)),
             quiet: opts.prewake,
         }
     }
@@ -213,15 +213,13 @@ impl<S: Transport> Pace<S> for WallPace {
         let seq = s.seq;
         let mut sched = None;
         if self.quiet {
-            // The controller may be spinning for this sample on this core: publish without
-            // the (≈ 50 µs) notify, hand it the CPU, and notify only if no schedule came
-            // within 300 µs (it fell back to blocking).
+            // The controller may be spinning for this sample on this core: publish, hand it
+            // the CPU, then notify — at once, in case it fell back to blocking (a wait for
+            // the schedule first would be at least 1 ms: the WaitSet's timeouts are whole
+            // milliseconds, and a fallen-back controller waited that long).
             link.publish(s, Wake::Later)?;
             std::thread::yield_now();
-            sched = link.wait_schedule(seq, Duration::from_micros(300))?;
-            if sched.is_none() {
-                link.ports.samples.notify()?;
-            }
+            link.ports.samples.notify()?;
         } else {
             link.publish(s, Wake::Now)?;
         }

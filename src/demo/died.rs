@@ -86,6 +86,7 @@ pub fn actuator(c: kairos_actuator::Checkpoint) -> ActuatorReport {
         safe_events: c.safe_events,
         resumed: false,
         prewake: None,
+        tail: None,
         checkpoint_error: None,
         trace_error: None,
         cpu_s: None,

@@ -219,8 +219,10 @@ pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBu
     }
     let code = exit_code(&main, baseline.as_ref());
     main.latency_buckets = None;
+    main.tail = main.tail.take().map(|t| t.without_buckets());
     main.baseline = baseline.map(|mut b| {
         b.latency_buckets = None;
+        b.tail = b.tail.take().map(|t| t.without_buckets());
         Box::new(b)
     });
     if json_out {
@@ -285,7 +287,8 @@ fn exit_code(main: &RunReport, baseline: Option<&RunReport>) -> ExitCode {
     }
 }
 
-/// `--out`: demo.json (both runs, with their latency histograms) and one CSV per histogram.
+/// `--out`: demo.json (both runs, with their latency histograms), one CSV per histogram and
+/// the run's latency by kind of cycle (latency_kinds.csv).
 fn write_out(dir: &Path, main: &RunReport, baseline: Option<&RunReport>) -> Result<()> {
     let both = serde_json::json!({"run": main, "baseline": baseline});
     std::fs::write(dir.join("demo.json"), serde_json::to_string_pretty(&both)?)?;
@@ -295,6 +298,22 @@ fn write_out(dir: &Path, main: &RunReport, baseline: Option<&RunReport>) -> Resu
             s.push_str(&format!("{v},{k}\n"));
         }
         std::fs::write(dir.join(format!("{tag}.csv")), s)?;
+    }
+    // The run's latency by kind of cycle, a column per kind (`kairos plot` stacks them).
+    if let Some(t) = &main.tail {
+        let kinds = t.kinds();
+        let mut rows: std::collections::BTreeMap<u64, [u64; 4]> = Default::default();
+        for (i, (_, k)) in kinds.iter().enumerate() {
+            for &(v, n) in &k.buckets {
+                rows.entry(v).or_default()[i] += n;
+            }
+        }
+        let names: Vec<&str> = kinds.iter().map(|k| k.0).collect();
+        let mut s = format!("latency_ns,{}\n", names.join(","));
+        for (v, n) in rows {
+            s.push_str(&format!("{v},{},{},{},{}\n", n[0], n[1], n[2], n[3]));
+        }
+        std::fs::write(dir.join("latency_kinds.csv"), s)?;
     }
     Ok(())
 }

@@ -203,6 +203,9 @@ pub struct RunReport {
     pub learning: serde_json::Value,
     /// Per role, with `--prewake`; None without it.
     pub prewake: Option<PerRole<Option<PrewakeStats>>>,
+    /// The latency tail by kind of cycle (realtime; actuator/src/tail.rs). Its histogram
+    /// buckets go to `--out` only.
+    pub tail: Option<kairos_actuator::tail::TailReport>,
     pub cpu_s: PerRole<Option<f64>>,
     pub duration_s: f64,
     pub sim: SimSummary,
@@ -356,6 +359,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
             controller: c.and_then(|c| c.prewake),
             actuator: a.and_then(|a| a.prewake),
         }),
+        tail: a.and_then(|a| a.tail.clone()).filter(|_| !virt),
         cpu_s: cpus(r),
         duration_s: res.wall_s,
         matches_sim: hash.as_deref() == Some(sim.trajectory_hash.as_str()),

@@ -79,6 +79,7 @@ pub fn print_table(r: &RunReport) {
             bs(&|b| b.matches_sim.to_string()),
         );
     }
+    print_tail(r);
     print_events(r);
     // As `kairos sim` says it (src/cmd/sim.rs): a run that ended "ok" need not have settled.
     not_settled(r, &r.trigger);
@@ -90,6 +91,27 @@ pub fn print_table(r: &RunReport) {
     }
     for e in r.errors.iter().chain(b.into_iter().flat_map(|b| b.errors.iter())) {
         println!("  ! {e}");
+    }
+}
+
+/// The run's latency by kind of cycle (realtime): where its p99 and max come from.
+fn print_tail(r: &RunReport) {
+    let Some(t) = &r.tail else { return };
+    println!(
+        "  tail of {} cycles: overruns {}, deadline misses {}",
+        t.cycles, t.overruns, t.deadline_misses
+    );
+    for (name, k) in t.kinds() {
+        if let Some(p) = k.latency_us {
+            println!(
+                "    {name:<10} {:>6} ({:>5.1} %)  p50 {:>8.1}  p99 {:>8.1}  max {:>8.1} µs",
+                k.count,
+                100.0 * k.share,
+                p.p50,
+                p.p99,
+                p.max
+            );
+        }
     }
 }
 

@@ -12,6 +12,8 @@ pub(super) enum Style {
     Dashed,
     Markers,
     LineMarkers,
+    /// Filled down to y = 0 (a stacked histogram draws its cumulative layers tallest first).
+    Area,
 }
 
 /// One series: its points, look and legend label (none: not in the legend).

@@ -225,6 +225,9 @@ where
                 .map_err(err_s)?;
             chart.draw_series(marks.into_iter().map(|q| Circle::new(q, r, style.filled())))
         }
+        Style::Area => {
+            chart.draw_series(AreaSeries::new(pts, 0.0, s.color.mix(0.75).filled()).border_style(style.stroke_width(1)))
+        }
     }
     .map_err(err_s)
 }
@@ -248,6 +251,10 @@ fn legend_entry<'a, DB: DrawingBackend + 'a>(anno: &mut SeriesAnno<'a, DB>, s: &
                     + PathElement::new(vec![(0, 0), (26, 0)], style.stroke_width(1))
                     + Circle::new((13, 0), 3, style.filled())
             });
+        }
+        Style::Area => {
+            let fill = s.color.mix(0.75).filled();
+            anno.legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 26, y + 6)], fill));
         }
     }
 }

@@ -11,6 +11,7 @@ use super::chart::{Figure, Panel, Series, Style};
 use super::input::{trigger_label, Table};
 use super::series::zip;
 use super::theme::color;
+use plotters::style::RGBColor;
 
 /// Log-spaced histogram (10 bins per decade) of `latency_ns,count` buckets, as stairs in µs
 /// and percent of the run's samples.
@@ -85,6 +86,103 @@ pub(super) fn demo_figures(dir: &Path, demo: &Value) -> Result<Vec<Figure>> {
     p.x_range = Some((lo / 1.5, hi * 1.5));
     p.y_zero = true;
     Ok(vec![Figure::single("latency", p)])
+}
+
+/// The kinds of cycle, bottom to top of the stack: (column of latency_kinds.csv, label,
+/// colour: green, orange, red, grey).
+const KINDS: [(&str, &str, RGBColor); 4] = [
+    ("caught", "caught by the spin", RGBColor(44, 160, 44)),
+    ("late", "woke late", RGBColor(255, 127, 14)),
+    ("fell_back", "fell back to the event", RGBColor(214, 39, 40)),
+    ("event", "not pre-woken (first)", RGBColor(127, 127, 127)),
+];
+
+/// `latency_kinds`: the run's latency histogram with its cycles stacked by kind (a demo
+/// with `--prewake` and `--out`; actuator/src/tail.rs). The lower panel is the same with the
+/// y axis cut to the tail's height, where the few late and fallen-back cycles show.
+pub(super) fn kinds_figure(dir: &Path, demo: &Value) -> Result<Vec<Figure>> {
+    let path = dir.join("latency_kinds.csv");
+    let tail = &demo["run"]["tail"];
+    if !path.is_file() || tail.is_null() {
+        return Ok(Vec::new());
+    }
+    let t = Table::read(&path)?;
+    let ns = t.need("latency_ns", &path)?;
+    let cols: Vec<Vec<f64>> = KINDS.iter().map(|k| t.need(k.0, &path)).collect::<Result<_>>()?;
+    let total: f64 = cols.iter().flatten().sum();
+    let Some((lo, hi)) = extent(ns.iter().filter(|v| **v > 0.0).map(|v| v / 1000.0)) else {
+        return Ok(Vec::new());
+    };
+    if total <= 0.0 {
+        return Ok(Vec::new());
+    }
+    let (lo_d, hi_d) = (
+        lo.log10().floor(),
+        (hi.log10() + 1e-9).ceil().max(lo.log10().floor() + 1.0),
+    );
+    // Layer i: kinds 0..=i together, in % of all cycles (log_hist gives % of its own).
+    let layer = |i: usize| -> Vec<(f64, f64)> {
+        let b: Vec<(f64, f64)> = ns
+            .iter()
+            .enumerate()
+            .map(|(r, &v)| (v, (0..=i).map(|k| cols[k][r]).sum()))
+            .collect();
+        let scale = b.iter().map(|q| q.1).sum::<f64>() / total;
+        log_hist(&b, lo_d, hi_d)
+            .into_iter()
+            .map(|(x, y)| (x, y * scale))
+            .collect()
+    };
+    let layers: Vec<Vec<(f64, f64)>> = (0..KINDS.len()).map(layer).collect();
+    let tail_top = layers[KINDS.len() - 1]
+        .iter()
+        .zip(&layers[0])
+        .map(|(a, b)| a.1 - b.1)
+        .fold(0.0, f64::max);
+    let plant = demo["run"]["plant"].as_str().unwrap_or("plant");
+    let panel = |title: String, y_max: Option<f64>| {
+        let mut p = Panel::new(title, "latency (µs, log scale)", "share of cycles per bin (%)");
+        for (i, (key, what, c)) in KINDS.iter().enumerate().rev() {
+            let k = &tail[key];
+            let n = k["count"].as_u64().unwrap_or(0);
+            if n == 0 {
+                continue;
+            }
+            let q = |f: &str| {
+                k["latency_us"][f]
+                    .as_f64()
+                    .map_or("-".to_string(), |x| format!("{x:.0}"))
+            };
+            let label = format!(
+                "{what} — {n} ({:.2} %), p99 {} µs, max {} µs",
+                100.0 * k["share"].as_f64().unwrap_or(0.0),
+                q("p99"),
+                q("max")
+            );
+            p.series.push(Series::new(label, layers[i].clone(), *c, Style::Area));
+        }
+        p.log_x = true;
+        p.x_range = Some((lo / 1.5, hi * 1.5));
+        p.y_zero = true;
+        p.y_range = y_max.map(|m| (0.0, m));
+        p
+    };
+    let cycles = tail["cycles"].as_u64().unwrap_or(0);
+    let mut fig = Figure::single(
+        "latency_kinds",
+        panel(
+            format!("Loop latency by kind of cycle — {plant}, {cycles} cycles"),
+            None,
+        ),
+    );
+    if tail_top > 0.0 {
+        fig.panels.push(panel(
+            "The same, y cut to the tail".into(),
+            Some((tail_top * 1.25).max(1e-3)),
+        ));
+        fig.stack = true;
+    }
+    Ok(vec![fig])
 }
 
 #[cfg(test)]

@@ -27,6 +27,10 @@ pub(super) fn draw_side_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>
             Style::LineMarkers => area
                 .draw(&PathElement::new(line, style.stroke_width(1)))
                 .and_then(|_| area.draw(&Circle::new((15, mid), 3, style.filled()))),
+            Style::Area => area.draw(&Rectangle::new(
+                [(2, mid - 6), (28, mid + 6)],
+                s.color.mix(0.75).filled(),
+            )),
         }
         .map_err(err_s)?;
         let label = s.label.clone().unwrap_or_default();

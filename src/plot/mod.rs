@@ -133,6 +133,7 @@ fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
         let demo: Value = serde_json::from_str(&text)
             .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", demo_path.display())))?;
         figs.extend(latency::demo_figures(dir, &demo)?);
+        figs.extend(latency::kinds_figure(dir, &demo)?);
     }
     let robust_path = dir.join("robust.json");
     if robust_path.is_file() {
