@@ -132,6 +132,18 @@ fn a_realtime_demo_writes_traces_that_plot_draws_like_a_simulated_run() {
     let base: serde_json::Value = serde_json::from_str(&read(&d, "periodic_report.json")).unwrap();
     assert_eq!(base["trigger"], "periodic");
     assert_eq!(base["samples"], v["baseline"]["samples"]);
+    // Each applied command's cycle, all awaited on the event without --prewake.
+    for (file, run) in [("cycles.csv", &v), ("periodic_cycles.csv", &v["baseline"])] {
+        let cycles = read(&d, file);
+        let mut lines = cycles.lines();
+        assert_eq!(
+            lines.next(),
+            Some("seq,t_sample_ns,t_command_ns,t_apply_ns,latency_us,controller,actuator,kind")
+        );
+        let rows: Vec<&str> = lines.collect();
+        assert_eq!(rows.len() as u64, run["commands_applied"].as_u64().unwrap(), "{file}");
+        assert!(rows.iter().all(|r| r.ends_with(",event,event,event")), "{file}");
+    }
     let out = common::kairos(&["plot", d.to_str().unwrap(), "--json"], Duration::from_secs(60));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let figs = common::json(&out)["figures"].clone();
@@ -139,6 +151,58 @@ fn a_realtime_demo_writes_traces_that_plot_draws_like_a_simulated_run() {
         figs,
         serde_json::json!(["weights", "states", "control", "samples", "intervals", "latency"])
     );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// With --prewake, cycles.csv and latency_kinds.csv give the tail's anatomy cycle by cycle
+/// and bin by bin, each agreeing with the report's counts; `kairos plot` stacks the kinds.
+#[test]
+fn a_prewake_demo_writes_its_cycles_and_plot_stacks_their_kinds() {
+    let d = temp("pw");
+    let v = demo_out(
+        "opw",
+        &d,
+        &["--t-end", "3", "--speed", "2", "--prewake", "--no-baseline"],
+    );
+    let t = &v["tail"];
+    let kinds = ["event", "caught", "late", "fell_back"];
+    let cycles = read(&d, "cycles.csv");
+    let rows: Vec<Vec<&str>> = cycles.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len() as u64, t["cycles"].as_u64().unwrap());
+    for k in kinds {
+        let n = rows.iter().filter(|r| r[7] == k).count() as u64;
+        assert_eq!(n, t[k]["count"].as_u64().unwrap(), "{k}: {t}");
+        // The cycle's kind is the worse of its two waits.
+        for r in rows.iter().filter(|r| r[7] == k) {
+            let rank = |s: &str| kinds.iter().position(|x| *x == s).unwrap();
+            assert_eq!(rank(r[5]).max(rank(r[6])), rank(k), "{r:?}");
+        }
+    }
+    // Stamps in order, latency = apply − sample.
+    for r in &rows {
+        let ns = |i: usize| r[i].parse::<u64>().unwrap();
+        assert!(ns(1) <= ns(2) && ns(2) <= ns(3), "{r:?}");
+        let us: f64 = r[4].parse().unwrap();
+        assert!((us - (ns(3) - ns(1)) as f64 / 1e3).abs() < 0.01, "{r:?}");
+    }
+    let hist = read(&d, "latency_kinds.csv");
+    assert_eq!(hist.lines().next(), Some("latency_ns,event,caught,late,fell_back"));
+    for (i, k) in kinds.iter().enumerate() {
+        let sum: u64 = hist
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(i + 1).unwrap().parse::<u64>().unwrap())
+            .sum();
+        assert_eq!(sum, t[k]["count"].as_u64().unwrap(), "{k}");
+    }
+    let out = common::kairos(&["plot", d.to_str().unwrap(), "--json"], Duration::from_secs(60));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let figs = common::json(&out)["figures"].clone();
+    assert!(
+        figs.as_array().unwrap().contains(&serde_json::json!("latency_kinds")),
+        "{figs}"
+    );
+    assert!(d.join("latency_kinds.png").is_file() && d.join("latency_kinds.svg").is_file());
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -13,7 +13,7 @@ use kairos_link::prewake::{Catch, Prewake, PrewakeStats};
 use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
 
 use crate::role::{Actuator, Wire};
-use crate::tail::Tail;
+use crate::tail::{cycle_line, Tail, CYCLES_HEADER};
 
 /// The actuator's ports. `ticks` exists in lockstep only.
 pub struct Ports<S: Transport> {
@@ -94,6 +94,8 @@ pub struct Driver<'a, S: Transport> {
     catch: Catch,
     /// The latency tail by kind of cycle (realtime).
     pub tail: Tail,
+    /// Its rows' file (cycles.csv), with the state rows'.
+    pub cycles: TraceFile,
 }
 
 impl<'a, S: Transport> Driver<'a, S> {
@@ -136,7 +138,8 @@ impl<'a, S: Transport> Driver<'a, S> {
             skipped: 0,
             fresh: false,
             catch: Catch::Event,
-            tail: Tail::default(),
+            tail: if opts.trace { Tail::with_rows() } else { Tail::default() },
+            cycles: TraceFile::new("cycles.csv", CYCLES_HEADER.into(), opts.trace),
         }
     }
 
@@ -201,6 +204,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     pub fn flush_trace(&mut self, a: &Actuator) {
         self.trace
             .flush(self.scope, a.trace_rows(), kairos_core::trace::trace_line);
+        self.cycles.flush(self.scope, self.tail.rows(), cycle_line);
     }
 
     fn got(&mut self, e: Option<Event>) -> Option<Event> {
@@ -328,8 +332,7 @@ impl<'a, S: Transport> Driver<'a, S> {
         let own = std::mem::take(&mut self.catch);
         if !self.clock.lockstep() {
             let overrun = self.clock.wall_of(c.next_t_s).is_some_and(|w| now > w);
-            let latency = now.saturating_sub(c.t_sample_pub_ns);
-            self.tail.record(Catch::from_code(c.wait), own, latency, overrun);
+            self.tail.record(c, own, now, overrun);
         }
         self.cpu0.get_or_insert_with(cpu_time_s);
         if let Some(d) = self.missed.take() {

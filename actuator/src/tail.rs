@@ -5,6 +5,7 @@
 //! sample's instant) and the deadline misses (later than it plus the margin: the actuator
 //! went safe) it says where a run's p99 and max come from (docs/tails.md).
 
+use kairos_link::payload::Command;
 use kairos_link::prewake::Catch;
 use kairos_link::stats::{DurationHistogram, Percentiles};
 use serde::{Deserialize, Serialize};
@@ -92,6 +93,42 @@ pub struct TailReport {
     pub deadline_misses: u64,
 }
 
+/// One cycle as `demo --out`'s cycles.csv has it: its stamps (CLOCK_MONOTONIC, ns, as
+/// `perf record -k CLOCK_MONOTONIC` and tracefs's mono clock give them) and its two waits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleRow {
+    /// The sample's k.
+    pub seq: u64,
+    /// The sensor published the sample.
+    pub t_sample_ns: u64,
+    /// The controller published the command.
+    pub t_command_ns: u64,
+    /// The actuator applied it.
+    pub t_apply_ns: u64,
+    /// How the controller's wait for the sample ended.
+    pub controller: Catch,
+    /// How the actuator's wait for the command ended.
+    pub actuator: Catch,
+}
+
+/// cycles.csv's header.
+pub const CYCLES_HEADER: &str = "seq,t_sample_ns,t_command_ns,t_apply_ns,latency_us,controller,actuator,kind\n";
+
+/// One line of cycles.csv.
+pub fn cycle_line(r: &CycleRow) -> String {
+    format!(
+        "{},{},{},{},{:.3},{},{},{}\n",
+        r.seq,
+        r.t_sample_ns,
+        r.t_command_ns,
+        r.t_apply_ns,
+        r.t_apply_ns.saturating_sub(r.t_sample_ns) as f64 / 1e3,
+        r.controller.name(),
+        r.actuator.name(),
+        r.controller.max(r.actuator).name()
+    )
+}
+
 /// What the actuator records per cycle.
 #[derive(Debug, Clone, Default)]
 pub struct Tail {
@@ -99,16 +136,43 @@ pub struct Tail {
     controller: Waits,
     actuator: Waits,
     overruns: u64,
+    /// Every cycle (`demo --out`), when kept.
+    rows: Option<Vec<CycleRow>>,
 }
 
 impl Tail {
-    /// One applied command: the controller's wait (`controller`, from the command), the
-    /// actuator's own, its latency, and whether it came after the next sample's instant.
-    pub fn record(&mut self, controller: Catch, actuator: Catch, latency_ns: u64, overrun: bool) {
+    /// Keep every cycle's row too (for cycles.csv).
+    pub fn with_rows() -> Tail {
+        Tail {
+            rows: Some(Vec::new()),
+            ..Tail::default()
+        }
+    }
+
+    /// Command `c` applied at `t_apply_ns` after the actuator's own wait ended `actuator`;
+    /// `overrun`: after the next sample's instant.
+    pub fn record(&mut self, c: &Command, actuator: Catch, t_apply_ns: u64, overrun: bool) {
+        let controller = Catch::from_code(c.wait);
         self.controller.add(controller);
         self.actuator.add(actuator);
-        self.kinds[controller.max(actuator) as usize].record_ns(latency_ns);
+        let latency = t_apply_ns.saturating_sub(c.t_sample_pub_ns);
+        self.kinds[controller.max(actuator) as usize].record_ns(latency);
         self.overruns += overrun as u64;
+        if let Some(rows) = &mut self.rows {
+            rows.push(CycleRow {
+                seq: c.seq,
+                t_sample_ns: c.t_sample_pub_ns,
+                t_command_ns: c.t_pub_ns,
+                t_apply_ns,
+                controller,
+                actuator,
+            });
+        }
+    }
+
+    /// The rows kept so far (none without [`Tail::with_rows`]).
+    pub fn rows(&self) -> &[CycleRow] {
+        self.rows.as_deref().unwrap_or(&[])
     }
 
     /// Cycles recorded.
@@ -146,13 +210,39 @@ impl Tail {
 mod tests {
     use super::*;
 
+    fn command(seq: u64, wait: Catch) -> Command {
+        Command {
+            seq,
+            step: 0,
+            interval_steps: 50,
+            next_t_s: 0.05,
+            u: [0.0; kairos_core::MAX_M],
+            m: 1,
+            refusal: 0,
+            t_sample_pub_ns: 1_000_000,
+            t_pub_ns: 1_010_000,
+            wait: wait.code(),
+            flags: 0,
+        }
+    }
+
     #[test]
     fn a_cycle_is_the_worse_of_its_two_waits_and_every_count_adds_up() {
-        let mut t = Tail::default();
-        t.record(Catch::Caught, Catch::Caught, 20_000, false);
-        t.record(Catch::Caught, Catch::Late, 300_000, false);
-        t.record(Catch::FellBack, Catch::Caught, 900_000, true);
-        t.record(Catch::Event, Catch::Event, 250_000, false);
+        let mut t = Tail::with_rows();
+        let at = |us: u64| 1_000_000 + us * 1000;
+        t.record(&command(0, Catch::Caught), Catch::Caught, at(20), false);
+        t.record(&command(1, Catch::Caught), Catch::Late, at(300), false);
+        t.record(&command(2, Catch::FellBack), Catch::Caught, at(900), true);
+        t.record(&command(3, Catch::Event), Catch::Event, at(250), false);
+        assert_eq!(t.rows().len(), 4);
+        assert_eq!(
+            cycle_line(&t.rows()[2]),
+            "2,1000000,1010000,1900000,900.000,fell_back,caught,fell_back\n"
+        );
+        assert_eq!(
+            CYCLES_HEADER.split(',').count(),
+            cycle_line(&t.rows()[0]).split(',').count()
+        );
         let r = t.report(2);
         assert_eq!(r.cycles, 4);
         assert_eq!(

@@ -8,6 +8,7 @@ use iceoryx2::prelude::{
 };
 use iceoryx2::service::Service;
 
+use crate::checkpoint::TRACE_FILES;
 use crate::error::LinkError;
 use crate::Ipc;
 
@@ -194,7 +195,7 @@ impl RunScope {
     /// ([`RunScope::trace_path`]) stay for the supervisor that collects them (and removes the
     /// rest after). Returns how many files were removed.
     pub fn cleanup_but(&self, keep_traces: bool) -> usize {
-        let traces = [self.trace_path("trace.csv"), self.trace_path("samples.csv")];
+        let traces = TRACE_FILES.map(|f| self.trace_path(f));
         let mut files = self.leftovers();
         files.retain(|f| !(keep_traces && traces.contains(f)));
         for f in &files {

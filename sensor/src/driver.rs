@@ -116,23 +116,41 @@ impl<'a, S: Transport> Link<'a, S> {
     }
 
     /// The schedule answering sample `seq`, or None once `timeout` has passed.
+    /// The schedule of sample `seq`, if it is among those that came (the rest are dropped).
+    fn find_schedule(&self, seq: u64) -> Result<Option<Schedule>, LinkError> {
+        let mut found = None;
+        self.ports.schedule.drain(|s| {
+            if s.seq == seq {
+                found = Some(*s);
+            }
+        })?;
+        Ok(found)
+    }
+
     fn wait_schedule(&self, seq: u64, timeout: Duration) -> Result<Option<Schedule>, LinkError> {
         let t0 = Instant::now();
-        let mut found = None;
         loop {
-            self.ports.schedule.drain(|s| {
-                if s.seq == seq {
-                    found = Some(*s);
-                }
-            })?;
-            if found.is_some() {
-                return Ok(found);
+            if let Some(s) = self.find_schedule(seq)? {
+                return Ok(Some(s));
             }
             let left = timeout.saturating_sub(t0.elapsed());
             if left.is_zero() {
                 return Ok(None);
             }
             self.waiter.wait(left.max(Duration::from_millis(1)))?;
+        }
+    }
+
+    /// Look for the schedule of sample `seq` without sleeping, yielding between looks, for
+    /// up to `timeout`.
+    fn poll_schedule(&self, seq: u64, timeout: Duration) -> Result<Option<Schedule>, LinkError> {
+        let t0 = Instant::now();
+        loop {
+            let found = self.find_schedule(seq)?;
+            if found.is_some() || t0.elapsed() >= timeout {
+                return Ok(found);
+            }
+            std::thread::yield_now();
         }
     }
 
@@ -213,13 +231,18 @@ impl<S: Transport> Pace<S> for WallPace {
         let seq = s.seq;
         let mut sched = None;
         if self.quiet {
-            // The controller may be spinning for this sample on this core: publish, hand it
-            // the CPU, then notify — at once, in case it fell back to blocking (a wait for
-            // the schedule first would be at least 1 ms: the WaitSet's timeouts are whole
-            // milliseconds, and a fallen-back controller waited that long).
+            // The controller may be spinning for this sample on this core: publish without
+            // the notify, hand it the CPU, and look for the schedule (yielding) for 200 µs;
+            // notify only if none came (it fell back to blocking). Not the WaitSet: its
+            // timeouts are whole milliseconds, and a fallen-back controller waited that long.
+            // Not a notify at once either: its syscall (≈ 40 µs cold) held the CPU of an
+            // actuator spinning for the command (hop 2 went from 8 to 45 µs).
             link.publish(s, Wake::Later)?;
             std::thread::yield_now();
-            link.ports.samples.notify()?;
+            sched = link.poll_schedule(seq, Duration::from_micros(200))?;
+            if sched.is_none() {
+                link.ports.samples.notify()?;
+            }
         } else {
             link.publish(s, Wake::Now)?;
         }

@@ -404,6 +404,8 @@ pub fn run_once(
     let traces = traces::RunTraces {
         states: ta.states.or(tb.states),
         samples: tb.samples.or(ta.samples),
+        // The actuator's, on host a (its t_command_ns is host b's clock).
+        cycles: ta.cycles.or(tb.cycles),
     };
     let removed =
         scopes[0].cleanup() + scopes[1].cleanup() + hosts.cleanup_shm(0, &scopes[0]) + hosts.cleanup_shm(1, &scopes[1]);

@@ -22,6 +22,8 @@ pub struct RunTraces {
     pub states: Option<String>,
     /// The controller's `samples.csv`.
     pub samples: Option<String>,
+    /// The actuator's `cycles.csv` (realtime: each cycle's stamps and waits).
+    pub cycles: Option<String>,
 }
 
 /// Take the run's trace files out of its directory (they are removed, so the run's count of
@@ -36,17 +38,30 @@ pub fn collect(scope: &RunScope) -> RunTraces {
     RunTraces {
         states: take("trace.csv"),
         samples: take("samples.csv"),
+        cycles: take("cycles.csv"),
     }
 }
 
-/// Write one run's `[TAG_]trace.csv`, `[TAG_]samples.csv` and `[TAG_]report.json` into `dir`
-/// (a role that wrote no rows leaves its file with the header only).
+/// Write one run's `[TAG_]trace.csv`, `[TAG_]samples.csv`, `[TAG_]report.json` and, in
+/// realtime, `[TAG_]cycles.csv` into `dir` (a role that wrote no rows leaves its file with the
+/// header only).
 pub fn write(dir: &Path, tag: &str, setup: &Setup, r: &RunReport, t: &RunTraces) -> Result<()> {
     let (n, m, l) = (setup.plant.n, setup.plant.m, setup.basis.len());
     let states = t.states.clone().unwrap_or_else(|| trace::trace_header(n, m));
     let samples = t.samples.clone().unwrap_or_else(|| trace::samples_header(n, m, l));
     let report = crate::report::sim_json(setup, &sim_form(r));
-    crate::report::write_run(dir, tag, &states, &samples, &report)
+    crate::report::write_run(dir, tag, &states, &samples, &report)?;
+    // Realtime only (the virtual clock has no cycles in wall time): each cycle's stamps and
+    // waits (actuator/src/tail.rs).
+    if let Some(c) = t.cycles.as_ref().filter(|_| r.tail.is_some()) {
+        let name = if tag.is_empty() {
+            "cycles.csv".to_string()
+        } else {
+            format!("{tag}_cycles.csv")
+        };
+        std::fs::write(dir.join(name), c)?;
+    }
+    Ok(())
 }
 
 /// The run's report in the form of `kairos sim`'s (what `kairos plot` reads), from what the

@@ -103,7 +103,12 @@ const KINDS: [(&str, &str, RGBColor); 4] = [
 pub(super) fn kinds_figure(dir: &Path, demo: &Value) -> Result<Vec<Figure>> {
     let path = dir.join("latency_kinds.csv");
     let tail = &demo["run"]["tail"];
-    if !path.is_file() || tail.is_null() {
+    let prewoken: u64 = ["caught", "late", "fell_back"]
+        .iter()
+        .filter_map(|k| tail[k]["count"].as_u64())
+        .sum();
+    // Without --prewake every cycle is of one kind: the latency figure says it all.
+    if !path.is_file() || prewoken == 0 {
         return Ok(Vec::new());
     }
     let t = Table::read(&path)?;
