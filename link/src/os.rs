@@ -33,6 +33,15 @@ pub fn tight_timer_slack() -> bool {
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
 }
 
+/// CPU time the hypervisor took from this machine's CPUs (all of them, since boot), s: the
+/// `steal` column of /proc/stat (USER_HZ = 100 ticks a second); None where it is not there.
+pub fn host_steal_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let cpu = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let steal: f64 = cpu.split_whitespace().nth(8)?.parse().ok()?;
+    Some(steal / 100.0)
+}
+
 /// This process's user + system CPU time, s.
 pub fn cpu_time_s() -> f64 {
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };

@@ -46,6 +46,9 @@ pub struct Printed<R> {
     pub report: R,
     /// The CPU layout granted by `--pin`.
     pub layout: String,
+    /// The process's id (what perf and tracefs name it by); 0 when not known (it died).
+    #[serde(default)]
+    pub pid: u32,
 }
 
 /// The configuration the roles of a run must agree on: the run's configuration, the plant's
@@ -153,6 +156,7 @@ fn line<R: Serialize + Clone>(error: Option<String>, r: &R, layout: &str) -> (Op
     let p = Printed {
         report: r.clone(),
         layout: layout.to_string(),
+        pid: std::process::id(),
     };
     (error, serde_json::to_string(&p).unwrap_or_default())
 }

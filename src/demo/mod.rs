@@ -333,12 +333,16 @@ fn run_once(
     let scope = RunScope::new(&run_id, &plan.root).map_err(link_err)?;
     let sp = spawn::Spawner::new(&run_id, plan.root.clone(), cfg, plan.opts, plan.pin)?;
     let timeout = plan.run_timeout(setup);
+    let steal0 = kairos_link::os::host_steal_s();
     let res = spawn::Loop::start(&sp).and_then(|l| supervisor::supervise(l, &sp, &scope, faults, restart, timeout));
+    let steal = kairos_link::os::host_steal_s().zip(steal0).map(|(b, a)| b - a);
     let res = res.map(|mut r| {
         r.roles.fill_from_checkpoints(&scope);
         r
     });
     let traces = traces::collect(&scope);
     let removed = scope.cleanup();
-    Ok((report::build(setup, &sp, res?, removed), traces))
+    let mut rep = report::build(setup, &sp, res?, removed);
+    rep.host_steal_s = steal;
+    Ok((rep, traces))
 }

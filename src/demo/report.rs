@@ -65,6 +65,7 @@ impl Roles {
                 self.sensor = Some(Printed {
                     report: super::died::sensor(c),
                     layout: died("unknown"),
+                    pid: 0,
                 });
             }
         }
@@ -73,6 +74,7 @@ impl Roles {
                 self.controller = Some(Printed {
                     report: super::died::controller(c),
                     layout: died("unknown"),
+                    pid: 0,
                 });
             }
         }
@@ -81,6 +83,7 @@ impl Roles {
                 self.actuator = Some(Printed {
                     report: super::died::actuator(c),
                     layout: died("unknown"),
+                    pid: 0,
                 });
             }
         }
@@ -192,6 +195,11 @@ pub struct RunReport {
     pub latency_us: Option<Percentiles>,
     pub hop1_us: Option<Percentiles>,
     pub layout: PerRole<Option<String>>,
+    /// Each role's process id (its last one), to find it in `perf sched` or tracefs records.
+    pub pids: PerRole<Option<u32>>,
+    /// CPU time the hypervisor took from this machine's CPUs during the run (all CPUs, /proc/stat
+    /// steal, 10 ms ticks), s; null where not known.
+    pub host_steal_s: Option<f64>,
     pub hop2_us: Option<Percentiles>,
     /// None with the virtual clock: the sensor wakes at ticks, not at deadlines.
     pub wake_jitter_us: Option<Percentiles>,
@@ -348,6 +356,12 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         latency_us: a.map(|a| a.latency_us),
         hop1_us: a.map(|a| a.hop1_us),
         layout: layouts(r),
+        host_steal_s: None,
+        pids: PerRole {
+            sensor: r.sensor.as_ref().map(|p| p.pid).filter(|&p| p != 0),
+            controller: r.controller.as_ref().map(|p| p.pid).filter(|&p| p != 0),
+            actuator: r.actuator.as_ref().map(|p| p.pid).filter(|&p| p != 0),
+        },
         hop2_us: a.map(|a| a.hop2_us),
         wake_jitter_us: s.and_then(|s| s.wake_jitter_us).filter(|_| !virt),
         controller_step_us: c.map(|c| c.step_us),

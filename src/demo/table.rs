@@ -98,8 +98,14 @@ pub fn print_table(r: &RunReport) {
 fn print_tail(r: &RunReport) {
     let Some(t) = &r.tail else { return };
     println!(
-        "  tail of {} cycles: overruns {}, deadline misses {}",
-        t.cycles, t.overruns, t.deadline_misses
+        "  tail of {} cycles: overruns {}, deadline misses {}{}",
+        t.cycles,
+        t.overruns,
+        t.deadline_misses,
+        r.host_steal_s.map_or(String::new(), |s| format!(
+            "; the hypervisor took {:.0} ms of CPU",
+            s * 1e3
+        ))
     );
     for (name, k) in t.kinds() {
         if let Some(p) = k.latency_us {

@@ -71,6 +71,7 @@ pub fn spread_controllers(
                 o.roles.controller = Some(Printed {
                     report: lr,
                     layout: "unpinned".into(),
+                    pid: 0,
                 });
             }
         }
