@@ -297,13 +297,14 @@ impl<'a, S: Transport> Driver<'a, S> {
             return false;
         };
         let commands = &self.ports.commands;
-        self.catch = self.prewake.wait(deadline, || commands.take_one().unwrap_or(true));
+        let (catch, got) = self.prewake.wait(deadline, || commands.take_one().unwrap_or(true));
+        self.catch = catch;
         // Caught while spinning (not already waiting when we woke, as after a stall).
         self.fresh = self.catch == Catch::Caught;
-        if !self.catch.got() {
+        if !got {
             self.missed = Some(deadline);
         }
-        self.catch.got()
+        got
     }
 
     /// Block on the command (and tick) events until one fires, the due command is late, or

@@ -245,13 +245,14 @@ impl<'a, S: Transport> Driver<'a, S> {
             // (An error is surfaced by the receive that follows.)
             ports.samples.take_one().unwrap_or(true)
         };
-        self.catch = self.prewake.wait(deadline, ready);
+        let (catch, got) = self.prewake.wait(deadline, ready);
+        self.catch = catch;
         // Caught while spinning (not already waiting when we woke, as after a stall).
         self.fresh = self.catch == Catch::Caught;
-        if !self.catch.got() {
+        if !got {
             self.missed = Some(deadline);
         }
-        self.catch.got()
+        got
     }
 
     /// The peers are there: the wait for a sample starts now.

@@ -86,11 +86,6 @@ impl Catch {
             Catch::FellBack => "fell_back",
         }
     }
-
-    /// Whether the message is in hand.
-    pub fn got(self) -> bool {
-        matches!(self, Catch::Caught | Catch::Late)
-    }
 }
 
 /// The default CPU budget of the pre-wake's spin: a share of each interval (the margin is
@@ -99,6 +94,13 @@ pub const DEFAULT_BUDGET: f64 = 0.02;
 
 /// A gap between two polls of a spin longer than this means the process lost its CPU.
 const PREEMPTED_NS: u64 = 50_000;
+
+/// After a spin ran out: how long to sleep between looks (the message is late: its producer
+/// woke late, or lost its CPU), and for how long at most (then the caller blocks on the
+/// event). Polling rather than blocking at once: the producer does not notify a consumer it
+/// believes is spinning until 1 ms later (sensor/src/driver.rs).
+const SLOW_POLL_NS: u64 = 50_000;
+const SLOW_POLL_FOR_NS: u64 = 5_000_000;
 
 /// Statistics of the pre-wake, reported per process.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -184,14 +186,16 @@ impl Prewake {
         let hi = self.lateness.quantile(1.0).unwrap_or(270_000);
         let want = (hi + self.guard_ns).min(self.max_margin_ns);
         let cap = interval_ns.map_or(i64::MAX, |i| (i as f64 * self.budget) as i64);
-        (want.min(cap), cap < want)
+        // (Capped only when it binds: intervals differ from the nominal by µs.)
+        (want.min(cap), cap + 1_000 < want)
     }
 
     /// Sleep until shortly before a message due around `deadline_ns` (the instant the
-    /// producer acts), then spin on `ready()`. Says how it ended: [`Catch::Caught`] or
-    /// [`Catch::Late`] with the message there, [`Catch::FellBack`] if the spin ran out (the
-    /// caller then blocks on the event).
-    pub fn wait(&mut self, deadline_ns: u64, mut ready: impl FnMut() -> bool) -> Catch {
+    /// producer acts), then spin on `ready()`. Says how it ended and whether the message is
+    /// there: [`Catch::Caught`] and [`Catch::Late`] with it; [`Catch::FellBack`] when the spin
+    /// ran out — then it looks every 50 µs for up to 5 ms and says whether
+    /// that found it (if not, the caller blocks on the event).
+    pub fn wait(&mut self, deadline_ns: u64, mut ready: impl FnMut() -> bool) -> (Catch, bool) {
         self.stats.waits += 1;
         let interval = self
             .last_deadline
@@ -217,7 +221,7 @@ impl Prewake {
             // next target later, and the next wake-up later still (at 1 ms intervals, where
             // most wake-ups come late, that ratchet held the latency at ≈ 460 µs).
             self.stats.late_wakes += 1;
-            return Catch::Late;
+            return (Catch::Late, true);
         }
         let max_spin = interval.map_or(self.max_spin_ns, |i| {
             self.max_spin_ns
@@ -248,7 +252,19 @@ impl Prewake {
             self.stats.preempted += 1;
             self.stats.max_gap_us = self.stats.max_gap_us.max(gap as f64 / 1e3);
         }
-        caught
+        if caught == Catch::Caught {
+            return (caught, true);
+        }
+        // (5 ms even at 1 ms intervals: the sensor's notify may be 1 ms away.)
+        let until = prev + SLOW_POLL_FOR_NS;
+        while now_ns() < until {
+            sleep_until_ns(now_ns() + SLOW_POLL_NS);
+            if ready() {
+                self.arrival.push(now_ns() as i64 - deadline_ns as i64);
+                return (caught, true);
+            }
+        }
+        (caught, false)
     }
 
     /// Wake at `deadline_ns` itself rather than late: sleep to the adaptive margin before it,

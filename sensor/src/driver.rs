@@ -141,19 +141,6 @@ impl<'a, S: Transport> Link<'a, S> {
         }
     }
 
-    /// Look for the schedule of sample `seq` without sleeping, yielding between looks, for
-    /// up to `timeout`.
-    fn poll_schedule(&self, seq: u64, timeout: Duration) -> Result<Option<Schedule>, LinkError> {
-        let t0 = Instant::now();
-        loop {
-            let found = self.find_schedule(seq)?;
-            if found.is_some() || t0.elapsed() >= timeout {
-                return Ok(found);
-            }
-            std::thread::yield_now();
-        }
-    }
-
     fn publish(&self, mut s: Sample, wake: Wake) -> Result<(), LinkError> {
         s.t_wake_ns = now_ns();
         self.ports.samples.send(s, wake).map(|_| ())
@@ -232,14 +219,16 @@ impl<S: Transport> Pace<S> for WallPace {
         let mut sched = None;
         if self.quiet {
             // The controller may be spinning for this sample on this core: publish without
-            // the notify, hand it the CPU, and look for the schedule (yielding) for 200 µs;
-            // notify only if none came (it fell back to blocking). Not the WaitSet: its
-            // timeouts are whole milliseconds, and a fallen-back controller waited that long.
-            // Not a notify at once either: its syscall (≈ 40 µs cold) held the CPU of an
-            // actuator spinning for the command (hop 2 went from 8 to 45 µs).
+            // the notify, hand it the CPU and sleep until the schedule comes (its notify wakes
+            // us); notify only if none came in the WaitSet's shortest wait (1 ms: a controller
+            // whose spin ran out polls for the sample meanwhile, link/src/prewake.rs). Not a
+            // notify at once: its syscall (≈ 40 µs cold) held the CPU of an actuator spinning
+            // for the command (hop 2 went from 8 to 45 µs); nor a yielding poll for the
+            // schedule: then the sensor took the spinning actuator's CPU in 176 of 195 slow
+            // cycles of a 50 s run (bench/tail_sched.py).
             link.publish(s, Wake::Later)?;
             std::thread::yield_now();
-            sched = link.poll_schedule(seq, Duration::from_micros(200))?;
+            sched = link.wait_schedule(seq, Duration::from_micros(300))?;
             if sched.is_none() {
                 link.ports.samples.notify()?;
             }
