@@ -307,6 +307,14 @@ impl<'a, S: Transport> Driver<'a, S> {
         got
     }
 
+    /// When the sample after `c`'s is due (wall ns), from `c`'s sample's own publish: the
+    /// epoch is the first sample's publish, later than the sensor's own epoch by that cold
+    /// cycle's work (its deadlines would be late by as much: controller/src/driver.rs).
+    fn next_sample_ns(&self, c: &Command) -> u64 {
+        let span = c.next_t_s - c.step as f64 * self.dt;
+        c.t_sample_pub_ns + self.clock.wall_span_ns(span.max(0.0))
+    }
+
     /// Block on the command (and tick) events until one fires, the due command is late, or
     /// 100 ms pass.
     fn block(&mut self) -> Result<(), LinkError> {
@@ -332,7 +340,7 @@ impl<'a, S: Transport> Driver<'a, S> {
         a.on_command(c, now, now_step);
         let own = std::mem::take(&mut self.catch);
         if !self.clock.lockstep() {
-            let overrun = self.clock.wall_of(c.next_t_s).is_some_and(|w| now > w);
+            let overrun = now > self.next_sample_ns(c);
             self.tail.record(c, own, now, overrun);
         }
         self.cpu0.get_or_insert_with(cpu_time_s);
@@ -343,7 +351,7 @@ impl<'a, S: Transport> Driver<'a, S> {
         self.due = next_wall.map(|w| w + self.margin_ns());
         self.next_step = a.schedule_known().then_some(c.step + c.interval_steps);
         if self.prewake_on && c.step + c.interval_steps < a.end() {
-            self.next_deadline = next_wall;
+            self.next_deadline = Some(self.next_sample_ns(c));
         }
         if self.clock.lockstep() {
             self.advance(a)

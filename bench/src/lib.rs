@@ -826,6 +826,26 @@ mod tests {
     }
 
     #[test]
+    fn the_tail_targets_take_each_modes_interval_and_cpu() {
+        assert_eq!(modes::interval_ms("prewake"), 50.0);
+        assert_eq!(modes::interval_ms("prewake-1ms"), 1.0);
+        assert_eq!(modes::interval_ms("prewake-1ms-b10"), 1.0);
+        let mut m = Map::new();
+        let mut v = mode(10_000, 0.5);
+        v["cpu_s"] = json!({"sensor": 0.5, "controller": 0.4, "actuator": 0.2});
+        v["duration_s"] = json!(10.0);
+        m.insert("prewake-1ms".into(), v);
+        let t = targets(&Floors { runs: Vec::new() }, &m);
+        let c = &t["prewake-1ms_controller_cpu_share"];
+        assert!((c["value"].as_f64().unwrap() - 0.04).abs() < 1e-12, "{c}");
+        assert_eq!(c["met"], false, "{c}");
+        assert_eq!(t["prewake-1ms_actuator_cpu_share"]["met"], true);
+        // No floor at the mode's interval measured: no ratio to it.
+        assert!(t.get("prewake-1ms_p99_over_spin_floor_p99").is_none(), "{t}");
+        assert!(t.get("prewake-1ms_prewoken_max_over_event_floor_p99").is_none(), "{t}");
+    }
+
+    #[test]
     fn the_roots_are_checked_up_front_and_a_modes_demo_fits_under_tmp() {
         let tmp = [std::path::PathBuf::from("/tmp")];
         assert!(procs::run_root_in(&tmp, modes::LONGEST_RUN_ID, 3).is_ok());

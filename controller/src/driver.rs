@@ -329,8 +329,12 @@ impl<'a, S: Transport> Driver<'a, S> {
         self.clock
             .set_epoch(sent.saturating_sub(self.clock.wall_span_ns(s.t_s)));
         let next_wall = self.clock.wall_of(a.next_t_s);
-        if self.prewake_on {
-            self.next_deadline = next_wall.filter(|_| !a.last);
+        if self.prewake_on && !a.last {
+            // From this sample's own publish, not from the epoch: the epoch is the first
+            // sample's publish, later than the sensor's own by that (cold) cycle's work, and a
+            // deadline that late made every wake-up come after its sample (at 1 ms, every
+            // other one: the newest won and half were skipped).
+            self.next_deadline = Some(sent + self.clock.wall_span_ns(a.next_t_s - s.t_s));
         }
         let margin = self.opts.margin.as_nanos() as u64;
         self.due = next_wall.map(|w| (w + margin, a.next_t_s));

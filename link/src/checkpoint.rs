@@ -74,11 +74,8 @@ impl<'a> Checkpointer<'a> {
     }
 }
 
-/// The run's trace files: the actuator's state rows and cycles, the controller's samples.
-pub const TRACE_FILES: [&str; 3] = ["trace.csv", "cycles.csv", "samples.csv"];
-
 impl RunScope {
-    /// Path of one of the run's trace files ([`TRACE_FILES`]: `trace.csv` and `cycles.csv` of
+    /// Path of one of the run's trace files ([`crate::scope::TRACE_FILES`]: `trace.csv` and `cycles.csv` of
     /// the actuator, `samples.csv` of the controller, with `LoopOptions::trace`): in the run's directory, named with its prefix,
     /// so the run's cleanup removes it if nobody collected it.
     pub fn trace_path(&self, file: &str) -> PathBuf {

@@ -8,7 +8,6 @@ use iceoryx2::prelude::{
 };
 use iceoryx2::service::Service;
 
-use crate::checkpoint::TRACE_FILES;
 use crate::error::LinkError;
 use crate::Ipc;
 
@@ -27,6 +26,10 @@ pub struct RunScope {
     pub(crate) root: PathBuf,
     config: Config,
 }
+
+/// The run's trace files: the actuator's state rows and cycles, the controller's samples
+/// (`RunScope::trace_path`).
+pub const TRACE_FILES: [&str; 3] = ["trace.csv", "cycles.csv", "samples.csv"];
 
 impl RunScope {
     /// Files of the run are named `kairos_<run_id>.…` in /dev/shm and live in the run's own

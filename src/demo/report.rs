@@ -290,6 +290,22 @@ fn layouts(r: &Roles) -> PerRole<Option<String>> {
     }
 }
 
+fn prewakes(r: &Roles) -> PerRole<Option<PrewakeStats>> {
+    PerRole {
+        sensor: r.sensor.as_ref().and_then(|p| p.report.prewake),
+        controller: r.controller.as_ref().and_then(|p| p.report.prewake),
+        actuator: r.actuator.as_ref().and_then(|p| p.report.prewake),
+    }
+}
+
+fn pids(r: &Roles) -> PerRole<Option<u32>> {
+    PerRole {
+        sensor: r.sensor.as_ref().map(|p| p.pid).filter(|&p| p != 0),
+        controller: r.controller.as_ref().map(|p| p.pid).filter(|&p| p != 0),
+        actuator: r.actuator.as_ref().map(|p| p.pid).filter(|&p| p != 0),
+    }
+}
+
 fn cpus(r: &Roles) -> PerRole<Option<f64>> {
     PerRole {
         sensor: r.sensor.as_ref().and_then(|p| p.report.cpu_s),
@@ -357,22 +373,14 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         hop1_us: a.map(|a| a.hop1_us),
         layout: layouts(r),
         host_steal_s: None,
-        pids: PerRole {
-            sensor: r.sensor.as_ref().map(|p| p.pid).filter(|&p| p != 0),
-            controller: r.controller.as_ref().map(|p| p.pid).filter(|&p| p != 0),
-            actuator: r.actuator.as_ref().map(|p| p.pid).filter(|&p| p != 0),
-        },
+        pids: pids(r),
         hop2_us: a.map(|a| a.hop2_us),
         wake_jitter_us: s.and_then(|s| s.wake_jitter_us).filter(|_| !virt),
         controller_step_us: c.map(|c| c.step_us),
         critic_prepared: c.map(|c| c.prepared_used),
         critic_updates: c.map(|c| c.critic_updates),
         learning,
-        prewake: sp.opts.prewake.then(|| PerRole {
-            sensor: s.and_then(|s| s.prewake),
-            controller: c.and_then(|c| c.prewake),
-            actuator: a.and_then(|a| a.prewake),
-        }),
+        prewake: sp.opts.prewake.then(|| prewakes(r)),
         tail: a.and_then(|a| a.tail.clone()).filter(|_| !virt),
         cpu_s: cpus(r),
         duration_s: res.wall_s,

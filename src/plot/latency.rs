@@ -97,6 +97,27 @@ const KINDS: [(&str, &str, RGBColor); 4] = [
     ("event", "not pre-woken (first)", RGBColor(127, 127, 127)),
 ];
 
+/// The stack's layers over the decades `lo_d..hi_d`: layer i is kinds 0..=i together (of the
+/// bucket values `ns`, counts `cols[kind][row]`), in % of all cycles.
+fn stacked(ns: &[f64], cols: &[Vec<f64>], (lo_d, hi_d): (f64, f64)) -> Vec<Vec<(f64, f64)>> {
+    let total: f64 = cols.iter().flatten().sum();
+    (0..cols.len())
+        .map(|i| {
+            let b: Vec<(f64, f64)> = ns
+                .iter()
+                .enumerate()
+                .map(|(r, &v)| (v, (0..=i).map(|k| cols[k][r]).sum()))
+                .collect();
+            // (log_hist gives % of its own input.)
+            let scale = b.iter().map(|q| q.1).sum::<f64>() / total.max(f64::MIN_POSITIVE);
+            log_hist(&b, lo_d, hi_d)
+                .into_iter()
+                .map(|(x, y)| (x, y * scale))
+                .collect()
+        })
+        .collect()
+}
+
 /// `latency_kinds`: the run's latency histogram with its cycles stacked by kind (a demo
 /// with `--prewake` and `--out`; actuator/src/tail.rs). The lower panel is the same with the
 /// y axis cut to the tail's height, where the few late and fallen-back cycles show.
@@ -125,20 +146,7 @@ pub(super) fn kinds_figure(dir: &Path, demo: &Value) -> Result<Vec<Figure>> {
         lo.log10().floor(),
         (hi.log10() + 1e-9).ceil().max(lo.log10().floor() + 1.0),
     );
-    // Layer i: kinds 0..=i together, in % of all cycles (log_hist gives % of its own).
-    let layer = |i: usize| -> Vec<(f64, f64)> {
-        let b: Vec<(f64, f64)> = ns
-            .iter()
-            .enumerate()
-            .map(|(r, &v)| (v, (0..=i).map(|k| cols[k][r]).sum()))
-            .collect();
-        let scale = b.iter().map(|q| q.1).sum::<f64>() / total;
-        log_hist(&b, lo_d, hi_d)
-            .into_iter()
-            .map(|(x, y)| (x, y * scale))
-            .collect()
-    };
-    let layers: Vec<Vec<(f64, f64)>> = (0..KINDS.len()).map(layer).collect();
+    let layers = stacked(&ns, &cols, (lo_d, hi_d));
     let tail_top = layers[KINDS.len() - 1]
         .iter()
         .zip(&layers[0])
