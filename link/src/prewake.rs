@@ -59,7 +59,8 @@ pub enum Catch {
     Caught = 1,
     /// The message was already there when the process woke (the wake-up came late).
     Late = 2,
-    /// The spin ran out before the message came; the process blocked on the event.
+    /// The spin ran out before the message came; the process then looked for it every 50 µs
+    /// for up to 5 ms, then blocked on the event.
     FellBack = 3,
 }
 
