@@ -7,12 +7,21 @@ set -eu
 dir=$1; shift
 kairos=${KAIROS:-target/release/kairos}
 t=/sys/kernel/tracing
-[ -e $t/trace ] || mount -t tracefs nodev $t
+mounted=0
+if [ ! -e $t/trace ]; then mount -t tracefs nodev $t; mounted=1; fi
 old_clock=$(sed 's/.*\[\(.*\)\].*/\1/' $t/trace_clock)
+old_on=$(cat $t/tracing_on)
+old_size=$(sed 's/ .*//' $t/buffer_size_kb)
+old_switch=$(cat $t/events/sched/sched_switch/enable)
+# As it was found: clock, buffer size (this one is 128 MiB a CPU), the event, tracing_on, and
+# tracefs unmounted if it was.
 cleanup() {
     echo 0 > $t/tracing_on
-    echo 0 > $t/events/sched/sched_switch/enable
+    echo "$old_switch" > $t/events/sched/sched_switch/enable
     echo "$old_clock" > $t/trace_clock
+    echo "$old_size" > $t/buffer_size_kb
+    echo "$old_on" > $t/tracing_on
+    if [ $mounted = 1 ]; then umount $t; fi
 }
 trap cleanup EXIT
 echo mono > $t/trace_clock

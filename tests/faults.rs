@@ -401,7 +401,8 @@ fn two_demos_under_cpu_load_give_correct_separate_reports() {
         assert_eq!(r["run_id"], format!("{id}-st"));
         for v in [&r, &r["baseline"]] {
             for svc in ["sample", "command", "schedule"] {
-                assert_eq!(v["messages"][svc]["sent"], v["messages"][svc]["received"]);
+                let m = &v["messages"][svc];
+                assert_eq!(m["sent"], m["received"], "{svc}: {m} (all: {})", v["messages"]);
             }
             assert_eq!(v["latency_us"]["count"], v["commands_applied"]);
             assert!(v["latency_us"]["p99"].as_f64().unwrap() >= v["latency_us"]["p50"].as_f64().unwrap());
