@@ -108,9 +108,10 @@ fn counts_agree_but(r: &Value, lossy: bool) {
     let crossed = samples + u(b, &["messages", "command", "sent"]) + u(b, &["messages", "schedule", "sent"]);
     assert_eq!(u(n, &["messages"]), crossed, "{n}");
     assert_eq!(u(n, &["lost"]), 0, "{n}");
-    // The bytes are the payloads' own: a sample 1400, a command 88, a schedule 72.
-    let bytes =
-        1400 * samples + 88 * u(b, &["messages", "command", "sent"]) + 72 * u(b, &["messages", "schedule", "sent"]);
+    // The bytes are the payloads' own: a sample 1400, a command 96, a schedule 72.
+    let bytes = 1400 * samples
+        + std::mem::size_of::<kairos_link::payload::Command>() as u64 * u(b, &["messages", "command", "sent"])
+        + 72 * u(b, &["messages", "schedule", "sent"]);
     assert_eq!(u(n, &["bytes"]), bytes, "{n}");
     assert!(
         u(n, &["wire_bytes"]) > bytes,

@@ -176,7 +176,7 @@ pub fn run(args: &kairos_bench::BenchArgs) -> Result<ExitCode> {
     let (st, pe) = (side(&demo), side(&demo["baseline"]));
     let report = json!({
         "machine": kairos_bench::machine(),
-        "floor": {"what": "zenoh ping-pong, 1400 B out, 88 B back, on the veth pair",
+        "floor": {"what": "zenoh ping-pong, 1400 B out, 96 B back, on the veth pair",
                   "count": count, "interval_ms": interval_ms, "rtt_us": floor["rtt_us"], "missing": floor["missing"]},
         "self_triggered": st,
         "periodic": pe,

@@ -1,6 +1,6 @@
 //! The network's floor for `kairos bench --hosts 2`: a plain zenoh ping-pong between the two
 //! hosts, on the same zenoh configuration as the link ([`Endpoints::zenoh_config`]) and with
-//! the loop's own sizes — a sample's 1400 bytes out, a command's 88 back — but no iceoryx2,
+//! the loop's own sizes — a sample's 1400 bytes out, a command's 96 back — but no iceoryx2,
 //! no tunnel and no roles. The loop's latency over this floor is what kairos adds.
 
 use std::sync::mpsc;
