@@ -117,11 +117,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             opts,
             clock,
             dt: setup.sim.dt_s,
-            prewake: if prewake_on {
-                Prewake::new(opts.prewake_budget)
-            } else {
-                Prewake::default()
-            },
+            prewake: Prewake::for_loop(prewake_on, opts.prewake_budget),
             due: None,
             next_step: None,
             next_deadline: None,
@@ -339,9 +335,9 @@ impl<'a, S: Transport> Driver<'a, S> {
         let now = now_ns();
         a.on_command(c, now, now_step);
         let own = std::mem::take(&mut self.catch);
+        let next_sample = self.next_sample_ns(c);
         if !self.clock.lockstep() {
-            let overrun = now > self.next_sample_ns(c);
-            self.tail.record(c, own, now, overrun);
+            self.tail.record(c, own, now, now > next_sample);
         }
         self.cpu0.get_or_insert_with(cpu_time_s);
         if let Some(d) = self.missed.take() {
@@ -351,7 +347,7 @@ impl<'a, S: Transport> Driver<'a, S> {
         self.due = next_wall.map(|w| w + self.margin_ns());
         self.next_step = a.schedule_known().then_some(c.step + c.interval_steps);
         if self.prewake_on && c.step + c.interval_steps < a.end() {
-            self.next_deadline = Some(self.next_sample_ns(c));
+            self.next_deadline = Some(next_sample);
         }
         if self.clock.lockstep() {
             self.advance(a)

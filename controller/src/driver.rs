@@ -124,11 +124,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             waiter,
             opts,
             clock,
-            prewake: if prewake_on {
-                Prewake::new(opts.prewake_budget)
-            } else {
-                Prewake::default()
-            },
+            prewake: Prewake::for_loop(prewake_on, opts.prewake_budget),
             step_hist: DurationHistogram::default(),
             due: None,
             next_deadline: None,

@@ -180,6 +180,16 @@ impl Prewake {
         }
     }
 
+    /// [`Prewake::new`] for a loop that pre-wakes (`on`), else an unused default (the thread's
+    /// timer slack left as it is).
+    pub fn for_loop(on: bool, share: f64) -> Prewake {
+        if on {
+            Prewake::new(share)
+        } else {
+            Prewake::default()
+        }
+    }
+
     /// The wake-ahead margin for an interval of `interval_ns` (None: not known yet), ns, and
     /// whether the budget cut it: before anything is measured, 300 µs (what clock_nanosleep's
     /// lateness needs on the machines measured).
