@@ -259,7 +259,7 @@ impl Cmd {
             } => Some(crate::cmd::link::LinkArgs {
                 run_id,
                 root: root.as_deref(),
-                endpoints: kairos_link::tunnel::Endpoints {
+                endpoints: kairos_link::hosts::Endpoints {
                     listen: listen.clone(),
                     connect: connect.clone(),
                 },

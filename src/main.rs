@@ -8,6 +8,7 @@ mod cmd;
 mod demo;
 mod error;
 mod fleet;
+mod net;
 mod options;
 mod paper;
 mod plot;
@@ -29,6 +30,46 @@ fn main() -> ExitCode {
     // instead of a panic in println!.
     // SAFETY: restoring a signal's default disposition.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    quiet_on_write_errors();
+    let code = parse_and_run();
+    // print! without a newline stays buffered until here: a write error then is the run's too.
+    if let Err(e) = std::io::Write::flush(&mut std::io::stdout()) {
+        write_failed("stdout", &e.to_string());
+    }
+    code
+}
+
+/// A write error on stdout or stderr (`kairos sim > /dev/full`) ends the process with exit 1
+/// and one line, whatever command was printing: `println!` panics on such an error, and this
+/// hook turns that panic into the line. Any other panic keeps the default report.
+fn quiet_on_write_errors() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        for stream in ["stdout", "stderr"] {
+            if let Some(why) = msg.strip_prefix(&format!("failed printing to {stream}: ")) {
+                write_failed(stream, why);
+            }
+        }
+        default(info);
+    }));
+}
+
+/// Say (where stderr still takes it) that `stream` could not be written, and exit 1.
+fn write_failed(stream: &str, why: &str) -> ! {
+    let _ = std::io::Write::write_all(
+        &mut std::io::stderr(),
+        format!("kairos: cannot write to {stream}: {why}\n").as_bytes(),
+    );
+    std::process::exit(1)
+}
+
+fn parse_and_run() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

@@ -2,7 +2,6 @@
 //! the user's.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::{anyhow, Result};
 use kairos_link::{LinkError, LoopOptions};
@@ -34,18 +33,30 @@ pub fn default_speed(t_end_s: f64) -> f64 {
     (2.0 * t_end_s / 14.0).max(1.0)
 }
 
-/// Check the loop flags; `default_speed` applies when `--speed` is not given.
-pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
-    let speed = lp.speed.unwrap_or(default_speed);
+/// The longest wall time a realtime run may take: 30 days. A slower `--speed` (say 1e-300)
+/// would make a run nobody can wait for, and its deadlines overflow the clock.
+pub const MAX_WALL_S: f64 = 30.0 * 86_400.0;
+
+/// Check the loop flags of a run of `t_end_s` plant seconds; [`default_speed`] applies when
+/// `--speed` is not given.
+pub fn loop_options(lp: &LoopArgs, t_end_s: f64) -> Result<LoopOptions> {
+    let speed = lp.speed.unwrap_or(default_speed(t_end_s));
     if !(speed.is_finite() && speed > 0.0 && speed <= 1e4) {
         return Err(user_msg(format!("--speed: must be in (0, 1e4], got {speed}")));
+    }
+    let wall_s = t_end_s / speed;
+    if lp.clock == kairos_link::ClockMode::Realtime && (wall_s.is_nan() || wall_s > MAX_WALL_S) {
+        return Err(user_msg(format!(
+            "--speed: a realtime run of {t_end_s:.3e} plant seconds at {speed:e}x takes {wall_s:.3e} s of wall time, at most {MAX_WALL_S:e} (30 days)"
+        )));
     }
     for (name, v) in [
         ("--startup-timeout", lp.startup_timeout),
         ("--peer-timeout", lp.peer_timeout),
     ] {
-        if !(v.is_finite() && v > 0.0 && v <= 3600.0) {
-            return Err(user_msg(format!("{name}: must be in (0, 3600] s, got {v}")));
+        // At least 1 ms: a shorter one is zero once it is a Duration's whole nanoseconds.
+        if !(v.is_finite() && (1e-3..=3600.0).contains(&v)) {
+            return Err(user_msg(format!("{name}: must be in [0.001, 3600] s, got {v:e}")));
         }
     }
     if !(lp.margin_ms.is_finite() && (1.0..=60_000.0).contains(&lp.margin_ms)) {
@@ -57,9 +68,9 @@ pub fn loop_options(lp: &LoopArgs, default_speed: f64) -> Result<LoopOptions> {
     let o = LoopOptions {
         clock: lp.clock,
         speed,
-        startup_timeout: Duration::from_secs_f64(lp.startup_timeout),
-        peer_timeout: Duration::from_secs_f64(lp.peer_timeout),
-        margin: Duration::from_secs_f64(lp.margin_ms * 1e-3),
+        startup_timeout: kairos_link::clock::secs(lp.startup_timeout),
+        peer_timeout: kairos_link::clock::secs(lp.peer_timeout),
+        margin: kairos_link::clock::secs(lp.margin_ms * 1e-3),
         safe: lp.safe,
         checkpoint: lp.checkpoint,
         resume: lp.resume,

@@ -4,7 +4,9 @@
 //! test asserts on the demo's JSON: the virtual run is `kairos sim` bit for bit, the realtime
 //! run's counts agree on both hosts and with the bytes on the network, a link taken down or a
 //! link process killed is survived. Tests that need the namespaces say SKIP (with the reason)
-//! where this process may not make them. The namespace tests run one at a time.
+//! where this process may not make them. The namespace tests run one at a time. Built with
+//! the `hosts` feature only (the README's test command has `--all-features`).
+#![cfg(feature = "hosts")]
 
 mod common;
 

@@ -150,9 +150,9 @@ impl<'a, S: Transport> Driver<'a, S> {
             || {
                 let claimed = check()?;
                 Ok(claimed
-                    && p.commands.publishers() >= 1
+                    && p.commands.publishers_connected() >= 1
                     && p.plant.subscribers() >= 1
-                    && p.ticks.as_ref().is_none_or(|t| t.publishers() >= 1))
+                    && p.ticks.as_ref().is_none_or(|t| t.publishers_connected() >= 1))
             },
         )
     }
@@ -258,6 +258,11 @@ impl<'a, S: Transport> Driver<'a, S> {
                 return Ok(Event::Deadline);
             }
             if a.paced_by_wall() && self.clock.epoch_ns().is_some() {
+                // The wall pace sleeps (restarted after signals), never in the waiter that
+                // answers a termination request: look for one here, at most a step after it came.
+                if kairos_link::os::termination_requested() {
+                    return Err(LinkError::Terminated);
+                }
                 self.pace(a)?;
             } else if !self.prewait() {
                 self.block()?;

@@ -107,7 +107,7 @@ pub fn run_mode(exe: &Path, mode: &Mode, t_end_s: f64, tag: &str) -> Result<Valu
         .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("cannot start the {} mode", mode.name))?;
-    let hard = Duration::from_secs_f64(t_end_s + 60.0);
+    let hard = kairos_link::clock::secs(t_end_s + 60.0);
     loop {
         if child.try_wait()?.is_some() {
             break;

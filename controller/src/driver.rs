@@ -151,7 +151,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// The sensor publishes samples and the actuator and the sensor take what this sends.
     pub fn peers_connected(&self) -> bool {
         let p = self.ports;
-        p.samples.publishers() >= 1
+        p.samples.publishers_connected() >= 1
             && p.commands.subscribers() >= 1
             && p.schedules.get().is_some_and(|s| s.subscribers() >= 1)
     }

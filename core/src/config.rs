@@ -75,6 +75,10 @@ pub struct RunConfig {
     /// plant's: a loop started elsewhere runs the same controller.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub x0: Option<Vec<f64>>,
+    /// The run is `kairos train`: irl learns offline from the policy of `--init`, so W0 need
+    /// not be admissible (an online run's must: `check_admissible`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub offline: bool,
 }
 
 /// The default `--seed`.
@@ -93,7 +97,7 @@ impl RunConfig {
             epsilon: 1e-3,
             max_interval_s: 2.0,
             min_interval_s: None,
-            event_check_s: 1e-3,
+            event_check_s: DEFAULT_EVENT_CHECK_S,
             critic: None,
             t_end_s: None,
             grid: true,
@@ -107,9 +111,10 @@ impl RunConfig {
             noise: 0.0,
             seed: DEFAULT_SEED,
             pushes: Vec::new(),
-            guard_period_s: 0.05,
+            guard_period_s: DEFAULT_GUARD_PERIOD_S,
             extrapolate: false,
             x0: None,
+            offline: false,
         }
     }
 }
@@ -174,7 +179,14 @@ struct Numbers {
     period: f64,
     min_interval: f64,
     t_end: f64,
+    event_check: f64,
+    guard_period: f64,
 }
+
+/// The default `--event-check`, s (or --dt when that is coarser).
+pub const DEFAULT_EVENT_CHECK_S: f64 = 1e-3;
+/// The default `--guard-period`, s (or --dt when that is coarser).
+pub const DEFAULT_GUARD_PERIOD_S: f64 = 0.05;
 
 impl Numbers {
     fn resolve(cfg: &RunConfig, d: &PlantDefaults) -> Result<Numbers, ConfigError> {
@@ -201,8 +213,12 @@ impl Numbers {
             min_interval >= dt && min_interval <= cfg.max_interval_s,
             "in [--dt, --max-interval]",
         )?;
-        check("--event-check", cfg.event_check_s, cfg.event_check_s >= dt, "≥ --dt")?;
-        check("--guard-period", cfg.guard_period_s, cfg.guard_period_s >= dt, "≥ --dt")?;
+        // The defaults (1 ms, 50 ms) follow a coarser --dt; a value given is checked as given.
+        let defaulted = |v: f64, default: f64| if v == default { v.max(dt) } else { v };
+        let event_check = defaulted(cfg.event_check_s, DEFAULT_EVENT_CHECK_S);
+        let guard_period = defaulted(cfg.guard_period_s, DEFAULT_GUARD_PERIOD_S);
+        check("--event-check", event_check, event_check >= dt, "≥ --dt")?;
+        check("--guard-period", guard_period, guard_period >= dt, "≥ --dt")?;
         check(
             "--noise",
             cfg.noise,
@@ -210,7 +226,8 @@ impl Numbers {
             "in [0, 1e6]",
         )?;
         let t_end = cfg.t_end_s.unwrap_or(d.t_end_s);
-        check("--t-end", t_end, t_end > 0.0 && t_end <= 1e6, "in (0, 1e6] s")?;
+        // At least one integration step: a shorter run has no sample to report.
+        check("--t-end", t_end, t_end >= dt && t_end <= 1e6, "in [--dt, 1e6] s")?;
         if let Some(u) = cfg.u_max {
             check("--u-max", u, u > 0.0, "> 0")?;
         }
@@ -224,8 +241,8 @@ impl Numbers {
             ("--period", period),
             ("--max-interval", cfg.max_interval_s),
             ("--min-interval", min_interval),
-            ("--event-check", cfg.event_check_s),
-            ("--guard-period", cfg.guard_period_s),
+            ("--event-check", event_check),
+            ("--guard-period", guard_period),
         ];
         for (field, v) in durations {
             if v / dt > MAX_STEPS {
@@ -246,6 +263,8 @@ impl Numbers {
             period,
             min_interval,
             t_end,
+            event_check,
+            guard_period,
         })
     }
 }
@@ -264,9 +283,9 @@ impl Numbers {
             epsilon: cfg.epsilon,
             max_interval_s: cfg.max_interval_s,
             min_interval_s: self.min_interval,
-            event_check_s: cfg.event_check_s,
+            event_check_s: self.event_check,
             dt_s: self.dt,
-            guard_period_s: cfg.guard_period_s,
+            guard_period_s: self.guard_period,
             noise_band,
             sensor_noise_band,
         }
@@ -388,6 +407,9 @@ impl Setup {
             _ => None,
         };
         let w_start = train.as_ref().map_or(w0, |t| t.weights.clone());
+        if law == CriticLaw::Irl && !cfg.offline {
+            check_admissible(&plant, &basis, &w_start)?;
+        }
         let tcfg = num.trigger(cfg, kind, plant.n);
         let constants = PaperConstants::estimate(&plant, &basis, &w_start, &x0_box, &d.n_band);
         let gains = CriticGains {
@@ -436,6 +458,32 @@ impl Setup {
     pub fn world_is_model(&self) -> bool {
         Arc::ptr_eq(&self.world.plant, &self.plant)
     }
+}
+
+/// Online `irl` improves the policy it starts from, so that policy must stabilise the plant
+/// (policy iteration's admissibility; docs/learning.md): the policy of W0 on the linearisation
+/// at the origin, A − B·K(W0), must be Hurwitz. W0 = 0 (a plant file without `[critic] w0`) on
+/// an unstable plant is u = 0, nothing to improve: the run would learn nothing while the plant
+/// falls.
+fn check_admissible(plant: &Plant, basis: &Basis, w0: &[f64]) -> Result<(), ConfigError> {
+    let n = plant.n;
+    let a = plant.jacobian_f(&vec![0.0; n]);
+    let k = crate::irl::gain_of(plant, basis, w0);
+    let mut g = [0.0; crate::plant::MAX_N * crate::plant::MAX_M];
+    plant.g(&vec![0.0; n], &mut g);
+    let b = nalgebra::DMatrix::from_row_slice(n, plant.m, &g[..n * plant.m]);
+    let closed = &a - &b * &k;
+    if crate::linalg::is_hurwitz(&closed) {
+        return Ok(());
+    }
+    Err(ConfigError::invalid(
+        "critic.w0",
+        format!(
+            "online --critic irl needs an initial policy that stabilises the plant, and W0 = {:?} does not (the closed loop's linearisation at the origin has an eigenvalue with real part {:.3e} >= 0): give [critic] w0 in the plant file, e.g. the weights of `kairos train --critic pi --init lqr --json`, or learn offline with `kairos train --critic irl --init lqr`",
+            w0.iter().map(|v| (v * 1e6).round() / 1e6).collect::<Vec<_>>(),
+            crate::linalg::spectral_abscissa(&closed)
+        ),
+    ))
 }
 
 /// The critic law and the trigger: the flags', else the plant's defaults (a preset's trigger is

@@ -16,6 +16,7 @@ pub mod integrate;
 pub mod irl;
 pub mod linalg;
 mod names;
+pub mod outcome;
 pub mod plant;
 pub mod riccati;
 pub mod rng;

@@ -59,8 +59,11 @@ pub struct SimReport {
     pub final_state: Vec<f64>,
     /// FNV-1a over (step, x_k, u_k) of every sample.
     pub trajectory_hash: String,
-    /// `ok` or `diverged`.
+    /// `ok`, `diverged`, or `not_stabilised` (completed, not settled, and no closer to the
+    /// origin than it started: core/src/outcome.rs).
     pub status: String,
+    /// Why the run is not `ok`, when it is not (the divergence's reason, or the outcome's).
+    pub status_reason: Option<String>,
     /// When the run diverged, s.
     pub diverged_at_s: Option<f64>,
     /// Why it diverged.
@@ -180,6 +183,14 @@ fn report(
     let guarded = controller.trigger().config.kind == crate::trigger::TriggerKind::Guarded;
     let dt = integ.dt_s();
     let (imin, imax, imean) = log.intervals_s(dt);
+    let settled = divergence.is_none() && integ.settling_time_s().is_some();
+    let status = if divergence.is_some() {
+        "diverged"
+    } else if !crate::outcome::stabilised(side.world, integ.x(), settled) {
+        crate::outcome::NOT_STABILISED
+    } else {
+        "ok"
+    };
     SimReport {
         samples: log.samples,
         interval_min_s: imin,
@@ -194,10 +205,15 @@ fn report(
         weights: controller.weights().to_vec(),
         final_state: integ.x().to_vec(),
         trajectory_hash: log.hash_hex(),
-        status: if divergence.is_some() { "diverged" } else { "ok" }.into(),
+        status: status.into(),
+        status_reason: match (&divergence, status) {
+            (Some((_, d)), _) => Some(d.describe()),
+            (None, crate::outcome::NOT_STABILISED) => Some(crate::outcome::describe(side.world, integ.x())),
+            _ => None,
+        },
         diverged_at_s: divergence.map(|(s, _)| s as f64 * dt),
         diverged_reason: divergence.map(|(_, d)| d.describe()),
-        settled: divergence.is_none() && integ.settling_time_s().is_some(),
+        settled,
         guard_wakeups: guarded.then_some(side.looks),
         pushes: side.reactions.report(),
         critic_updates: controller.critic().updates(),

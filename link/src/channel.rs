@@ -16,6 +16,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::{
     BackpressureStrategy, CallbackProgression, Node, PortFactory, ServiceName, SignalHandlingMode, WaitSetBuilder,
     WaitSetGuard, ZeroCopySend,
@@ -98,7 +99,7 @@ fn open_err(name: &str, e: PublishSubscribeOpenOrCreateError) -> LinkError {
     }
 }
 
-pub(crate) fn open_pubsub<S: Service, T: Payload>(
+pub fn open_pubsub<S: Service, T: Payload>(
     node: &Node<S>,
     name: &str,
     qos: Qos,
@@ -129,8 +130,8 @@ fn open_event<S: Service>(node: &Node<S>, name: &str) -> Result<EventSvc<S>, Lin
 }
 
 /// A listener on the event service of channel `name`, opened (or created) with the settings
-/// the roles use (`kairos link`'s local wake-ups, link/src/tunnel/mod.rs).
-pub(crate) fn open_listener(node: &Node<crate::Ipc>, name: &str) -> Result<Listener<crate::Ipc>, LinkError> {
+/// the roles use (`kairos link`'s local wake-ups, tunnel/src/lib.rs).
+pub fn open_listener(node: &Node<crate::Ipc>, name: &str) -> Result<Listener<crate::Ipc>, LinkError> {
     open_event(node, name)?
         .listener_builder()
         .create()
@@ -292,6 +293,22 @@ impl<S: Service, T: Payload> Rx<S, T> {
     /// Publishers connected now.
     pub fn publishers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Publishers of the channel now, each connected to this receiver before this returns
+    /// (the start-up checks use it). iceoryx2 connects a subscriber to the publishers that
+    /// exist when it is created, and to later ones only at its next receive: a controller that
+    /// opened its schedule sender after the sensor's receiver, answered a one-sample run's only
+    /// sample and left before the sensor's first receive took its message with it (a virtual
+    /// demo of one sample failed about one run in ten). Once connected, a publisher that
+    /// leaves with messages pending leaves them for us. Counted first, connected after: a
+    /// publisher counted is one that the connect sees.
+    pub fn publishers_connected(&self) -> usize {
+        let n = self.publishers();
+        if n > 0 {
+            let _ = self.subscriber.update_connections();
+        }
+        n
     }
 
     /// Take one waiting message into the receiver's stash (the next [`Rx::drain`] hands it
@@ -561,5 +578,21 @@ impl<T: Payload> Observer<T> {
     /// Publishers connected now.
     pub fn publishers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// Publishers of the channel now, each connected to this receiver before this returns
+    /// (the start-up checks use it). iceoryx2 connects a subscriber to the publishers that
+    /// exist when it is created, and to later ones only at its next receive: a controller that
+    /// opened its schedule sender after the sensor's receiver, answered a one-sample run's only
+    /// sample and left before the sensor's first receive took its message with it (a virtual
+    /// demo of one sample failed about one run in ten). Once connected, a publisher that
+    /// leaves with messages pending leaves them for us. Counted first, connected after: a
+    /// publisher counted is one that the connect sees.
+    pub fn publishers_connected(&self) -> usize {
+        let n = self.publishers();
+        if n > 0 {
+            let _ = self.subscriber.update_connections();
+        }
+        n
     }
 }

@@ -9,7 +9,7 @@
 //! The wall-clock primitives (`now_ns`, `sleep_until_ns`, CPU time) live in [`crate::os`] and
 //! are re-exported here.
 
-pub use crate::os::{allowed_cpus, cpu_time_s, now_ns, pin_to_cpu, realtime_priority, sleep_until_ns};
+pub use crate::os::{allowed_cpus, cpu_time_s, now_ns, pin_to_cpu, realtime_priority, secs, sleep_until_ns};
 
 /// Plant time as a role's driver sees it.
 pub trait Clock {
@@ -50,7 +50,7 @@ impl Clock for Monotonic {
             .map_or(0.0, |e| now_ns().saturating_sub(e) as f64 * 1e-9 * self.speed)
     }
     fn wall_of(&self, t_s: f64) -> Option<u64> {
-        self.epoch_ns.map(|e| e + self.wall_span_ns(t_s))
+        self.epoch_ns.map(|e| e.saturating_add(self.wall_span_ns(t_s)))
     }
     fn wall_span_ns(&self, span_s: f64) -> u64 {
         (span_s / self.speed * 1e9) as u64

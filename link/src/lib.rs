@@ -11,13 +11,15 @@
 //! - [`event`]: what a role's driver hands its role.
 //! - [`options`]: the loop options every process shares; [`error`]: [`LinkError`].
 //! - [`prewake`]: schedule-aware wake-up; [`stats`]: bounded hdrhistograms.
-//! - [`tunnel`]: a run across hosts (`kairos link`: iceoryx2's tunnel over zenoh).
+//! - [`hosts`]: what two hosts' links share (the endpoints, the report of `kairos link`); its
+//!   zenoh side is the kairos-tunnel crate (tunnel/src/lib.rs, the `hosts` feature).
 
 pub mod channel;
 pub mod checkpoint;
 pub mod clock;
 pub mod error;
 pub mod event;
+pub mod hosts;
 pub mod membership;
 pub mod options;
 pub mod os;
@@ -26,7 +28,6 @@ pub mod prewake;
 pub mod root;
 pub mod scope;
 pub mod stats;
-pub mod tunnel;
 
 pub use channel::{attach, wait_for, wait_once, wait_until, waitset, Payload, Qos, Rx, Transport, Tx, Waiter, Wake};
 pub use clock::Clock;

@@ -81,22 +81,41 @@ fn holder_pid(path: &Path) -> String {
         .map_or("another process".into(), |p| format!("pid {p}"))
 }
 
+/// Whether `path` still names the file `f` has open. A claim's file is unlinked by its holder
+/// with the lock held (`Claim::drop`, `remove_stale_demo_lock`): a process that was waiting on
+/// that file then gets the lock on a file nobody else can open, which excludes nobody.
+fn names(path: &Path, f: &File) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (f.metadata(), std::fs::symlink_metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
 /// Take the exclusive lock `path`, writing `content` (with this pid) into it. `what` names
-/// the thing claimed in the error.
+/// the thing claimed in the error. Lock, then verify that the path still names the locked
+/// file (else open it again): every unlinker holds the lock of the file the path names, so a
+/// verified lock is the only one on that name.
 fn claim_file(path: PathBuf, what: String, content: Value, remove_on_drop: bool) -> Result<Claim, LinkError> {
-    let mut f = open_lock(&path).map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", path.display())))?;
     // Peers probe claims with a brief shared lock (verify_peers, leave_last): retry for
     // 50 ms before calling the claim taken.
     let t0 = Instant::now();
-    while !try_flock(&f, libc::LOCK_EX) && t0.elapsed() < Duration::from_millis(50) {
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    if !try_flock(&f, libc::LOCK_EX) {
-        return Err(LinkError::Taken {
-            what,
-            holder: holder_pid(&path),
-        });
-    }
+    let mut f = loop {
+        let f = open_lock(&path).map_err(|e| LinkError::BadRoot(format!("cannot create '{}': {e}", path.display())))?;
+        while !try_flock(&f, libc::LOCK_EX) && t0.elapsed() < Duration::from_millis(50) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if !try_flock(&f, libc::LOCK_EX) {
+            return Err(LinkError::Taken {
+                what,
+                holder: holder_pid(&path),
+            });
+        }
+        if names(&path, &f) {
+            break f;
+        }
+        // The file its last holder unlinked as we waited: dropping `f` lets go of it.
+    };
     let body = serde_json::json!({"pid": std::process::id(), "config": content});
     let _ = f.set_len(0);
     let _ = f.rewind();
@@ -134,6 +153,48 @@ fn held(path: &Path) -> bool {
         }
         Err(_) => false,
     }
+}
+
+/// The runs of a `kairos demo` on `run_id` (its self-triggered run and its periodic baseline).
+pub const DEMO_RUNS: [&str; 2] = ["st", "pe"];
+
+/// Refuse (as [`LinkError::Taken`], naming the role and its pid) a demo run id any of whose
+/// runs (`<id>-st`, `<id>-pe`) has a role claimed by a live process: a role started by hand
+/// there would take the demo's place (its own role refused, the other two running with the
+/// outsider). Creates nothing.
+pub fn check_demo_runs_free(root: &Path, run_id: &str) -> Result<(), LinkError> {
+    for suffix in DEMO_RUNS {
+        let id = format!("{run_id}-{suffix}");
+        let Some(scope) = RunScope::existing(&id, root)? else {
+            continue;
+        };
+        if let Some(role) = scope.live_roles().first() {
+            let holder = scope
+                .held_claim(role)
+                .and_then(|c| c["pid"].as_u64())
+                .map_or("another process".to_string(), |p| format!("pid {p}"));
+            return Err(LinkError::Taken {
+                what: format!("run id '{run_id}': the {role} of its run '{id}'"),
+                holder,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The pid of the supervisor (`kairos demo`) whose run `run_id` is (`<id>-st`, `<id>-pe`), when
+/// a live one holds that demo's id under the run directory's parent `root`.
+pub fn demo_holding(root: &Path, run_id: &str) -> Option<u32> {
+    let base = DEMO_RUNS.iter().find_map(|s| run_id.strip_suffix(&format!("-{s}")))?;
+    let path = root.join(format!("kairos_{base}.lock"));
+    if !held(&path) {
+        return None;
+    }
+    Some(
+        read_holder(&path)
+            .and_then(|v| v["pid"].as_u64())
+            .map_or(0, |p| p as u32),
+    )
 }
 
 /// Whether a supervisor (`kairos demo`) holds the run id `run_id` under `root` now.
@@ -188,7 +249,7 @@ impl RunScope {
     }
 
     /// Hold `role`'s claim here for a role that runs on another host (`kairos link`,
-    /// link/src/tunnel/roster.rs): its configuration as it claimed it there, marked ready, with
+    /// tunnel/src/roster.rs): its configuration as it claimed it there, marked ready, with
     /// the host and pid it runs as. Refused while a process of this host holds the role.
     pub fn claim_proxy(&self, role: &str, claim: &Value, host: &str, pid: u32) -> Result<Claim, LinkError> {
         let what = format!("the {role} of run '{}'", self.run_id());
@@ -278,7 +339,9 @@ impl RunScope {
         let Some(root) = self.root.parent() else { return };
         let path = root.join(format!("kairos_{base}.lock"));
         if let Ok(f) = File::open(&path) {
-            if try_flock(&f, libc::LOCK_EX) {
+            // Unlink only the file this lock is on: between the open and the lock it may have
+            // been unlinked, and the name taken by a new demo's file.
+            if try_flock(&f, libc::LOCK_EX) && names(&path, &f) {
                 let _ = std::fs::remove_file(&path);
             }
         }
@@ -356,6 +419,33 @@ impl RunScope {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A demo ends (its claim unlinks the lock file) while a second one of the same id waits
+    /// for the lock: the second gets the id, and a third must then be refused. flock locks
+    /// belong to open files, so two opens in one process conflict as two processes do.
+    #[test]
+    fn a_run_id_taken_over_as_its_holder_leaves_stays_exclusive() {
+        let root = std::env::temp_dir().join(format!("kairos-claim-race-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        for _ in 0..20 {
+            let a = claim_run_id(&root, "x").unwrap();
+            let r2 = root.clone();
+            let b = std::thread::spawn(move || claim_run_id(&r2, "x"));
+            // Inside B's 50 ms of retries.
+            std::thread::sleep(Duration::from_millis(15));
+            drop(a);
+            let b = b.join().unwrap().expect("B takes the id over");
+            let c = claim_run_id(&root, "x");
+            assert!(
+                matches!(c, Err(LinkError::Taken { .. })),
+                "a third claim beside B: {c:?}"
+            );
+            drop(b);
+            assert!(!root.join("kairos_x.lock").exists());
+        }
+        let _ = std::fs::remove_dir_all(&root);
+    }
 
     #[test]
     fn differing_names_each_field_once() {

@@ -1,6 +1,16 @@
 //! The operating system's side of time and CPUs: CLOCK_MONOTONIC timestamps shared by all
 //! processes, absolute-deadline sleep, CPU time, affinity and scheduling class.
 
+/// A span of `s` seconds as a [`Duration`], saturating: NaN and negative spans are zero, and a
+/// span past what a `Duration` holds is `Duration::MAX` (a user's numbers feed these: a run
+/// timeout of t_end / speed must never panic).
+pub fn secs(s: f64) -> std::time::Duration {
+    if s.is_nan() || s <= 0.0 {
+        return std::time::Duration::ZERO;
+    }
+    std::time::Duration::try_from_secs_f64(s).unwrap_or(std::time::Duration::MAX)
+}
+
 /// CLOCK_MONOTONIC now, ns.
 #[inline]
 pub fn now_ns() -> u64 {
@@ -90,4 +100,33 @@ pub fn realtime_priority(priority: i32) -> bool {
 /// termination request before their first wait is a clean exit rather than the default death.
 pub fn termination_requested() -> bool {
     iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}
+
+extern "C" fn hangup_as_terminate(_: libc::c_int) {
+    // SAFETY: getpid and kill are async-signal-safe; iceoryx2's handler takes the SIGTERM.
+    unsafe { libc::kill(libc::getpid(), libc::SIGTERM) };
+}
+
+/// Install the termination handling of a process of the loop: iceoryx2's handler for SIGINT
+/// and SIGTERM (what its WaitSet answers), and SIGHUP (a closed terminal) as SIGTERM: iceoryx2
+/// leaves SIGHUP at its default, death, which left the run's files behind.
+pub fn handle_termination() {
+    let _ = termination_requested();
+    // SAFETY: installing a handler that only calls async-signal-safe functions.
+    unsafe { libc::signal(libc::SIGHUP, hangup_as_terminate as *const () as libc::sighandler_t) };
+}
+
+#[cfg(test)]
+mod secs_tests {
+    use super::secs;
+    use std::time::Duration;
+
+    #[test]
+    fn secs_saturates_instead_of_panicking() {
+        assert_eq!(secs(1.5), Duration::from_millis(1500));
+        assert_eq!(secs(f64::NAN), Duration::ZERO);
+        assert_eq!(secs(-3.0), Duration::ZERO);
+        assert_eq!(secs(0.3 / 1e-300), Duration::MAX);
+        assert_eq!(secs(f64::INFINITY), Duration::MAX);
+    }
 }

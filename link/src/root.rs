@@ -36,6 +36,10 @@ pub fn dir_name(run_id: &str) -> String {
 /// owned by another user and writable by others is refused. Nothing in it is touched.
 pub fn check_root(root: &Path) -> Result<(), LinkError> {
     let shown = root.display();
+    // Without its trailing slashes: `/tmp/L/` names what the link /tmp/L points to, so the
+    // link itself would go unseen.
+    let bare = root.to_str().map(|s| s.trim_end_matches('/')).filter(|s| !s.is_empty());
+    let root = bare.map_or(root, Path::new);
     match std::fs::symlink_metadata(root) {
         Ok(md) => {
             if md.file_type().is_symlink() {

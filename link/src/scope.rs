@@ -229,6 +229,14 @@ fn check_root_path(root: &Path) -> Result<(), LinkError> {
             root_s.trim_end_matches('/')
         )));
     }
+    // iceoryx2's paths take printable ASCII only (it said "ExceedsMaximumLength" of others,
+    // after the run's directory was made); refused here, before anything is created.
+    if let Some(c) = root_s.chars().find(|c| !(c.is_ascii_graphic() || *c == ' ')) {
+        return Err(LinkError::BadRoot(format!(
+            "{:?} has the character {c:?}: a root path is printable ASCII",
+            root_s
+        )));
+    }
     Ok(())
 }
 

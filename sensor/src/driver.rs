@@ -49,8 +49,8 @@ impl<S: Transport> Ports<S> {
     /// Whether the controller and the actuator are connected.
     fn connected(&self) -> bool {
         self.samples.subscribers() >= 1
-            && self.schedule.publishers() >= 1
-            && self.plant.publishers() >= 1
+            && self.schedule.publishers_connected() >= 1
+            && self.plant.publishers_connected() >= 1
             && self.tick.as_ref().is_none_or(|t| t.subscribers() >= 1)
     }
 

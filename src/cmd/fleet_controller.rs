@@ -40,7 +40,7 @@ impl Plan {
 
 /// `kairos fleet-controller --plan FILE`.
 pub fn run(plan_path: &Path) -> Result<ExitCode> {
-    kairos_link::os::termination_requested();
+    kairos_link::os::handle_termination();
     // SAFETY: setting a signal's disposition.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_IGN) };
     let text = std::fs::read_to_string(plan_path).map_err(|e| user_msg(format!("--plan: {e}")))?;

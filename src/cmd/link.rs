@@ -1,14 +1,13 @@
 //! `kairos link`: one process per host carries a run's services to the other host (iceoryx2's
-//! tunnel over zenoh, link/src/tunnel/mod.rs; docs/hosts.md). The roles on each host are
+//! tunnel over zenoh, tunnel/src/lib.rs; docs/hosts.md). The roles on each host are
 //! started as usual, with the same `--run-id`; the link holds the other host's roles' claims
 //! here, so they join, compare configurations and leave as on one host.
 
 use std::path::Path;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use anyhow::Result;
-use kairos_link::tunnel::{Endpoints, LinkOptions};
+use kairos_link::hosts::{Endpoints, LinkOptions};
 use kairos_link::RunScope;
 
 use crate::error::user_msg;
@@ -51,7 +50,7 @@ pub fn check(a: &LinkArgs) -> Result<(Endpoints, LinkOptions)> {
         endpoints: a.endpoints.clone(),
         host,
         leave_with_run: true,
-        peer_timeout: Duration::from_secs_f64(p),
+        peer_timeout: kairos_link::clock::secs(p),
     };
     Ok((a.endpoints.clone(), opts))
 }
@@ -68,7 +67,8 @@ fn hostname() -> String {
 /// one JSON line when the run ends here, or on SIGINT/SIGTERM (then exit 143: iceoryx2's
 /// handler, which the link waits on, does not say which of the two came).
 pub fn run(a: &LinkArgs) -> Result<ExitCode> {
-    kairos_link::os::termination_requested();
+    crate::net::require("kairos link")?;
+    kairos_link::os::handle_termination();
     // SAFETY: setting a signal's disposition (a gone reader must not kill the link mid-run).
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_IGN) };
     let (_, opts) = check(a)?;
@@ -79,7 +79,7 @@ pub fn run(a: &LinkArgs) -> Result<ExitCode> {
         Ok(c) => c,
         Err(e) => return Err(link_err(e)),
     };
-    let report = kairos_link::tunnel::run(&scope, &opts);
+    let report = crate::net::run_link(&scope, &opts);
     drop(claim);
     scope.leave_last();
     // zenoh refusing the endpoints (an address not on this host, a port in use) is the user's.

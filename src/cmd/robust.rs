@@ -139,7 +139,9 @@ pub fn run(run: &RunArgs, args: &RobustArgs, json: bool, out: Option<PathBuf>) -
     } else {
         print_table(&rows);
     }
-    Ok(ExitCode::SUCCESS)
+    // A table of which no row ran to an `ok` end measured nothing: exit 3, as a run that
+    // diverged does (a row that is not ok among others is the table's finding).
+    Ok(crate::cmd::sim::exit_code(runs.iter().all(|r| r.3.status != "ok")))
 }
 
 /// The flags alone: `--mismatch`, `--noises`, `--triggers`, and no single-run flag that has a
@@ -154,6 +156,23 @@ pub(crate) fn check_args(run: &RunArgs, args: &RobustArgs) -> Result<()> {
         return Err(user_msg(format!(
             "--noises: every level must be in (0, 1e6], got {bad}"
         )));
+    }
+    // A value twice is a row twice (and, with --out, the same file written twice).
+    if let Some(v) = args
+        .noises
+        .iter()
+        .enumerate()
+        .find_map(|(i, v)| args.noises[..i].contains(v).then_some(v))
+    {
+        return Err(user_msg(format!("--noises: {v} is given twice")));
+    }
+    if let Some(t) = args
+        .triggers
+        .iter()
+        .enumerate()
+        .find_map(|(i, t)| args.triggers[..i].contains(t).then_some(t))
+    {
+        return Err(user_msg(format!("--triggers: {} is given twice", t.name())));
     }
     if args.triggers.contains(&TriggerKind::Periodic) {
         return Err(user_msg(
@@ -356,6 +375,15 @@ fn write(dir: &Path, rows: &[Row], report: &serde_json::Value) -> Result<()> {
     Ok(())
 }
 
+/// `v` with `digits` decimals, or "-" when it is not a number (a row that diverged).
+fn finite_or_dash(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "-".into()
+    }
+}
+
 fn print_table(rows: &[Row]) {
     println!(
         "{:<34} {:<10} {:<7} {:>7} {:>6} {:>7} {:>9} {:>8} {:>7}  checks",
@@ -369,13 +397,13 @@ fn print_table(rows: &[Row]) {
         };
         let failed: Vec<&str> = r.checks.iter().filter(|c| !c.ok).map(|c| c.name.as_str()).collect();
         println!(
-            "{:<34} {:<10} {:<7} {:>7} {:>6.2} {:>7.3} {:>9} {:>8} {:>7}  {}",
+            "{:<34} {:<10} {:<7} {:>7} {:>6} {:>7} {:>9} {:>8} {:>7}  {}",
             what,
             r.trigger,
             r.critic,
             r.samples,
-            r.samples_ratio,
-            r.cost_ratio,
+            finite_or_dash(r.samples_ratio, 2),
+            finite_or_dash(r.cost_ratio, 3),
             r.status,
             r.reaction_s.map_or("-".into(), |v| format!("{v:.3}")),
             r.guard_wakeups.map_or("-".into(), |g| g.to_string()),

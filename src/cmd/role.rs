@@ -1,6 +1,7 @@
 //! `kairos sensor|controller|actuator`: one role of the loop, in this process. It claims its
 //! role in the run (one per run), runs, and prints its report as one JSON line on stdout.
 
+use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::Result;
@@ -10,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::args::{LoopArgs, RunArgs};
 use crate::error::{user, user_msg};
-use crate::options::{default_root, default_speed, link_err, loop_options};
+use crate::options::{default_root, link_err, loop_options};
 
 /// The three roles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -54,15 +55,31 @@ pub struct Printed<R> {
 /// The configuration the roles of a run must agree on: the run's configuration, the plant's
 /// content (a plant file's bytes, not its path) and the clock.
 pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_json::Value {
-    let mut v = serde_json::to_value(cfg).unwrap_or_default();
+    // The effective configuration, not its spelling: `--trigger paper` given to one role and
+    // left at its default (the paper's) in another is one run; the defaults a plant resolves
+    // (δ, λ, period, t_end, the critic, the region) are compared as resolved.
+    let mut eff = cfg.clone();
+    eff.trigger = Some(setup.trigger.kind);
+    eff.critic = Some(setup.critic);
+    eff.delta = Some(setup.trigger.delta);
+    eff.lambda = Some(setup.trigger.lambda);
+    eff.period_s = Some(setup.trigger.period_s);
+    eff.min_interval_s = Some(setup.trigger.min_interval_s);
+    eff.event_check_s = setup.trigger.event_check_s;
+    eff.guard_period_s = setup.trigger.guard_period_s;
+    eff.t_end_s = Some(setup.sim.t_end_s);
+    eff.region = None;
+    let mut v = serde_json::to_value(&eff).unwrap_or_default();
     let mut h = kairos_core::hash::TrajectoryHash::default();
-    match std::fs::read(&cfg.plant) {
-        Ok(bytes) => bytes.iter().for_each(|b| h.word(u64::from(*b))),
-        Err(_) => cfg.plant.bytes().for_each(|b| h.word(u64::from(b))),
+    // A preset is its name (a file of that name in one role's directory is not read: the
+    // preset wins when loading too); a file, its bytes (the same file by two paths is one).
+    match std::fs::read(&cfg.plant).ok().filter(|_| !setup.plant.preset) {
+        Some(bytes) => bytes.iter().for_each(|b| h.word(u64::from(*b))),
+        None => setup.plant.name.bytes().for_each(|b| h.word(u64::from(b))),
     }
     // The world's file too, when it is one (with or without parameter changes).
     let mut w = kairos_core::hash::TrajectoryHash::default();
-    if let Some(spec) = &cfg.world {
+    if let Some(spec) = cfg.world.as_ref().filter(|_| !setup.world.plant.preset) {
         let split = kairos_core::plant::params::split_spec(spec).ok().flatten();
         let base = split.map_or(spec.as_str(), |(b, _)| b);
         if let Ok(bytes) = std::fs::read(spec).or_else(|_| std::fs::read(base)) {
@@ -70,6 +87,19 @@ pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_
         }
     }
     if let Some(o) = v.as_object_mut() {
+        o.insert("region".into(), serde_json::json!(setup.region));
+        // The world by its parameter changes; its file is in the digest.
+        let world = cfg.world.as_deref().map(|spec| {
+            if setup.world.plant.preset {
+                return spec.to_string();
+            }
+            kairos_core::plant::params::split_spec(spec)
+                .ok()
+                .flatten()
+                .filter(|_| std::fs::metadata(spec).is_err())
+                .map_or(String::new(), |(_, over)| format!("{over:?}"))
+        });
+        o.insert("world".into(), serde_json::json!(world));
         o.insert("plant".into(), setup.plant.name.clone().into());
         o.insert("plant_digest".into(), h.hex().into());
         o.insert("world_digest".into(), w.hex().into());
@@ -89,7 +119,7 @@ fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, Setup, LoopOption
     let setup = Setup::build(&cfg).map_err(user)?;
     let opts: LoopOptions = match &lp.loop_options {
         Some(s) => serde_json::from_str(s).map_err(|e| user_msg(format!("--loop-options: {e}")))?,
-        None => loop_options(lp, default_speed(setup.sim.t_end_s))?,
+        None => loop_options(lp, setup.sim.t_end_s)?,
     };
     opts.validate().map_err(|e| user_msg(format!("--loop-options: {e}")))?;
     Ok((cfg, setup, opts))
@@ -99,7 +129,7 @@ fn resolve(run: &RunArgs, lp: &LoopArgs) -> Result<(RunConfig, Setup, LoopOption
 pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     // Install the termination handler now: a SIGTERM before the first wait (the supervisor
     // died during start-up) is then a clean exit, not the default death that leaves files.
-    kairos_link::os::termination_requested();
+    kairos_link::os::handle_termination();
     // A role's report goes to whoever reads its stdout; if that is gone (a killed supervisor),
     // the write fails quietly instead of killing the role before it cleaned up.
     // SAFETY: setting a signal's disposition.
@@ -112,7 +142,7 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
     let leave_run = |scope: &RunScope| leave(scope, opts.supervised, opts.trace, parent);
     let scope = RunScope::new(&run_id, &root).map_err(link_err)?;
     let claim = scope.claim(role.name(), &fingerprint(&cfg, &setup, &opts));
-    let claim = match claim {
+    let claim = match claim.and_then(|c| not_a_demos_run(&run_id, &root).map(|()| c)) {
         Ok(c) => c,
         Err(e) => {
             leave_run(&scope);
@@ -149,6 +179,25 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
             Ok(ExitCode::from(1))
         }
     }
+}
+
+/// A role started by hand on a run of a live demo (`<id>-st` while `kairos demo --run-id <id>`
+/// runs) is refused: the demo's own role would be. Checked after the claim, as the demo checks
+/// the roles after claiming its id, so of two that start together one sees the other.
+fn not_a_demos_run(run_id: &str, root: &Path) -> Result<(), LinkError> {
+    let Some(pid) = kairos_link::membership::demo_holding(root, run_id) else {
+        return Ok(());
+    };
+    let mine = std::env::var("KAIROS_SUPERVISOR")
+        .ok()
+        .and_then(|p| p.parse::<u32>().ok());
+    if mine == Some(pid) {
+        return Ok(());
+    }
+    Err(LinkError::Taken {
+        what: format!("run '{run_id}' (a run of a live kairos demo)"),
+        holder: format!("pid {pid}"),
+    })
 }
 
 /// The report line, and the run's error if any.

@@ -143,12 +143,14 @@ fn write_periodic(run: &RunArgs, dir: &Path) -> Result<()> {
 /// The run's summary: first whether it diverged, then setup, the trigger's constants, samples
 /// and intervals, weights.
 fn print_summary(setup: &Setup, r: &SimReport) {
-    if r.status != "ok" {
+    if r.status == "diverged" {
         println!(
             "DIVERGED at t = {} s: {}",
             fmt_opt(r.diverged_at_s, 3),
             r.diverged_reason.clone().unwrap_or_default()
         );
+    } else if r.status != "ok" {
+        println!("NOT STABILISED: {}", r.status_reason.clone().unwrap_or_default());
     }
     let c = &setup.controller.trigger().constants;
     println!(

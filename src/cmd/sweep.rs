@@ -205,6 +205,17 @@ pub fn run(run: &RunArgs, values: Values, json: bool, out: Option<PathBuf>) -> R
     Ok(exit_code(!diverged.is_empty()))
 }
 
+/// A swept value as it appears in file names: as printed (`delta_0.3_…`), or in exponent form
+/// when that is long (1e-300 printed in full is 302 characters, past a file name's 255).
+pub fn file_tag(v: f64) -> String {
+    let plain = v.to_string();
+    if plain.len() <= 24 {
+        plain
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// Simulate each value's setup, writing its traces to `out` (`delta_<δ>_*`, `sigma_<σ>_*`):
 /// the JSON rows (each with its value under the parameter's key) and the table's rows.
 fn run_rows(
@@ -225,7 +236,7 @@ fn run_rows(
         let mut j = report::sim_json(setup, &r);
         j[param.key()] = json!(v);
         if let Some(dir) = out {
-            report::write_traces(dir, &format!("{}_{v}", param.key()), setup, &r, &j)?;
+            report::write_traces(dir, &format!("{}_{}", param.key(), file_tag(*v)), setup, &r, &j)?;
         }
         let band = setup.controller.trigger().paper_band_s();
         table.push((*v, r, band));
@@ -328,4 +339,17 @@ fn print_sigma_table(first: &Setup, table: &[Row], base_setup: &Setup, base: &Si
     }
     println!("Δmin/Δmax: realised intervals");
     baseline_line(base_setup, base, "");
+}
+
+#[cfg(test)]
+mod file_tag_tests {
+    use super::file_tag;
+
+    #[test]
+    fn file_tags_are_short_and_parse_back() {
+        for (v, tag) in [(0.3, "0.3"), (1.0, "1"), (1e-300, "1e-300"), (1.5e200, "1.5e200")] {
+            assert_eq!(file_tag(v), tag);
+            assert_eq!(file_tag(v).parse::<f64>().unwrap(), v);
+        }
+    }
 }

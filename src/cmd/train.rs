@@ -88,6 +88,14 @@ fn references(setup: &Setup, w: &[f64]) -> Value {
         "world_riccati_weights": l["world_riccati_weights"],
         "error_vs_world_care": l["error_vs_world_care"],
         "error_vs_model_care": l["error_vs_model_care"],
+        // How far the model's CARE is from the world's (the text's third figure).
+        "model_care_vs_world_care": match (l["riccati_weights"].as_array(), l["world_riccati_weights"].as_array()) {
+            (Some(m), Some(w)) => {
+                let f = |a: &Vec<Value>| a.iter().filter_map(Value::as_f64).collect::<Vec<f64>>();
+                json!(rel_dist(&f(m), &f(w)))
+            }
+            _ => Value::Null,
+        },
     })
 }
 
@@ -108,6 +116,7 @@ pub fn run(run: &TrainArgs, json: bool) -> Result<ExitCode> {
         }
     };
     cfg.critic = Some(law);
+    cfg.offline = true;
     let what = if law == CriticLaw::Irl {
         "integral RL on the world"
     } else {
@@ -212,9 +221,10 @@ fn print_text(
     };
     match floats("world_riccati_weights") {
         Some(w) if !setup.world_is_model() => println!(
-            "  CARE (lin.)  {}  (world; weights {:.2} % off it, the model's CARE {:.2} % off)",
+            "  CARE (lin.)  {}  (world; weights {:.2} % off it and {:.2} % off the model's CARE, which is {:.2} % off the world's)",
             fmt_vec(&w),
             100.0 * rel_dist(&tr.weights, &w),
+            riccati.as_ref().map_or(f64::NAN, |r| 100.0 * rel_dist(&tr.weights, r)),
             riccati.as_ref().map_or(f64::NAN, |r| 100.0 * rel_dist(r, &w))
         ),
         Some(w) => println!("  weights {:.2} % off the CARE", 100.0 * rel_dist(&tr.weights, &w)),

@@ -1,16 +1,15 @@
 //! `kairos bench --hosts 2`: what the loop across two hosts costs over the network itself.
 //! First the floor — a plain zenoh ping-pong between the two namespaces, a sample's size out
-//! and a command's back, no iceoryx2 and no roles (link/src/tunnel/ping.rs) — then `kairos
+//! and a command's back, no iceoryx2 and no roles (tunnel/src/ping.rs) — then `kairos
 //! demo --hosts 2` with the predictive trigger and its periodic baseline, over the same kind
 //! of veth pair. The target is a ratio within the run: the loop's p50 at most 1.5× the
 //! floor's (docs/hosts.md, "Latency").
 
 use std::process::{ExitCode, Stdio};
-use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
+use kairos_link::hosts::Endpoints;
 use kairos_link::stats::{DurationHistogram, Percentiles};
-use kairos_link::tunnel::Endpoints;
 use serde_json::{json, Value};
 
 use super::hosts::Hosts;
@@ -32,7 +31,7 @@ pub fn net_floor(
     interval_ms: f64,
     seconds: f64,
 ) -> Result<ExitCode> {
-    kairos_link::os::termination_requested();
+    kairos_link::os::handle_termination();
     let ep = match side {
         "pong" => Endpoints {
             listen: vec![endpoint.into()],
@@ -53,11 +52,11 @@ pub fn net_floor(
     let err = |e: kairos_link::LinkError| anyhow::anyhow!("{e}");
     let out = match side {
         "pong" => {
-            json!({"served": kairos_link::tunnel::ping::pong(&ep, Duration::from_secs_f64(seconds.clamp(1.0, 3600.0))).map_err(err)?})
+            json!({"served": crate::net::pong(&ep, kairos_link::clock::secs(seconds.clamp(1.0, 3600.0))).map_err(err)?})
         }
         _ => {
-            let interval = Duration::from_secs_f64(interval_ms * 1e-3);
-            let (rtts, missing) = kairos_link::tunnel::ping::ping(&ep, count, warmup, interval).map_err(err)?;
+            let interval = kairos_link::clock::secs(interval_ms * 1e-3);
+            let (rtts, missing) = crate::net::ping(&ep, count, warmup, interval).map_err(err)?;
             let mut h = DurationHistogram::default();
             rtts.iter().for_each(|r| h.record_ns(*r));
             json!({"rtt_us": h.summary(), "missing": missing})
@@ -143,6 +142,7 @@ fn p(v: &Value) -> Option<Percentiles> {
 
 /// `kairos bench --hosts 2`.
 pub fn run(args: &kairos_bench::BenchArgs) -> Result<ExitCode> {
+    crate::net::require("--hosts 2")?;
     netns::check_rights()?;
     let count = args.samples.unwrap_or(if args.quick { 200 } else { 2000 });
     let interval_ms = args.interval_ms.unwrap_or(5.0);

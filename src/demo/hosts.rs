@@ -2,7 +2,7 @@
 //! namespace, its own root and so its own iceoryx2 prefix and files) runs the sensor and the
 //! actuator — the plant's board — and host b the controller; a `kairos link` on each carries
 //! the run's crossing services over zenoh on the veth pair between them (src/demo/netns.rs,
-//! link/src/tunnel/mod.rs, docs/hosts.md). The report is the demo's, plus `hosts` (what each
+//! tunnel/src/lib.rs, docs/hosts.md). The report is the demo's, plus `hosts` (what each
 //! host's roles sent and received) and `network` (what crossed the wire, and the hop's share
 //! of the latency).
 
@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use kairos_core::{RunConfig, Setup};
-use kairos_link::tunnel::{Flow, LinkReport};
+use kairos_link::hosts::{Flow, LinkReport};
 use kairos_link::RunScope;
 use serde::{Deserialize, Serialize};
 
@@ -267,7 +267,7 @@ fn network(a: &LinkReport, b: &LinkReport, wire: Option<u64>) -> NetworkReport {
         ..Default::default()
     };
     let flow = |r: &LinkReport, s: &str| r.services.get(s).copied().unwrap_or_default();
-    for s in kairos_link::tunnel::CROSSING {
+    for s in kairos_link::hosts::CROSSING {
         let (fa, fb) = (flow(a, s), flow(b, s));
         n.bytes += fa.tx_bytes + fb.tx_bytes;
         // The direction is the service's: samples go a → b, commands and schedules b → a.
@@ -319,7 +319,7 @@ fn add_hosts(rep: &mut RunReport, hosts: &Hosts, links: [(Option<LinkReport>, St
         // What the link (iceoryx2's tunnel, zenoh) warned of on its way (frame traces aside).
         let said = err
             .lines()
-            .filter(|l| !l.trim().is_empty() && !l.starts_with(kairos_link::tunnel::count::TRACE));
+            .filter(|l| !l.trim().is_empty() && !l.starts_with(kairos_link::hosts::TRACE));
         link_errors.extend(said.take(20).map(String::from));
         if let Ok(dir) = std::env::var("KAIROS_LINK_DEBUG") {
             let _ = std::fs::write(format!("{dir}/link-{h}.log"), err);

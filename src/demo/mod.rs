@@ -29,7 +29,7 @@ use kairos_core::trigger::TriggerKind;
 use kairos_core::{RunConfig, Setup};
 use kairos_link::{ClockMode, LoopOptions, RunScope};
 
-use crate::options::{default_root, default_speed, link_err, loop_options};
+use crate::options::{default_root, link_err, loop_options};
 pub use faults::{Fault, Restart};
 use report::RunReport;
 
@@ -95,6 +95,7 @@ fn check_hosts(hosts: u32, opts: &LoopOptions, restart: Restart) -> Result<()> {
     if hosts < 2 {
         return Ok(());
     }
+    crate::net::require("--hosts 2")?;
     if opts.prewake {
         return Err(user_msg(
             "--prewake: not with --hosts 2 (a spin for a message that crosses a network only burns the core)",
@@ -118,7 +119,7 @@ impl Plan {
             ClockMode::Virtual => 0.0,
         };
         let slack = 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0;
-        Duration::from_secs_f64(expected + slack)
+        kairos_link::clock::secs(expected + slack)
     }
 
     /// Validate everything before anything is started.
@@ -130,7 +131,7 @@ impl Plan {
         base.trigger = Some(TriggerKind::Periodic);
         let base_cfg = base.to_config();
         let base_setup = Setup::build(&base_cfg).map_err(user)?;
-        let mut opts = loop_options(lp, default_speed(setup.sim.t_end_s))?;
+        let mut opts = loop_options(lp, setup.sim.t_end_s)?;
         check_faults(faults, &setup, &opts, how.hosts)?;
         check_hosts(how.hosts, &opts, restart)?;
         // Checkpoints and supervision when processes may die and come back.
@@ -179,6 +180,8 @@ pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBu
     let mut plan = Plan::check(run, lp, how)?;
     // The run id first: a demo refused on a live id creates nothing, not even its --out.
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.run_id).map_err(link_err)?;
+    // Then its runs' roles: refused before anything starts while a role started by hand holds one.
+    kairos_link::membership::check_demo_runs_free(&plan.root, &plan.run_id).map_err(link_err)?;
     let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
     // With --out the roles record the run's traces for it.
     plan.opts.trace = out.is_some();
@@ -280,7 +283,7 @@ fn exit_code(main: &RunReport, baseline: Option<&RunReport>) -> ExitCode {
         ExitCode::from((128 + sig) as u8)
     } else if status("failed") {
         ExitCode::from(1)
-    } else if main.status == "diverged" {
+    } else if main.status == "diverged" || main.status == kairos_core::outcome::NOT_STABILISED {
         ExitCode::from(3)
     } else {
         ExitCode::SUCCESS

@@ -270,13 +270,21 @@ pub(crate) fn messages(r: &Roles) -> Messages {
     }
 }
 
-fn status(res: &LoopResult, diverged: bool, has_actuator: bool) -> &'static str {
+/// The run's status; `ended` is the actuator's final state and whether it settled.
+fn status(
+    res: &LoopResult,
+    diverged: bool,
+    ended: Option<(&[f64], bool)>,
+    world: &kairos_core::world::World,
+) -> &'static str {
     if res.interrupted.is_some() {
         "interrupted"
     } else if diverged {
         "diverged"
-    } else if !res.errors.is_empty() || !has_actuator {
+    } else if !res.errors.is_empty() || ended.is_none() {
         "failed"
+    } else if ended.is_some_and(|(x, settled)| !kairos_core::outcome::stabilised(world, x, settled)) {
+        kairos_core::outcome::NOT_STABILISED
     } else {
         "ok"
     }
@@ -338,6 +346,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
     let virt = sp.opts.clock == kairos_link::ClockMode::Virtual;
     let faults = fault_reports(r, &res.faults);
     let guarded = setup.trigger.kind == kairos_core::trigger::TriggerKind::Guarded;
+    let settled = diverged_at.is_none() && a.is_some_and(|a| a.settling_time_s.is_some());
     RunReport {
         plant: setup.plant.name.clone(),
         world: setup.world.plant.name.clone(),
@@ -345,7 +354,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         seed: setup.world.noise.seed,
         pushes: s.map(|s| s.pushes.clone()).unwrap_or_default(),
         guard_wakeups: s.and_then(|s| s.guard_wakeups).filter(|_| guarded),
-        settled: diverged_at.is_none() && a.is_some_and(|a| a.settling_time_s.is_some()),
+        settled,
         trigger: setup.trigger.kind.name().into(),
         critic: setup.critic.name().into(),
         clock: sp.opts.clock.name().into(),
@@ -360,7 +369,13 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         hjb_residual: crate::report::residual_of(setup, &weights),
         weights,
         final_state: a.map(|a| a.final_state.clone()),
-        status: status(&res, diverged_at.is_some(), a.is_some()).into(),
+        status: status(
+            &res,
+            diverged_at.is_some(),
+            a.map(|a| (a.final_state.as_slice(), settled)),
+            &setup.world,
+        )
+        .into(),
         diverged_at_s: diverged_at,
         diverged_reason: diverged_reason(a, c),
         lost: messages.lost(),

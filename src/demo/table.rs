@@ -20,6 +20,11 @@ pub fn print_table(r: &RunReport) {
     let bs = |g: &dyn Fn(&RunReport) -> String| b.map_or("-".into(), g);
     if r.status == "diverged" {
         println!("DIVERGED at t = {} s", f(r.diverged_at_s, 3));
+    } else if r.status == kairos_core::outcome::NOT_STABILISED {
+        println!(
+            "NOT STABILISED: the state did not settle and ended no closer to the origin than it started (status {})",
+            r.status
+        );
     }
     println!(
         "kairos demo — plant {}, critic {}, {} clock{}",

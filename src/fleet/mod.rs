@@ -22,7 +22,7 @@ use kairos_link::{ClockMode, LoopOptions};
 
 use crate::args::{LoopArgs, RunArgs};
 use crate::error::{user, user_msg};
-use crate::options::{default_root, default_speed, link_err, loop_options};
+use crate::options::{default_root, link_err, loop_options};
 
 /// The longest fleet: a loop's run id is the fleet's plus `-s<i>` (or `-p<i>`), within the
 /// 24 characters of a run id.
@@ -177,7 +177,7 @@ impl Plan {
         let mut base_cfg = cfg.clone();
         base_cfg.trigger = Some(TriggerKind::Periodic);
         let base_setup = Setup::build(&base_cfg).map_err(user)?;
-        let mut opts = loop_options(lp, default_speed(setup.sim.t_end_s))?;
+        let mut opts = loop_options(lp, setup.sim.t_end_s)?;
         opts.startup_timeout = startup_timeout(opts.startup_timeout, loops);
         // A loop's actuator joins when the controller opens its command sender and then waits
         // for a first command while the other loops are opened: as long as start-up may take.
@@ -239,7 +239,7 @@ impl Plan {
 /// pi's training included: 256 loops' 512 processes took more than 23 s): at least 10 s +
 /// 150 ms a loop.
 fn startup_timeout(given: std::time::Duration, loops: usize) -> std::time::Duration {
-    given.max(std::time::Duration::from_secs_f64(10.0 + 0.15 * loops as f64))
+    given.max(kairos_link::clock::secs(10.0 + 0.15 * loops as f64))
 }
 
 /// The initial states: the plant's x0 for every loop with `sync`, else drawn uniformly from
@@ -324,7 +324,7 @@ fn exit_code(main: &report::FleetReport) -> ExitCode {
         ExitCode::from((128 + sig) as u8)
     } else if any("failed") {
         ExitCode::from(1)
-    } else if main.status == "diverged" {
+    } else if main.status == "diverged" || main.status == kairos_core::outcome::NOT_STABILISED {
         ExitCode::from(3)
     } else {
         ExitCode::SUCCESS

@@ -107,6 +107,8 @@ pub struct LoopRow {
     pub settled: bool,
     /// The plant diverged or the controller refused.
     pub diverged: bool,
+    /// The loop settled, or ended closer to the origin than its x0 (core/src/outcome.rs).
+    pub stabilised: bool,
     /// The controller's trajectory hash.
     pub trajectory_hash: Option<String>,
     /// `kairos sim --x0 <x0>` on the same arguments (virtual clock only): its samples and hash.
@@ -216,6 +218,11 @@ fn row(plan: &Plan, setup: &Setup, i: usize, run_id: &str, out: &LoopOutput) -> 
         cost: a.map(|a| a.cost),
         final_state: a.map(|a| a.final_state.clone()),
         settled: !diverged && a.is_some_and(|a| a.settling_time_s.is_some()),
+        stabilised: a.is_none_or(|a| {
+            let mut world = setup.world.clone();
+            world.x0 = Some(plan.x0s[i].clone());
+            kairos_core::outcome::stabilised(&world, &a.final_state, !diverged && a.settling_time_s.is_some())
+        }),
         diverged,
         matches_sim: sim.as_ref().map(|s| hash.as_deref() == Some(s.1.as_str())),
         trajectory_hash: hash,
@@ -272,6 +279,8 @@ pub fn build(plan: &Plan, setup: &Setup, run_ids: &[String], o: Outcome) -> Flee
         "failed"
     } else if rows.iter().any(|r| r.diverged) {
         "diverged"
+    } else if rows.iter().any(|r| !r.stabilised) {
+        kairos_core::outcome::NOT_STABILISED
     } else {
         "ok"
     };

@@ -136,6 +136,13 @@ pub fn run_fleet(plan: &Plan, periodic: bool) -> Result<FleetReport> {
         .collect::<Result<Vec<_>>>()?;
     let work = WorkDir(plan.root.join(format!("kairos_{}-{tag}.fleet", plan.id)));
     std::fs::create_dir_all(&work.0).context("cannot make the fleet's work directory")?;
+    // This user's only, as the run directories are: it holds the controllers' plans and the
+    // roles' output.
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&work.0, std::fs::Permissions::from_mode(0o700))
+            .context("cannot make the fleet's work directory private")?;
+    }
     let t0 = Instant::now();
     let res = spawn_all(plan, cfg, &run_ids, &work.0).and_then(|procs| supervise(plan, procs, n));
     let wall_s = t0.elapsed().as_secs_f64();
@@ -214,8 +221,9 @@ fn supervise(plan: &Plan, mut procs: Procs, n: usize) -> Result<Collected> {
         ClockMode::Realtime => plan.setup.sim.t_end_s / o.speed,
         ClockMode::Virtual => 0.0,
     };
-    let timeout =
-        Duration::from_secs_f64(expected + 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0);
+    let timeout = kairos_link::clock::secs(
+        expected + 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0,
+    );
     let t0 = Instant::now();
     let mut errors = Vec::new();
     let mut term_sent: Option<Instant> = None;

@@ -44,19 +44,36 @@ pub(super) fn extent(vals: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     })
 }
 
-/// The range widened by `frac` of its span on each side (a point range by 10 % of its value).
+/// The largest magnitude an axis reaches: the drawing computes the span hi − lo and steps
+/// through it, so a range of ±1e308 (whose span overflows to ∞) would never end.
+pub(super) const AXIS_LIMIT: f64 = 1e300;
+
+/// The range widened by `frac` of its span on each side (a point range by 10 % of its value),
+/// within ±[`AXIS_LIMIT`].
 pub(super) fn padded((lo, hi): (f64, f64), frac: f64) -> (f64, f64) {
-    if hi - lo < 1e-12 * (1.0 + lo.abs().max(hi.abs())) {
+    let (lo, hi) = (lo.clamp(-AXIS_LIMIT, AXIS_LIMIT), hi.clamp(-AXIS_LIMIT, AXIS_LIMIT));
+    let (lo, hi) = if hi - lo < 1e-12 * (1.0 + lo.abs().max(hi.abs())) {
         let d = (lo.abs() * 0.1).max(1e-3);
-        return (lo - d, hi + d);
-    }
-    let d = (hi - lo) * frac;
-    (lo - d, hi + d)
+        (lo - d, hi + d)
+    } else {
+        let d = (hi - lo) * frac;
+        (lo - d, hi + d)
+    };
+    (lo.max(-AXIS_LIMIT), hi.min(AXIS_LIMIT))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn padded_range_of_huge_values_has_a_finite_span() {
+        for (lo, hi) in [(-1e308, 1e308), (-f64::MAX, f64::MAX), (1e308, 1e308), (-1e308, -1e308)] {
+            let (a, b) = padded((lo, hi), 0.05);
+            assert!(a < b && (b - a).is_finite(), "{lo}..{hi} gave {a}..{b}");
+        }
+        assert_eq!(padded((0.0, 10.0), 0.05), (-0.5, 10.5));
+    }
 
     #[test]
     fn tick_labels_have_no_float_noise() {

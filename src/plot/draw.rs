@@ -11,7 +11,7 @@ use plotters::coord::Shift;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
-use super::axes::{extent, finite, padded, tick};
+use super::axes::{extent, finite, padded, tick, AXIS_LIMIT};
 use super::chart::{Corner, Figure, Panel, Series, Style};
 use super::legend::{draw_side_legend, legend_px, place_legend};
 use super::theme::{
@@ -59,11 +59,11 @@ fn ranges(p: &Panel) -> ((f64, f64), (f64, f64)) {
         Some(r) => r,
         None if p.log_x => {
             let (lo, hi) = extent(pts().map(|q| q.0).filter(|&x| x > 0.0)).unwrap_or((1.0, 10.0));
-            (lo / 1.3, hi * 1.3)
+            (lo / 1.3, (hi * 1.3).min(AXIS_LIMIT))
         }
         None => extent(pts().map(|q| q.0)).unwrap_or((0.0, 1.0)),
     };
-    let (x0, x1) = if x1 > x0 { (x0, x1) } else { padded((x0, x1), 0.05) };
+    let (x0, x1) = padded((x0, x1), if x1 > x0 { 0.0 } else { 0.05 });
     let (y0, y1) = p.y_range.unwrap_or_else(|| {
         let ys = pts().filter(|q| q.0 >= x0 && q.0 <= x1).map(|q| q.1);
         let (lo, hi) = extent(ys).unwrap_or((0.0, 1.0));

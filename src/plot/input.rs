@@ -10,6 +10,43 @@ use serde_json::Value;
 
 use crate::error::user_msg;
 
+/// The most `plot` reads of one file: traces of long runs are tens of MiB, never this.
+pub(super) const MAX_READ_BYTES: u64 = 256 << 20;
+
+/// The text of `path`, which must be a regular file of at most [`MAX_READ_BYTES`]: a FIFO
+/// would block for ever and /dev/zero (or a link to it) grow without bound. Opened without
+/// blocking, checked on the open file (not the path, which could change in between).
+pub(super) fn read_text(path: &Path) -> Result<String> {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let shown = path.display();
+    let f = fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .with_context(|| format!("cannot read {shown}"))?;
+    let md = f.metadata().with_context(|| format!("cannot read {shown}"))?;
+    if !md.is_file() {
+        return Err(user_msg(format!("plot: {shown}: not a regular file")));
+    }
+    if md.len() > MAX_READ_BYTES {
+        return Err(user_msg(format!(
+            "plot: {shown}: {} bytes, at most {MAX_READ_BYTES} are read",
+            md.len()
+        )));
+    }
+    let mut text = String::new();
+    f.take(MAX_READ_BYTES + 1)
+        .read_to_string(&mut text)
+        .with_context(|| format!("cannot read {shown}"))?;
+    if text.len() as u64 > MAX_READ_BYTES {
+        return Err(user_msg(format!(
+            "plot: {shown}: grew past {MAX_READ_BYTES} bytes while read"
+        )));
+    }
+    Ok(text)
+}
+
 /// A CSV file of numbers with a header row.
 pub(super) struct Table {
     header: Vec<String>,
@@ -20,7 +57,7 @@ impl Table {
     /// Read `path`; a missing header, a field that is not a number or a row of the wrong
     /// length is a user error naming the file and line.
     pub(super) fn read(path: &Path) -> Result<Table> {
-        let text = fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = read_text(path)?;
         let mut lines = text.lines();
         let header: Vec<String> = lines
             .next()
@@ -115,8 +152,9 @@ impl Run {
             }
         };
         let report_path = name("report.json");
-        let report = match fs::read_to_string(&report_path) {
-            Ok(s) => serde_json::from_str(&s)
+        // symlink_metadata: a dangling link or /dev/zero behind one is read (and refused), not skipped.
+        let report = match fs::symlink_metadata(&report_path) {
+            Ok(_) => serde_json::from_str(&read_text(&report_path)?)
                 .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", report_path.display())))?,
             Err(_) => Value::Null,
         };

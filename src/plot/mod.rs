@@ -106,45 +106,83 @@ pub fn cmd_plot(
     Ok(ExitCode::SUCCESS)
 }
 
+/// The runs in one directory must be of one plant: `sweep --out D` then `sim --plant crane
+/// --out D` leaves the crane's baseline beside the pendulum's sweep, and a figure of both would
+/// compare the two without a word.
+fn one_plant(dir: &Path, runs: &[(&str, &Run)]) -> Result<()> {
+    let plant = |r: &Run| r.report["plant"].as_str().map(str::to_string);
+    let mut first: Option<(String, &str)> = None;
+    for (tag, run) in runs {
+        let Some(p) = plant(run) else { continue };
+        match &first {
+            None => first = Some((p, tag)),
+            Some((q, qtag)) if *q != p => {
+                let file = |t: &str| {
+                    if t.is_empty() {
+                        "report.json".to_string()
+                    } else {
+                        format!("{t}_report.json")
+                    }
+                };
+                return Err(user_msg(format!(
+                    "plot: {} holds runs of two plants ({q} in {}, {p} in {}): give each run its own --out directory",
+                    dir.display(),
+                    file(qtag),
+                    file(tag)
+                )));
+            }
+            Some(_) => {}
+        }
+    }
+    Ok(())
+}
+
 /// Every figure the files in `dir` make: those of a sim run, of a sweep, of a demo, in that
 /// order.
 fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
     let mut figs = Vec::new();
-    if let Some(run) = Run::load(dir, "")? {
-        let base = Run::load(dir, "periodic")?;
-        figs.extend(sim::sim_figures(&run, base.as_ref(), t_max));
-    }
-    if let Some((param, tags)) = sweep_tags(dir)? {
-        let mut rows = Vec::new();
+    let single = Run::load(dir, "")?;
+    // The periodic baseline, written by sim --out and by sweep --out beside the rows.
+    let base = Run::load(dir, "periodic")?;
+    let mut rows = Vec::new();
+    let mut param = "delta";
+    if let Some((p, tags)) = sweep_tags(dir)? {
+        param = p;
         for (v, tag) in tags {
             if let Some(r) = Run::load(dir, &tag)? {
-                rows.push((v, r));
+                rows.push((v, tag, r));
             }
         }
-        if !rows.is_empty() {
-            // The periodic baseline, written by sweep --out beside the rows.
-            let base = Run::load(dir, "periodic")?;
-            figs.extend(sweep::sweep_figures(param, &rows, base.as_ref()));
-        }
+    }
+    let mut tagged: Vec<(&str, &Run)> = rows.iter().map(|(_, t, r)| (t.as_str(), r)).collect();
+    tagged.extend(single.iter().map(|r| ("", r)));
+    tagged.extend(base.iter().map(|r| ("periodic", r)));
+    one_plant(dir, &tagged)?;
+    if let Some(run) = &single {
+        figs.extend(sim::sim_figures(run, base.as_ref(), t_max));
+    }
+    if !rows.is_empty() {
+        let rows: Vec<(f64, Run)> = rows.into_iter().map(|(v, _, r)| (v, r)).collect();
+        figs.extend(sweep::sweep_figures(param, &rows, base.as_ref()));
     }
     let demo_path = dir.join("demo.json");
-    if demo_path.is_file() {
-        let text = fs::read_to_string(&demo_path)?;
+    if fs::symlink_metadata(&demo_path).is_ok() {
+        let text = input::read_text(&demo_path)?;
         let demo: Value = serde_json::from_str(&text)
             .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", demo_path.display())))?;
         figs.extend(latency::demo_figures(dir, &demo)?);
         figs.extend(latency::kinds_figure(dir, &demo)?);
     }
     let robust_path = dir.join("robust.json");
-    if robust_path.is_file() {
-        let text = fs::read_to_string(&robust_path)?;
+    if fs::symlink_metadata(&robust_path).is_ok() {
+        let text = input::read_text(&robust_path)?;
         let report: Value = serde_json::from_str(&text)
             .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", robust_path.display())))?;
         figs.extend(robust::robust_figures(&report));
     }
     let max_path = dir.join("find_max.json");
-    if max_path.is_file() {
-        let text = fs::read_to_string(&max_path)?;
+    if fs::symlink_metadata(&max_path).is_ok() {
+        let text = input::read_text(&max_path)?;
         let report: Value = serde_json::from_str(&text)
             .map_err(|e| user_msg(format!("plot: {}: not JSON: {e}", max_path.display())))?;
         figs.extend(fleet::fleet_figures(&report));

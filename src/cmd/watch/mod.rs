@@ -109,7 +109,7 @@ fn check(run_id: &str, root: Option<&Path>, wait_s: f64) -> Result<Plan> {
     Ok(Plan {
         run_id: run_id.into(),
         root,
-        wait: Duration::from_secs_f64(wait_s),
+        wait: kairos_link::clock::secs(wait_s),
     })
 }
 

@@ -10,39 +10,11 @@ use iceoryx2_bb_elementary::generation::Generation;
 use iceoryx2_link_backend::service_description::ServiceDescriptor;
 use iceoryx2_link_backend::{Reactive, WakeHandle};
 use iceoryx2_link_carrier::{Announcement, Carrier, Channel, Frame, Offer};
-use serde::{Deserialize, Serialize};
 
-use crate::names;
-use crate::os::now_ns;
-use crate::payload::{Command, Sample};
-
-/// Frames and bytes of one service, each way.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
-pub struct Flow {
-    /// Frames sent to the other host.
-    pub tx_frames: u64,
-    /// Their bytes (header and payload as the carrier sends them).
-    pub tx_bytes: u64,
-    /// Frames received from the other host.
-    pub rx_frames: u64,
-    /// Their bytes.
-    pub rx_bytes: u64,
-}
-
-/// When each sample and command crossed this host's edge: `seq` → ns, per direction.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct Stamps {
-    /// A sample left this host.
-    pub sample_out: BTreeMap<u64, u64>,
-    /// A sample came in.
-    pub sample_in: BTreeMap<u64, u64>,
-    /// A command left.
-    pub command_out: BTreeMap<u64, u64>,
-    /// A command came in.
-    pub command_in: BTreeMap<u64, u64>,
-    /// Each sample sent: its sensor's publish to this link sending it, ns (one host's clock).
-    pub sensor_hop_ns: Vec<u64>,
-}
+use kairos_link::hosts::{Flow, Stamps, TRACE};
+use kairos_link::names;
+use kairos_link::os::now_ns;
+use kairos_link::payload::{Command, Sample};
 
 /// Everything the link counted (shared between its channels and the link's loop).
 #[derive(Debug, Default)]
@@ -107,9 +79,6 @@ impl Tally {
     }
 }
 
-/// How a trace line begins.
-pub const TRACE: &str = "trace: ";
-
 /// `KAIROS_LINK_DEBUG` set: every frame's service, size and time on stderr (docs/hosts.md).
 fn trace() -> bool {
     static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
@@ -140,7 +109,7 @@ impl<C> Counted<C> {
     }
 
     /// The link's wake, once the link attached it: another thread signals it when a local
-    /// role published something to carry (link/src/tunnel/mod.rs).
+    /// role published something to carry (tunnel/src/lib.rs).
     pub fn wake(&self) -> Arc<Mutex<Option<WakeHandle>>> {
         self.wake.clone()
     }

@@ -1,5 +1,5 @@
 //! The network's floor for `kairos bench --hosts 2`: a plain zenoh ping-pong between the two
-//! hosts, on the same zenoh configuration as the link ([`Endpoints::zenoh_config`]) and with
+//! hosts, on the same zenoh configuration as the link ([`crate::zenoh_config`]) and with
 //! the loop's own sizes — a sample's 1400 bytes out, a command's 96 back — but no iceoryx2,
 //! no tunnel and no roles. The loop's latency over this floor is what kairos adds.
 
@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-use super::Endpoints;
-use crate::error::LinkError;
-use crate::payload::{Command, Sample};
+use kairos_link::error::LinkError;
+use kairos_link::hosts::Endpoints;
+use kairos_link::payload::{Command, Sample};
 
 const PING: &str = "kairos/floor/ping";
 const PONG: &str = "kairos/floor/pong";
@@ -21,7 +21,9 @@ fn net(what: &str, e: impl std::fmt::Display) -> LinkError {
 
 /// Answer every ping with a command-sized pong until `until` has passed since the first.
 pub fn pong(ep: &Endpoints, until: Duration) -> Result<u64, LinkError> {
-    let session = zenoh::open(ep.zenoh_config()?).wait().map_err(|e| net("open", e))?;
+    let session = zenoh::open(crate::zenoh_config(ep)?)
+        .wait()
+        .map_err(|e| net("open", e))?;
     let publisher = session
         .declare_publisher(PONG)
         .wait()
@@ -38,7 +40,7 @@ pub fn pong(ep: &Endpoints, until: Duration) -> Result<u64, LinkError> {
     let mut served = 0;
     let mut first: Option<Instant> = None;
     loop {
-        if crate::os::termination_requested() || first.is_some_and(|t| t.elapsed() > until) {
+        if kairos_link::os::termination_requested() || first.is_some_and(|t| t.elapsed() > until) {
             break;
         }
         match rx.recv_timeout(Duration::from_millis(100)) {
@@ -62,7 +64,9 @@ pub fn pong(ep: &Endpoints, until: Duration) -> Result<u64, LinkError> {
 /// Send `count` sample-sized pings, one every `interval` after `warmup` unmeasured ones, each
 /// waiting for its pong (at most 1 s); the round trips in ns, and how many pings got none.
 pub fn ping(ep: &Endpoints, count: u64, warmup: u64, interval: Duration) -> Result<(Vec<u64>, u64), LinkError> {
-    let session = zenoh::open(ep.zenoh_config()?).wait().map_err(|e| net("open", e))?;
+    let session = zenoh::open(crate::zenoh_config(ep)?)
+        .wait()
+        .map_err(|e| net("open", e))?;
     let publisher = session
         .declare_publisher(PING)
         .wait()
@@ -75,7 +79,7 @@ pub fn ping(ep: &Endpoints, count: u64, warmup: u64, interval: Duration) -> Resu
             let k = b
                 .get(..8)
                 .map_or(u64::MAX, |k| u64::from_le_bytes(k.try_into().unwrap_or([0xff; 8])));
-            let _ = tx.send((k, crate::os::now_ns()));
+            let _ = tx.send((k, kairos_link::os::now_ns()));
         })
         .wait()
         .map_err(|e| net("subscriber", e))?;
@@ -88,7 +92,7 @@ pub fn ping(ep: &Endpoints, count: u64, warmup: u64, interval: Duration) -> Resu
         if rx.recv_timeout(Duration::from_millis(100)).is_ok() {
             break;
         }
-        if t0.elapsed() > Duration::from_secs(10) || crate::os::termination_requested() {
+        if t0.elapsed() > Duration::from_secs(10) || kairos_link::os::termination_requested() {
             return Err(LinkError::Net("zenoh floor: no pong within 10 s".into()));
         }
     }
@@ -96,11 +100,11 @@ pub fn ping(ep: &Endpoints, count: u64, warmup: u64, interval: Duration) -> Resu
     let mut rtts = Vec::new();
     let mut missing = 0;
     for k in 0..warmup + count {
-        if crate::os::termination_requested() {
+        if kairos_link::os::termination_requested() {
             break;
         }
         buf[..8].copy_from_slice(&k.to_le_bytes());
-        let sent = crate::os::now_ns();
+        let sent = kairos_link::os::now_ns();
         publisher.put(buf.clone()).wait().map_err(|e| net("put", e))?;
         let deadline = Instant::now() + Duration::from_secs(1);
         let got = loop {
@@ -115,7 +119,7 @@ pub fn ping(ep: &Endpoints, count: u64, warmup: u64, interval: Duration) -> Resu
             (None, true) => missing += 1,
             _ => {}
         }
-        crate::os::sleep_until_ns(sent + interval.as_nanos() as u64);
+        kairos_link::os::sleep_until_ns(sent + interval.as_nanos() as u64);
     }
     let _ = session.close().wait();
     Ok((rtts, missing))

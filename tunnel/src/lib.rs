@@ -5,7 +5,7 @@
 //!
 //! What kairos adds around the tunnel:
 //! - zenoh with the endpoints the user names and nothing else: no multicast or gossip
-//!   scouting ([`Endpoints::zenoh_config`]);
+//!   scouting ([`zenoh_config`]);
 //! - the crossing services created up front with the roles' own settings ([`Anchor`]), so the
 //!   tunnel exports them from the start and never mirrors one with other settings;
 //! - wake-ups both ways: a thread sleeping on the three event services signals the link when
@@ -21,8 +21,6 @@ pub mod count;
 pub mod ping;
 pub mod roster;
 
-use std::collections::BTreeMap;
-use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -34,115 +32,33 @@ use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
 use iceoryx2_link::Link;
 use iceoryx2_link_backend::WakeHandle;
 use iceoryx2_link_tunnel::Tunnel;
-use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
-use crate::channel::{open_pubsub, Qos};
-use crate::error::LinkError;
-use crate::payload::{Command, Sample, Schedule};
-use crate::{names, os, RunScope};
-pub use count::{Flow, Stamps};
+use kairos_link::channel::{open_pubsub, Qos};
+use kairos_link::error::LinkError;
+pub use kairos_link::hosts::{Endpoints, Flow, LinkOptions, LinkReport, Stamps, CROSSING, TRACE};
+use kairos_link::payload::{Command, Sample, Schedule};
+use kairos_link::{names, os, RunScope};
 
-/// The services that cross between hosts (sensor and actuator share one host, so the plant
-/// state and the virtual clock's ticks never leave it). Their event services do not cross:
-/// the tunnel would carry a sample and its wake-up on two zenoh keys, which zenoh does not
-/// order against each other, and a reader woken before its data came would sleep through it
-/// (seen: a run stalled once in a few hundred samples). The link raises the wake-up itself,
-/// on this host, once it has published what came (docs/hosts.md, "Wake-ups").
-pub const CROSSING: [&str; 3] = [names::SAMPLE, names::COMMAND, names::SCHEDULE];
-
-/// Where this link listens and whom it connects to: zenoh endpoints `tcp/ADDR:PORT`.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct Endpoints {
-    /// `--listen`: addresses this host accepts the other on.
-    pub listen: Vec<String>,
-    /// `--connect`: the other host's listening address.
-    pub connect: Vec<String>,
-}
-
-impl Endpoints {
-    /// Each endpoint is `tcp/ADDR:PORT` with a literal address (no name to resolve, nothing
-    /// scouted), and there is at least one. The error names the flag.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.listen.is_empty() && self.connect.is_empty() {
-            return Err("--listen / --connect: a link needs at least one endpoint (tcp/ADDR:PORT)".into());
-        }
-        for (flag, list) in [("--listen", &self.listen), ("--connect", &self.connect)] {
-            for e in list {
-                let addr = e.strip_prefix("tcp/").ok_or_else(|| {
-                    format!("{flag}: '{e}' must be tcp/ADDR:PORT (the only transport kairos carries a run on)")
-                })?;
-                let a: SocketAddr = addr
-                    .parse()
-                    .map_err(|_| format!("{flag}: '{e}' must be tcp/ADDR:PORT with a literal IP address and a port"))?;
-                if flag == "--connect" && (a.port() == 0 || a.ip().is_unspecified()) {
-                    return Err(format!("{flag}: '{e}' must name a host and a port (not 0)"));
-                }
-            }
-        }
-        Ok(())
+/// A zenoh configuration that reaches exactly these endpoints: peer mode, no multicast
+/// or gossip scouting, no batching (a control loop's messages go one at a time).
+pub fn zenoh_config(ep: &Endpoints) -> Result<zenoh::Config, LinkError> {
+    let mut c = zenoh::Config::default();
+    let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    for (key, value) in [
+        ("mode", "\"peer\"".to_string()),
+        ("listen/endpoints", json(&ep.listen)),
+        ("connect/endpoints", json(&ep.connect)),
+        ("scouting/multicast/enabled", "false".into()),
+        ("scouting/gossip/enabled", "false".into()),
+        ("transport/link/tx/queue/batching/enabled", "false".into()),
+        ("transport/unicast/lowlatency", "true".into()),
+        ("transport/unicast/qos/enabled", "false".into()),
+    ] {
+        c.insert_json5(key, &value)
+            .map_err(|e| LinkError::Net(format!("zenoh configuration {key}: {e}")))?;
     }
-
-    /// A zenoh configuration that reaches exactly these endpoints: peer mode, no multicast
-    /// or gossip scouting, no batching (a control loop's messages go one at a time).
-    pub fn zenoh_config(&self) -> Result<zenoh::Config, LinkError> {
-        let mut c = zenoh::Config::default();
-        let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-        for (key, value) in [
-            ("mode", "\"peer\"".to_string()),
-            ("listen/endpoints", json(&self.listen)),
-            ("connect/endpoints", json(&self.connect)),
-            ("scouting/multicast/enabled", "false".into()),
-            ("scouting/gossip/enabled", "false".into()),
-            ("transport/link/tx/queue/batching/enabled", "false".into()),
-            ("transport/unicast/lowlatency", "true".into()),
-            ("transport/unicast/qos/enabled", "false".into()),
-        ] {
-            c.insert_json5(key, &value)
-                .map_err(|e| LinkError::Net(format!("zenoh configuration {key}: {e}")))?;
-        }
-        Ok(c)
-    }
-}
-
-/// How a link runs.
-#[derive(Debug, Clone)]
-pub struct LinkOptions {
-    /// Where it listens and connects.
-    pub endpoints: Endpoints,
-    /// This host's name in reports (`--host`).
-    pub host: String,
-    /// Leave when no role of the run is left on this host, once one has been (the run ended).
-    pub leave_with_run: bool,
-    /// How long the other host's roster may be silent before its roles are taken as gone.
-    pub peer_timeout: Duration,
-}
-
-/// What a link reports when it leaves (one JSON line on stdout).
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct LinkReport {
-    /// "link".
-    pub role: String,
-    /// This host's name.
-    pub host: String,
-    /// The run.
-    pub run_id: String,
-    /// The other hosts seen (their names), and the roles each ran.
-    pub peers: BTreeMap<String, Vec<String>>,
-    /// The roles of this host seen.
-    pub local_roles: Vec<String>,
-    /// Frames and bytes per service, each way.
-    pub services: BTreeMap<String, Flow>,
-    /// When samples and commands crossed this host's edge, by seq.
-    pub stamps: Stamps,
-    /// Wall time, s.
-    pub wall_s: f64,
-    /// CPU time of the link process, s.
-    pub cpu_s: f64,
-    /// Discovery or propagation errors (counted: the link goes on), and why it stopped.
-    pub errors: Vec<String>,
-    /// "ok" | "interrupted" | "failed".
-    pub status: String,
+    Ok(c)
 }
 
 /// The crossing services, created (or opened) with the settings the roles open them with
@@ -151,17 +67,17 @@ pub struct LinkReport {
 struct Anchor {
     _services: Vec<Box<dyn std::any::Any>>,
     hashes: Vec<ServiceHash>,
-    notifiers: Vec<(&'static str, Notifier<crate::Ipc>, u64)>,
+    notifiers: Vec<(&'static str, Notifier<kairos_link::Ipc>, u64)>,
 }
 
 impl Anchor {
-    fn open(node: &crate::IpcNode) -> Result<Anchor, LinkError> {
+    fn open(node: &kairos_link::IpcNode) -> Result<Anchor, LinkError> {
         let mut services: Vec<Box<dyn std::any::Any>> = Vec::new();
         let mut hashes = Vec::new();
         let mut notifiers = Vec::new();
         macro_rules! hold {
             ($t:ty, $name:expr) => {{
-                let (ps, ev) = open_pubsub::<crate::Ipc, $t>(node, $name, Qos::QUEUE)?;
+                let (ps, ev) = open_pubsub::<kairos_link::Ipc, $t>(node, $name, Qos::QUEUE)?;
                 hashes.push(*ps.service_hash());
                 let n = ev
                     .notifier_builder()
@@ -202,15 +118,15 @@ fn local_wakes(scope: RunScope, wake: Arc<Mutex<Option<WakeHandle>>>, stop: Arc<
         let node = scope.node("link-wake")?;
         let mut listeners = Vec::new();
         for name in [names::SAMPLE, names::COMMAND, names::SCHEDULE] {
-            listeners.push(crate::channel::open_listener(&node, name)?);
+            listeners.push(kairos_link::channel::open_listener(&node, name)?);
         }
-        let ws = crate::channel::waitset()?;
+        let ws = kairos_link::channel::waitset()?;
         let _guards = listeners
             .iter()
-            .map(|l| crate::channel::attach(&ws, l))
+            .map(|l| kairos_link::channel::attach(&ws, l))
             .collect::<Result<Vec<_>, _>>()?;
         while !stop.load(Ordering::Relaxed) {
-            if !crate::channel::wait_once(&ws, Duration::from_millis(50))? {
+            if !kairos_link::channel::wait_once(&ws, Duration::from_millis(50))? {
                 break;
             }
             let mut any = false;
@@ -236,7 +152,7 @@ fn local_wakes(scope: RunScope, wake: Arc<Mutex<Option<WakeHandle>>>, stop: Arc<
 pub fn run(scope: &RunScope, opts: &LinkOptions) -> Result<LinkReport, LinkError> {
     let t0 = Instant::now();
     let cpu0 = os::cpu_time_s();
-    let session = zenoh::open(opts.endpoints.zenoh_config()?)
+    let session = zenoh::open(zenoh_config(&opts.endpoints)?)
         .wait()
         .map_err(|e| LinkError::Net(format!("zenoh: cannot open the session: {}", one_line(&e.to_string()))))?;
     let tally = Arc::new(count::Tally::default());

@@ -14,9 +14,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use zenoh::Wait;
 
-use crate::error::LinkError;
-use crate::membership::{Claim, ROLES};
-use crate::RunScope;
+use kairos_link::error::LinkError;
+use kairos_link::membership::{Claim, ROLES};
+use kairos_link::RunScope;
 
 /// What one link says of its host.
 #[derive(Debug, Clone, Serialize, Deserialize)]
