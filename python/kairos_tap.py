@@ -340,6 +340,20 @@ class Tap:
                 return
             time.sleep(period_s)
 
+    @property
+    def first_seq(self) -> Optional[int]:
+        """The k of the first sample this tap saw (None before any): above 0 when it joined a
+        run in progress, and samples 0 … first_seq − 1 came before it."""
+        return int(self.samples_seen[0]["seq"]) if self.samples_seen else None
+
+    def missed(self) -> int:
+        """Samples between the first and the last seen that it did not see (gaps in k): a tap
+        that stopped reading while its queue was full (see "Passive" in python/README.md)."""
+        if not self.samples_seen:
+            return 0
+        ks = {int(r["seq"]) for r in self.samples_seen}
+        return max(ks) - min(ks) + 1 - len(ks)
+
     def states(self) -> np.ndarray:
         """Every x_k seen, (N, n)."""
         return _rows(self.samples_seen, "x", "n")
@@ -401,8 +415,13 @@ def main(argv: Optional[list] = None) -> int:
     with tap:
         for kind, rec in tap.follow():
             if kind == "sample":
+                if len(tap.samples_seen) == 1 and rec["seq"] > 0:
+                    k = int(rec["seq"])
+                    print(f"kairos_tap: joined the run at k = {k} (samples 0-{k - 1} came before it)", file=sys.stderr)
                 x = " ".join(f"{v:.6g}" for v in rec["x"][: rec["n"]])
                 print(f"k {rec['seq']} t {rec['t_s']:.3f} x {x}", flush=True)
+        if tap.missed():
+            print(f"kairos_tap: missed {tap.missed()} samples between k = {tap.first_seq} and the last", file=sys.stderr)
     return 0
 
 

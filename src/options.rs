@@ -95,5 +95,6 @@ pub fn is_user_error(e: &LinkError) -> bool {
             | LinkError::Incompatible { .. }
             | LinkError::Taken { .. }
             | LinkError::Mismatch { .. }
+            | LinkError::InProgress { .. }
     )
 }

@@ -27,71 +27,23 @@ const SUBCOMMANDS: &[&str] = &[
     "plant",
 ];
 
-const FLAGS: &[&str] = &[
-    "--listen",
-    "--connect",
-    "--host",
-    "--hosts",
-    "--loops",
-    "--controllers",
-    "--sync",
-    "--find-max",
-    "--max-loops",
-    "--max-p99-ms",
-    "--x0",
-    "--plant",
-    "--world",
-    "--noise",
-    "--seed",
-    "--push",
-    "--guard-period",
-    "--extrapolate",
-    "--mismatch",
-    "--noises",
-    "--triggers",
-    "--trigger",
-    "--delta",
-    "--lambda",
-    "--period",
-    "--sigma",
-    "--epsilon",
-    "--max-interval",
-    "--min-interval",
-    "--event-check",
-    "--critic",
-    "--t-end",
-    "--dt",
-    "--u-max",
-    "--basis",
-    "--region",
-    "--states",
-    "--init",
-    "--grid",
-    "--no-grid",
-    "--deltas",
-    "--clock",
-    "--speed",
-    "--run-id",
-    "--startup-timeout",
-    "--peer-timeout",
-    "--margin-ms",
-    "--safe",
-    "--fault",
-    "--restart",
-    "--prewake",
-    "--prewake-budget",
-    "--mode-seconds",
-    "--modes",
-    "--quick",
-    "--json",
-    "--no-baseline",
-    "--out",
-    "--t-max",
-    "--label",
-    "--root",
-    "--wait",
-    "--linear",
-];
+/// Every long flag of every subcommand, read from the command line's own definition (so a
+/// flag added later is generated too), and the few the hand list had that clap spells alike.
+fn flags() -> Vec<String> {
+    use clap::CommandFactory;
+    let mut v: Vec<String> = Cli::command()
+        .get_subcommands()
+        .flat_map(|s| {
+            s.get_arguments()
+                .filter_map(|a| a.get_long())
+                .map(|l| format!("--{l}"))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    v.sort();
+    v.dedup();
+    v
+}
 
 const VALUES: &[&str] = &[
     "0",
@@ -155,7 +107,7 @@ const VALUES: &[&str] = &[
 
 fn arg() -> impl Strategy<Value = String> {
     prop_oneof![
-        3 => proptest::sample::select(FLAGS).prop_map(str::to_string),
+        3 => proptest::sample::select(flags()),
         3 => proptest::sample::select(VALUES).prop_map(str::to_string),
         1 => "[ -~]{0,12}",
         1 => proptest::num::f64::ANY.prop_map(|x| x.to_string()),
@@ -168,7 +120,7 @@ fn arg() -> impl Strategy<Value = String> {
 /// the checks), or one lone word.
 fn words() -> impl Strategy<Value = Vec<String>> {
     prop_oneof![
-        4 => (proptest::sample::select(FLAGS), arg()).prop_map(|(f, v)| vec![f.to_string(), v]),
+        4 => (proptest::sample::select(flags()), arg()).prop_map(|(f, v)| vec![f, v]),
         1 => arg().prop_map(|a| vec![a]),
     ]
 }
@@ -217,6 +169,31 @@ fn check(cmd: &Cmd) {
             }
         }
         Cmd::Plot { .. } | Cmd::Bench(_) | Cmd::FleetController { .. } | Cmd::NetFloor { .. } => {}
+    }
+}
+
+#[test]
+fn the_generator_knows_every_flag_of_every_subcommand() {
+    use clap::CommandFactory;
+    let all = flags();
+    for sub in Cli::command().get_subcommands() {
+        for a in sub.get_arguments().filter_map(|a| a.get_long()) {
+            assert!(all.contains(&format!("--{a}")), "{} --{a}", sub.get_name());
+        }
+    }
+    // Among them the run, loop, fleet, bench and plot flags (a sample, so that a change in how
+    // the list is read cannot make it empty).
+    for f in [
+        "--plant",
+        "--speed",
+        "--loops",
+        "--find-max",
+        "--mode-seconds",
+        "--t-max",
+        "--listen",
+        "--prewake-budget",
+    ] {
+        assert!(all.iter().any(|g| g == f), "{f} missing from {all:?}");
     }
 }
 

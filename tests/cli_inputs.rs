@@ -329,20 +329,29 @@ fn demo_text(tag: &str, args: &[&str]) -> Output {
 
 #[test]
 fn a_run_that_does_not_settle_says_so_in_sim_and_in_demo() {
-    // With the nested critic van der Pol ends "ok" but far from 0 (‖x‖ ≈ 2.2 at 50 s from
-    // x0 = [1, −1]); with pi it settles (4.5 s).
+    // With pi van der Pol settles at 4.5 s: stopped at 2 s it is still converging (closer to
+    // the origin than x0, not yet within 2 %): `ok`, settled false, and the text says so.
     let tmp = TempDir::new("settle");
     let vdp = van_der_pol(&tmp);
-    let nested = ["--plant", vdp.as_str(), "--critic", "nested", "--clock", "virtual"];
+    let early = [
+        "--plant",
+        vdp.as_str(),
+        "--critic",
+        "pi",
+        "--t-end",
+        "2",
+        "--clock",
+        "virtual",
+    ];
     let sim = kairos(
-        &["sim", "--json", "--plant", &vdp, "--critic", "nested"],
+        &["sim", "--json", "--plant", &vdp, "--critic", "pi", "--t-end", "2"],
         Duration::from_secs(60),
     );
     assert_eq!(sim.status.code(), Some(0));
     let s = common::json(&sim);
     assert_eq!(s["status"], "ok");
     assert_eq!(s["settled"], false, "{s}");
-    let out = demo_text("nsj", &[&nested[..], &["--json"]].concat());
+    let out = demo_text("nsj", &[&early[..], &["--json"]].concat());
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
     let d = common::json(&out);
     assert_eq!(d["status"], "ok");
@@ -350,7 +359,7 @@ fn a_run_that_does_not_settle_says_so_in_sim_and_in_demo() {
     assert_eq!(d["trajectory_hash"], s["trajectory_hash"]);
     // The text says it once per run that did not settle (the periodic baseline does not
     // either: settling time "-" in its column).
-    let out = demo_text("nst", &nested);
+    let out = demo_text("nst", &early);
     assert_eq!(out.status.code(), Some(0));
     let text = lines(&out);
     let said: Vec<&String> = text.iter().filter(|l| l.contains("NOT SETTLED")).collect();
@@ -359,7 +368,10 @@ fn a_run_that_does_not_settle_says_so_in_sim_and_in_demo() {
         said[0].contains("(predictive)") && said[1].contains("(periodic)"),
         "{said:?}"
     );
-    let sim_text = kairos(&["sim", "--plant", &vdp, "--critic", "nested"], Duration::from_secs(60));
+    let sim_text = kairos(
+        &["sim", "--plant", &vdp, "--critic", "pi", "--t-end", "2"],
+        Duration::from_secs(60),
+    );
     assert!(String::from_utf8_lossy(&sim_text.stdout).contains("NOT SETTLED"));
     // A run that settles does not say it.
     let out = demo_text("st", &["--plant", &vdp, "--critic", "pi", "--clock", "virtual"]);
@@ -369,6 +381,46 @@ fn a_run_that_does_not_settle_says_so_in_sim_and_in_demo() {
         "{:?}",
         lines(&out)
     );
+}
+
+#[test]
+fn a_run_left_on_its_limit_cycle_is_not_stabilised_in_sim_and_in_demo() {
+    // With the nested critic van der Pol ends on its limit cycle, farther out than it started
+    // (‖x‖ ≈ 2.2 at 50 s from x0 = [1, −1], ‖x0‖ = 1.41): not `ok` but `not_stabilised`, exit 3,
+    // in sim and in the demo alike (it was `ok` with only a "NOT SETTLED" line).
+    let tmp = TempDir::new("limit");
+    let vdp = van_der_pol(&tmp);
+    let sim = kairos(
+        &["sim", "--json", "--plant", &vdp, "--critic", "nested"],
+        Duration::from_secs(60),
+    );
+    assert_eq!(sim.status.code(), Some(3));
+    let s = common::json(&sim);
+    assert_eq!(s["status"], "not_stabilised", "{s}");
+    let x: Vec<f64> = s["final_state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(x.iter().map(|v| v * v).sum::<f64>().sqrt() > 2f64.sqrt(), "{x:?}");
+    let nested = [
+        "--plant",
+        vdp.as_str(),
+        "--critic",
+        "nested",
+        "--clock",
+        "virtual",
+        "--json",
+    ];
+    let out = demo_text("nsd", &nested);
+    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stderr));
+    let d = common::json(&out);
+    assert_eq!(d["status"], "not_stabilised");
+    assert_eq!(d["trajectory_hash"], s["trajectory_hash"]);
+    let text = kairos(&["sim", "--plant", &vdp, "--critic", "nested"], Duration::from_secs(60));
+    assert_eq!(text.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&text.stdout).starts_with("NOT STABILISED"));
 }
 
 #[test]

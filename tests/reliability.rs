@@ -565,3 +565,140 @@ fn roles_agree_on_the_effective_configuration_not_its_spelling() {
     assert!(leftovers(&id, &root).is_empty());
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Ctrl-Z stops the whole process group, the demo with its roles, so the demo never saw its
+/// roles stopped: it now sees its own gap, and reports every role stalled as long.
+#[test]
+fn a_stopped_process_group_is_reported_as_a_stall() {
+    let _g = serial();
+    let id = run_id("ctrlz");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let demo = Group::spawn(&[
+        "demo",
+        "--json",
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+        "--t-end",
+        "6",
+        "--speed",
+        "1",
+        "--no-baseline",
+    ]);
+    assert!(wait_for_claim(&root, "sensor", Duration::from_secs(10)));
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: signalling our own child's process group.
+    unsafe { libc::kill(-demo.pid(), libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(1500));
+    unsafe { libc::kill(-demo.pid(), libc::SIGCONT) };
+    let out = demo.wait(Duration::from_secs(60));
+    let r = json(&out);
+    let stalls: Vec<&serde_json::Value> = r["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f["what"].as_str().is_some_and(|w| w.starts_with("stall-")))
+        .collect();
+    assert_eq!(stalls.len(), 3, "one per role: {}", r["faults"]);
+    for s in stalls {
+        let d = s["duration_s"].as_f64().unwrap();
+        assert!((1.0..3.0).contains(&d), "{s}");
+        assert_eq!(s["happened"], true);
+    }
+    assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// One mismatched flag, the roles started 0.3 s apart: all three exit 2 naming the field (the
+/// third found nobody and timed out, saying nothing of the mismatch).
+#[test]
+fn every_role_of_a_mismatched_run_names_the_mismatch_however_late_it_comes() {
+    let _g = serial();
+    let id = run_id("mism");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let mut groups = Vec::new();
+    for (role, t_end) in [("actuator", "5"), ("controller", "6"), ("sensor", "5")] {
+        groups.push((
+            role,
+            Group::spawn(&[
+                role, "--run-id", &id, "--root", &root_s, "--clock", "virtual", "--t-end", t_end,
+            ]),
+        ));
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    for (role, g) in groups {
+        let out = g.wait(Duration::from_secs(30));
+        assert_refused(role, &out, &["t_end_s"]);
+    }
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A sensor SIGKILLed and started again by hand, afresh, into a run whose controller and
+/// actuator go on: refused (it restarted the clock at t = 0 and the run ended exit 0).
+#[test]
+fn a_role_started_afresh_into_a_run_in_progress_is_refused() {
+    let _g = serial();
+    let id = run_id("rejoin");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let flags = [
+        "--run-id",
+        id.as_str(),
+        "--root",
+        root_s.as_str(),
+        "--t-end",
+        "30",
+        "--speed",
+        "1",
+    ];
+    let spawn = |r: &str| {
+        let mut a = vec![r];
+        a.extend_from_slice(&flags);
+        Group::spawn(&a)
+    };
+    let (act, ctl, sen) = (spawn("actuator"), spawn("controller"), spawn("sensor"));
+    assert!(wait_for_claim(&root, "sensor", Duration::from_secs(10)));
+    std::thread::sleep(Duration::from_millis(1500));
+    sen.signal(libc::SIGKILL);
+    let _ = sen.wait(Duration::from_secs(10));
+    let again = spawn("sensor").wait(Duration::from_secs(30));
+    assert_refused("a sensor started afresh", &again, &["in progress", "sensor"]);
+    for g in [act, ctl] {
+        g.signal(libc::SIGTERM);
+        let _ = g.wait(Duration::from_secs(20));
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Without its controller (killed, not restarted) the sensor heartbeats at the run's pace: at
+/// 5× plant time ran at 1× (each heartbeat waited the 50 ms margin per 10 ms period) and the
+/// sensor overran nearly every instant.
+#[test]
+fn a_run_without_its_controller_keeps_its_pace() {
+    let _g = serial();
+    let r = common::demo(
+        "nopace",
+        &[
+            "--fault",
+            "kill-controller@3",
+            "--t-end",
+            "20",
+            "--speed",
+            "5",
+            "--no-baseline",
+            "--trigger",
+            "periodic",
+            "--critic",
+            "pi",
+        ],
+        Duration::from_secs(120),
+    );
+    // 20 plant s at 5× is 4 s of wall time; at 1× it was 16.
+    assert!(r["duration_s"].as_f64().unwrap() < 10.0, "{}", r["duration_s"]);
+    let overruns = r["sensor_overruns"].as_u64().unwrap();
+    assert!(overruns < 20, "sensor overruns {overruns}");
+}

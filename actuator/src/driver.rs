@@ -344,6 +344,9 @@ impl<'a, S: Transport> Driver<'a, S> {
         if !self.clock.lockstep() {
             self.tail.record(c, own, now, now > next_sample);
         }
+        if self.cpu0.is_none() {
+            self.scope.mark_started("actuator");
+        }
         self.cpu0.get_or_insert_with(cpu_time_s);
         if let Some(d) = self.missed.take() {
             self.prewake.arrived_late(d);

@@ -145,10 +145,14 @@ impl Saver<'_> {
 /// After each answer the checkpoint (and, with it, the samples so far) is written.
 fn serve<S: Transport>(ctl: &mut Controller, driver: &mut Driver<S>, saver: &mut Saver) -> Result<(), LinkError> {
     let checkpoints = saver.ckpt.on();
+    let mut started = false;
     loop {
         match driver.next(ctl)? {
             Event::Sample(s) => {
                 let a = driver.answer(ctl, &s)?;
+                if !std::mem::replace(&mut started, true) {
+                    saver.scope.mark_started("controller");
+                }
                 saver.ckpt.save(|| ctl.checkpoint(driver.wire()));
                 if checkpoints {
                     saver.flush(ctl);

@@ -46,6 +46,15 @@ pub enum LinkError {
         /// The fields that differ, with both values.
         fields: String,
     },
+    /// A role started afresh (not resuming a checkpoint) into a run whose peers are past their
+    /// first message: it would restart the sensor's clock, the plant or the learning at t = 0.
+    #[error("the run is in progress (its {peer} has started): {hint}")]
+    InProgress {
+        /// A peer that has started.
+        peer: String,
+        /// How to continue instead.
+        hint: String,
+    },
     /// The network between hosts (zenoh, `kairos link`) failed.
     #[error("{0}")]
     Net(String),

@@ -81,6 +81,14 @@ fn holder_pid(path: &Path) -> String {
         .map_or("another process".into(), |p| format!("pid {p}"))
 }
 
+/// The fleet's id of one of its loops' runs (`<id>-s<i>`, `<id>-p<i>`: src/fleet/run.rs), whose
+/// lock a killed fleet leaves as a killed demo does.
+fn fleet_base(run_id: &str) -> Option<&str> {
+    let (base, tail) = run_id.rsplit_once('-')?;
+    let digits = tail.strip_prefix('s').or_else(|| tail.strip_prefix('p'))?;
+    (!digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit())).then_some(base)
+}
+
 /// Whether `path` still names the file `f` has open. A claim's file is unlinked by its holder
 /// with the lock held (`Claim::drop`, `remove_stale_demo_lock`): a process that was waiting on
 /// that file then gets the lock on a file nobody else can open, which excludes nobody.
@@ -264,15 +272,51 @@ impl RunScope {
         self.mark_ready_with(role, Value::Null);
     }
 
+    /// A role refused on a mismatch: mark its claim `refused` and keep it while a role of the
+    /// run is still to come or has not refused yet — each then finds the mismatch (a peer
+    /// differs from the first two in some field, since they differ), refuses and marks its
+    /// claim too — at least 150 ms (peers polling every 50 ms see it) and at most `timeout` (the
+    /// start-up wait a peer could still come in). Nothing is written outside the claims, so
+    /// nothing outlives the processes.
+    pub fn hold_refused(&self, role: &str, timeout: Duration) {
+        self.mark_with(role, &[("refused", Value::Bool(true))]);
+        let t0 = Instant::now();
+        loop {
+            let all = ROLES
+                .iter()
+                .all(|r| self.held_claim(r).is_some_and(|c| c["refused"] == Value::Bool(true)));
+            let t = t0.elapsed();
+            if (all && t >= Duration::from_millis(150)) || t >= timeout || crate::os::termination_requested() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Say in this role's claim that it is past its first message (the sensor got a schedule,
+    /// the controller answered a sample, the actuator applied a command): each of those needs
+    /// every role of the run past its [`RunScope::join`], so a role that joins afresh and finds
+    /// a live peer marked so has come into a run in progress.
+    pub fn mark_started(&self, role: &str) {
+        self.mark_with(role, &[("started", Value::Bool(true))]);
+    }
+
     fn mark_ready_with(&self, role: &str, remote: Value) {
+        match remote.is_null() {
+            true => self.mark_with(role, &[("ready", Value::Bool(true))]),
+            false => self.mark_with(role, &[("ready", Value::Bool(true)), ("remote", remote)]),
+        }
+    }
+
+    /// Set `fields` in this process's claim of `role` (one write of the whole body).
+    fn mark_with(&self, role: &str, fields: &[(&str, Value)]) {
         let path = self.lock_path(role);
         let Some(mut body) = read_holder(&path) else { return };
         if body["pid"].as_u64() != Some(u64::from(std::process::id())) {
             return; // not this process's claim
         }
-        body["ready"] = Value::Bool(true);
-        if !remote.is_null() {
-            body["remote"] = remote;
+        for (k, v) in fields {
+            body[*k] = v.clone();
         }
         // One write of the whole body (readers retry a body that does not parse).
         if let Ok(mut f) = std::fs::OpenOptions::new()
@@ -333,7 +377,11 @@ impl RunScope {
     /// removes it once nobody holds it.
     fn remove_stale_demo_lock(&self) {
         let id = self.run_id();
-        let Some(base) = id.strip_suffix("-st").or_else(|| id.strip_suffix("-pe")) else {
+        let Some(base) = id
+            .strip_suffix("-st")
+            .or_else(|| id.strip_suffix("-pe"))
+            .or_else(|| fleet_base(id))
+        else {
             return;
         };
         let Some(root) = self.root.parent() else { return };
@@ -343,6 +391,13 @@ impl RunScope {
             // been unlinked, and the name taken by a new demo's file.
             if try_flock(&f, libc::LOCK_EX) && names(&path, &f) {
                 let _ = std::fs::remove_file(&path);
+                // A killed fleet's work directories (its controllers' plans, the roles'
+                // output) go with its lock: nobody holds the fleet's id.
+                if fleet_base(id).is_some() {
+                    for tag in ['s', 'p'] {
+                        let _ = std::fs::remove_dir_all(root.join(format!("kairos_{base}-{tag}.fleet")));
+                    }
+                }
             }
         }
     }
@@ -378,11 +433,34 @@ impl RunScope {
             true => Ok(()),
             false => await_peers(&mut check),
         }
-        .and_then(|_| self.verify_peers(role));
+        .and_then(|_| self.verify_peers(role))
+        .and_then(|_| match resumed {
+            true => Ok(()),
+            false => self.refuse_if_started(role),
+        });
         match joined {
-            Err(e @ LinkError::Mismatch { .. }) => Err(e),
+            Err(e @ (LinkError::Mismatch { .. } | LinkError::InProgress { .. })) => Err(e),
             other => Ok(other),
         }
+    }
+
+    /// A role joining afresh while a live peer is past its first message ([`RunScope::mark_started`])
+    /// would restart the run at t = 0 beside it: refused, saying how to continue instead.
+    fn refuse_if_started(&self, role: &str) -> Result<(), LinkError> {
+        let started = |r: &&&str| self.held_claim(r).is_some_and(|c| c["started"] == Value::Bool(true));
+        let Some(peer) = ROLES.iter().filter(|r| **r != role).find(started) else {
+            return Ok(());
+        };
+        let hint = match self.checkpoint_path(role).exists() {
+            true => format!("start the {role} with --resume to continue from its checkpoint"),
+            false => format!(
+                "the {role} left no checkpoint to resume (start the run's roles with --checkpoint to be able to)"
+            ),
+        };
+        Err(LinkError::InProgress {
+            peer: peer.to_string(),
+            hint,
+        })
     }
 
     /// Compare this role's configuration with every live peer's; an error names the fields
@@ -445,6 +523,15 @@ mod tests {
             assert!(!root.join("kairos_x.lock").exists());
         }
         let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn a_fleets_loop_runs_name_the_fleet() {
+        assert_eq!(fleet_base("lab-s0"), Some("lab"));
+        assert_eq!(fleet_base("lab-x-p12"), Some("lab-x"));
+        assert_eq!(fleet_base("lab-st"), None);
+        assert_eq!(fleet_base("lab-s"), None);
+        assert_eq!(fleet_base("lab"), None);
     }
 
     #[test]

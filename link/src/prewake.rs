@@ -223,7 +223,13 @@ impl Prewake {
         let target = (deadline_ns as i64 + early - margin).max(0) as u64;
         if now_ns() < target {
             sleep_until_ns(target);
-            self.lateness.push(now_ns() as i64 - target as i64);
+            // Past the largest margin there is, lateness is not the timer's but a stall
+            // (SIGSTOP, a host pause): no margin covers it, and kept in the window it would
+            // hold the margin at its cap for the next 1024 wake-ups.
+            let late = now_ns() as i64 - target as i64;
+            if late <= self.max_margin_ns {
+                self.lateness.push(late);
+            }
         }
         let spin_start = now_ns();
         if ready() {
@@ -300,7 +306,12 @@ impl Prewake {
     /// Record the arrival of a message that came while blocking (after a miss), so the
     /// window learns how late it can be.
     pub fn arrived_late(&mut self, deadline_ns: u64) {
-        self.arrival.push(now_ns() as i64 - deadline_ns as i64);
+        // A message later than the longest spin is a stalled peer, not the hop: kept, it
+        // would set the spin's end (the 0.99 quantile) for the next 64 waits.
+        let late = now_ns() as i64 - deadline_ns as i64;
+        if late <= self.max_spin_ns {
+            self.arrival.push(late);
+        }
     }
 
     /// The statistics.

@@ -100,7 +100,7 @@ pub fn run_on<S: Transport>(
     let joined = scope.join("sensor", resumed, |check| link.await_peers(check))?;
     let (result, prewake) = match joined {
         Err(e) => (Err(e), None),
-        Ok(()) => pace_and_drive(&mut sensor, &mut link, &mut saver, setup, &opts, resumed),
+        Ok(()) => pace_and_drive(&mut sensor, &mut link, &mut saver, scope, setup, &opts, resumed),
     };
     Ok(report(
         &sensor,
@@ -119,16 +119,17 @@ fn pace_and_drive<S: Transport>(
     sensor: &mut Sensor,
     link: &mut Link<S>,
     saver: &mut Checkpointer,
+    scope: &RunScope,
     setup: &Setup,
     opts: &LoopOptions,
     resumed: bool,
 ) -> (Result<(), LinkError>, Option<PrewakeStats>) {
     if opts.make_clock().lockstep() {
         let mut pace = Lockstep::new(setup);
-        (drive(sensor, &mut pace, link, saver, resumed), None)
+        (drive(sensor, &mut pace, link, saver, scope, resumed), None)
     } else {
         let mut pace = WallPace::new(setup, opts);
-        let r = drive(sensor, &mut pace, link, saver, resumed);
+        let r = drive(sensor, &mut pace, link, saver, scope, resumed);
         (r, Pace::<S>::prewake(&pace))
     }
 }
@@ -139,10 +140,12 @@ fn drive<S: Transport>(
     pace: &mut impl Pace<S>,
     link: &mut Link<S>,
     saver: &mut Checkpointer,
+    scope: &RunScope,
     resumed: bool,
 ) -> Result<(), LinkError> {
     let first = pace.first(link, resumed)?;
     let mut next = sensor.start(&first, resumed);
+    let mut started = false;
     loop {
         next = match next {
             Next::Publish(s) => {
@@ -152,6 +155,9 @@ fn drive<S: Transport>(
                 };
                 let n = sensor.on_schedule(answer.as_ref(), pace.now_s());
                 saver.save(|| sensor.checkpoint(link.wire()));
+                if answer.is_some() && !std::mem::replace(&mut started, true) {
+                    scope.mark_started("sensor");
+                }
                 n
             }
             Next::Wake { step, after_command } => {

@@ -207,7 +207,14 @@ impl Sensor {
             Some(s) => s.next_step,
             None => {
                 self.controller_silent.push(now_s);
-                self.step + self.period
+                // The wait for the schedule took plant time (the margin is wall time: at 5×,
+                // 50 ms is 250 plant ms): the heartbeat is the first period boundary not
+                // already past, not one period after the sample — else plant time outruns the
+                // sensor by the margin at every heartbeat (the run at 1×, a stall's backlog
+                // of past instants to work through afterwards).
+                let now_step = (now_s / self.dt - 1e-6).ceil().max(0.0) as u64;
+                let periods = now_step.saturating_sub(self.step).div_ceil(self.period).max(1);
+                self.step + periods * self.period
             }
         };
         self.watching = false;
@@ -393,6 +400,22 @@ mod tests {
         let next = s.on_schedule(None, 0.05);
         assert!(matches!(next, Next::Wake { step, .. } if step == period), "{next:?}");
         assert_eq!(s.checkpoint(Wire::default()).controller_silent_at_s, vec![0.05]);
+    }
+
+    #[test]
+    fn a_heartbeat_goes_to_the_first_period_boundary_after_plant_time_now() {
+        let st = setup(TriggerKind::Paper, 10.0);
+        let period = (st.trigger.period_s / st.sim.dt_s).round() as u64;
+        let mut s = Sensor::new(&st, 0.05, None);
+        s.start(&plant_at(0, &[0.5, -0.5]), false);
+        // The margin's wait lasted 5.2 periods of plant time (a fast run): the heartbeat is at
+        // the 6th boundary, not the 1st (which is past).
+        let now = 5.2 * period as f64 * st.sim.dt_s;
+        let next = s.on_schedule(None, now);
+        assert!(
+            matches!(next, Next::Wake { step, .. } if step == 6 * period),
+            "{next:?}"
+        );
     }
 
     #[test]

@@ -156,9 +156,9 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
         Role::Actuator => kairos_actuator::run(&scope, &setup, opts).map(|r| line(r.error.clone(), &r, &layout)),
     };
     if let Err(LinkError::Mismatch { .. }) = &out {
-        // Hold the claim a moment: peers still waiting for this role see the same mismatch
-        // at their next poll (2 ms) and refuse too, rather than time out waiting.
-        std::thread::sleep(std::time::Duration::from_millis(150));
+        // Hold the claim until every role of the run has seen a mismatch (a role started
+        // after this one left would otherwise find nobody and time out saying nothing).
+        scope.hold_refused(role.name(), opts.startup_timeout);
     }
     drop(claim);
     // Leave (and clean up if last) before printing: an orphan's stdout may be a pipe nobody

@@ -37,7 +37,7 @@ pub fn controller(c: kairos_controller::Checkpoint) -> ControllerReport {
     ControllerReport {
         role: "controller".into(),
         sample_received: c.sample_received,
-        sample_skipped: 0,
+        sample_skipped: c.sample_skipped,
         command_sent: c.command_sent,
         schedule_sent: c.schedule_sent,
         samples: c.log.samples,
@@ -68,7 +68,7 @@ pub fn actuator(c: kairos_actuator::Checkpoint) -> ActuatorReport {
     ActuatorReport {
         role: "actuator".into(),
         command_received: c.command_received,
-        command_skipped: 0,
+        command_skipped: c.command_skipped,
         applied: c.applied,
         tick_received: 0,
         plant_sent: c.plant_sent,

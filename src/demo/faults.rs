@@ -160,6 +160,10 @@ pub struct FaultReport {
     pub what: String,
     /// Plant time it happened, s.
     pub at_s: Option<f64>,
+    /// Whether it happened: a fault planned for after the run was interrupted (or ended) did
+    /// not, and its times are null.
+    #[serde(default)]
+    pub happened: bool,
     /// Plant time it was noticed, by the loop itself or the supervisor, whichever first.
     pub detected_at_s: Option<f64>,
     /// Plant time the plant input went safe.
@@ -225,6 +229,7 @@ pub fn fault_reports(roles: &Roles, records: &[FaultRecord]) -> Vec<FaultReport>
             FaultReport {
                 what: format!("{kind}-{}", r.role.name()),
                 at_s: r.at_s,
+                happened: r.at_s.is_some(),
                 detected_at_s: first(detected, r.supervisor_detected_at_s),
                 safe_state_at_s: safe,
                 supervisor_detected_at_s: r.supervisor_detected_at_s,

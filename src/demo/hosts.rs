@@ -235,9 +235,9 @@ pub struct NetFaultRecord {
 /// Host `h`'s messages: what its roles sent and received, per service.
 fn host_messages(m: &report::Messages, h: usize) -> BTreeMap<String, Count> {
     let only = |sent: bool, received: bool, c: Count| Count {
-        sent: if sent { c.sent } else { 0 },
-        received: if received { c.received } else { 0 },
-        skipped: if received { c.skipped } else { 0 },
+        sent: if sent { c.sent } else { Some(0) },
+        received: if received { c.received } else { Some(0) },
+        skipped: if received { c.skipped } else { Some(0) },
     };
     let mut out = BTreeMap::new();
     // Host a: the sensor sends samples and receives schedules, the actuator receives

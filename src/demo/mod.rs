@@ -177,6 +177,9 @@ impl Plan {
 /// `kairos demo`: the chosen trigger, then (unless `--no-baseline`) the periodic baseline.
 pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBuf>) -> Result<ExitCode> {
     let (faults, restart, json_out) = (how.faults, how.restart, how.json);
+    // First of all: a SIGTERM while the plan is checked (policy iteration can take seconds)
+    // ends the demo with its report (interrupted), not with the default death and none.
+    supervisor::catch_signals();
     let mut plan = Plan::check(run, lp, how)?;
     // The run id first: a demo refused on a live id creates nothing, not even its --out.
     let _claim = kairos_link::membership::claim_run_id(&plan.root, &plan.run_id).map_err(link_err)?;
@@ -185,7 +188,6 @@ pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBu
     let out = out.map(|d| OutDir::prepare("--out", &d)).transpose()?;
     // With --out the roles record the run's traces for it.
     plan.opts.trace = out.is_some();
-    supervisor::catch_signals();
     // Made after the run id is held, so dropped (namespaces, mounts) before it is released.
     let two = match how.hosts {
         2 => Some(hosts::Hosts::create(&plan.root, &plan.run_id)?),
@@ -220,7 +222,7 @@ pub fn cmd_demo_with(run: &RunArgs, lp: &LoopArgs, how: &How, out: Option<PathBu
             }
         }
     }
-    let code = exit_code(&main, baseline.as_ref());
+    let code = exit_code(&main, baseline.as_ref(), how.with_baseline);
     main.latency_buckets = None;
     main.tail = main.tail.take().map(|t| t.without_buckets());
     main.baseline = baseline.map(|mut b| {
@@ -277,9 +279,12 @@ fn run_either(
 
 /// 128 + signal when interrupted, 1 when a run failed, 3 when the self-triggered run
 /// diverged, else 0.
-fn exit_code(main: &RunReport, baseline: Option<&RunReport>) -> ExitCode {
+fn exit_code(main: &RunReport, baseline: Option<&RunReport>, wanted_baseline: bool) -> ExitCode {
     let status = |s: &str| main.status == s || baseline.is_some_and(|b| b.status == s);
-    if let Some(sig) = supervisor::interrupted() {
+    // A signal that came after both runs had ended cut nothing short: the report is whole and
+    // the exit says how the runs ended (a signal before the baseline started did cut it).
+    let cut = status("interrupted") || (wanted_baseline && baseline.is_none());
+    if let Some(sig) = supervisor::interrupted().filter(|_| cut) {
         ExitCode::from((128 + sig) as u8)
     } else if status("failed") {
         ExitCode::from(1)

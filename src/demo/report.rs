@@ -90,15 +90,25 @@ impl Roles {
     }
 }
 
-/// Sent and received on one service.
+/// Sent and received on one service; null where the role that counts it died and left
+/// neither its report nor a checkpoint (never 0 for "not known").
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct Count {
     /// Messages sent.
-    pub sent: u64,
+    pub sent: Option<u64>,
     /// Messages received.
-    pub received: u64,
+    pub received: Option<u64>,
     /// Received but superseded by a newer one before it was handled (after a stall).
-    pub skipped: u64,
+    pub skipped: Option<u64>,
+}
+
+impl Count {
+    /// Nothing counted yet, all known (a sum's start).
+    pub const ZERO: Count = Count {
+        sent: Some(0),
+        received: Some(0),
+        skipped: Some(0),
+    };
 }
 
 /// Counts per service.
@@ -117,11 +127,11 @@ pub struct Messages {
 }
 
 impl Messages {
-    /// Whether a lossless service lost a message.
+    /// Whether a lossless service lost a message (of those whose both ends are known).
     pub fn lost(&self) -> bool {
         [self.sample, self.command, self.schedule, self.tick]
             .iter()
-            .any(|c| c.sent != c.received)
+            .any(|c| matches!((c.sent, c.received), (Some(s), Some(r)) if s != r))
     }
 }
 
@@ -240,32 +250,32 @@ pub(crate) fn messages(r: &Roles) -> Messages {
     let s = r.sensor.as_ref().map(|p| &p.report);
     let c = r.controller.as_ref().map(|p| &p.report);
     let a = r.actuator.as_ref().map(|p| &p.report);
-    let n = |v: Option<u64>| v.unwrap_or(0);
+    // A role with no report (it died and left no checkpoint): its counts are not known.
     Messages {
         sample: Count {
-            sent: n(s.map(|s| s.sample_sent)),
-            received: n(c.map(|c| c.sample_received)),
-            skipped: n(c.map(|c| c.sample_skipped)),
+            sent: s.map(|s| s.sample_sent),
+            received: c.map(|c| c.sample_received),
+            skipped: c.map(|c| c.sample_skipped),
         },
         command: Count {
-            sent: n(c.map(|c| c.command_sent)),
-            received: n(a.map(|a| a.command_received)),
-            skipped: n(a.map(|a| a.command_skipped)),
+            sent: c.map(|c| c.command_sent),
+            received: a.map(|a| a.command_received),
+            skipped: a.map(|a| a.command_skipped),
         },
         schedule: Count {
-            sent: n(c.map(|c| c.schedule_sent)),
-            received: n(s.map(|s| s.schedule_received)),
-            skipped: 0,
+            sent: c.map(|c| c.schedule_sent),
+            received: s.map(|s| s.schedule_received),
+            skipped: s.map(|_| 0),
         },
         plant: Count {
-            sent: n(a.map(|a| a.plant_sent)),
-            received: n(s.map(|s| s.plant_received)),
-            skipped: 0,
+            sent: a.map(|a| a.plant_sent),
+            received: s.map(|s| s.plant_received),
+            skipped: s.map(|_| 0),
         },
         tick: Count {
-            sent: n(s.map(|s| s.tick_sent)),
-            received: n(a.map(|a| a.tick_received)),
-            skipped: 0,
+            sent: s.map(|s| s.tick_sent),
+            received: a.map(|a| a.tick_received),
+            skipped: a.map(|_| 0),
         },
     }
 }

@@ -15,6 +15,10 @@ use super::report::Roles;
 use super::spawn::{Loop, Spawner};
 use crate::cmd::role::Role;
 
+/// A poll this much later than its period means the supervisor was stopped (SIGSTOP, Ctrl-Z
+/// of the process group, a suspended machine), not merely scheduled late.
+const STOPPED_AFTER: Duration = Duration::from_millis(500);
+
 /// The termination signal the supervisor received (0: none).
 static SIGNAL: AtomicI32 = AtomicI32::new(0);
 
@@ -100,6 +104,24 @@ impl Watch<'_> {
                     }
                 }
             }
+        }
+    }
+
+    /// The supervisor itself was stopped for `gap` (Ctrl-Z stops the whole process group, the
+    /// supervisor with its roles, so it never sees them stopped): every live role stalled as
+    /// long, from the last poll before the gap.
+    fn stalled_with_us(&mut self, l: &Loop, gap: Duration) {
+        let speed = self.sp.opts.speed;
+        let now = self.plant_now_s();
+        for (k, (role, _)) in l.children.iter().enumerate() {
+            if self.done[k] || self.stalls[k].is_some() {
+                continue;
+            }
+            let mut r = FaultRecord::new(*role, Kind::Stall);
+            r.at_s = now.map(|t| (t - gap.as_secs_f64() * speed).max(0.0));
+            r.supervisor_detected_at_s = now;
+            r.duration_s = Some(gap.as_secs_f64());
+            self.records.push(r);
         }
     }
 
@@ -254,7 +276,14 @@ pub fn supervise(
         Duration::from_millis(2)
     };
     let mut stopped_by = None;
+    let mut last_poll = Instant::now();
     while w.done.iter().any(|d| !d) {
+        // A poll far later than its period: the supervisor was stopped (with its roles).
+        let gap = last_poll.elapsed();
+        last_poll = Instant::now();
+        if gap > poll + STOPPED_AFTER {
+            w.stalled_with_us(&l, gap - poll);
+        }
         if let Some(sig) = interrupted() {
             stopped_by = Some(sig);
             w.errors.push(format!("interrupted by signal {sig}; stopped the loop"));

@@ -42,7 +42,8 @@ pub fn print_table(r: &RunReport) {
             "command" => v.messages.command,
             _ => v.messages.schedule,
         };
-        format!("{}/{}", c.sent, c.received)
+        let n = |v: Option<u64>| v.map_or("?".to_string(), |v| v.to_string());
+        format!("{}/{}", n(c.sent), n(c.received))
     };
     for svc in ["sample", "command", "schedule"] {
         row(&format!("{svc} sent/received"), m(r, svc), bs(&|b| m(b, svc)));

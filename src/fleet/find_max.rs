@@ -76,6 +76,10 @@ pub struct FindMax {
     pub t_end_s: f64,
     /// Every probe, in order.
     pub probes: Vec<Probe>,
+    /// "ok", or "interrupted": a signal stopped the search, and `max_loops` are the largest
+    /// fleets that held among the probes that finished (a search not started is 0, its
+    /// `stopped` says so; the ratio is null).
+    pub status: String,
 }
 
 /// Why a fleet did not hold (None: it held).
@@ -196,10 +200,7 @@ fn check_bounds(fa: &FleetArgs) -> Result<(usize, String)> {
 
 /// 128 + the signal if one came (the search stops at it).
 fn interrupted() -> Option<ExitCode> {
-    crate::demo::supervisor::interrupted().map(|sig| {
-        eprintln!("kairos fleet: --find-max interrupted by signal {sig}");
-        ExitCode::from((128 + sig) as u8)
-    })
+    crate::demo::supervisor::interrupted().map(|sig| ExitCode::from((128 + sig) as u8))
 }
 
 /// `kairos fleet --find-max`.
@@ -228,19 +229,18 @@ pub fn cmd(
     crate::demo::supervisor::catch_signals();
     let mut probes = Vec::new();
     let (st, why_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
-    if let Some(code) = interrupted() {
-        return Ok(code);
-    }
-    let (pe, why_pe) = search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?;
-    if let Some(code) = interrupted() {
-        return Ok(code);
-    }
+    // Interrupted, it still says what it measured (the probes that finished).
+    let (pe, why_pe) = match interrupted() {
+        None => search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?,
+        Some(_) => (0, "not searched: interrupted".into()),
+    };
+    let code = interrupted();
     let out = FindMax {
         max_loops: MaxLoops {
             self_triggered: st,
             periodic: pe,
             period_s: plan.setup.trigger.period_s,
-            ratio: (pe > 0).then(|| st as f64 / pe as f64),
+            ratio: (pe > 0 && code.is_none()).then(|| st as f64 / pe as f64),
         },
         trigger: plan.setup.trigger.kind.name().into(),
         stopped: [why_st, why_pe],
@@ -249,6 +249,7 @@ pub fn cmd(
         speed: plan.opts.speed,
         t_end_s: plan.setup.sim.t_end_s,
         probes,
+        status: if code.is_some() { "interrupted" } else { "ok" }.into(),
     };
     if let Some(dir) = &out_dir {
         std::fs::write(dir.path().join("find_max.json"), serde_json::to_string_pretty(&out)?)?;
@@ -257,11 +258,14 @@ pub fn cmd(
         true => println!("{}", serde_json::to_string(&out)?),
         false => print_text(&out),
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(code.unwrap_or(ExitCode::SUCCESS))
 }
 
 fn print_text(out: &FindMax) {
     let m = &out.max_loops;
+    if out.status != "ok" {
+        println!("INTERRUPTED: what the probes that finished measured (the largest that held so far)");
+    }
     println!(
         "largest fleet at period {} s (no deadline miss, pooled p99 ≤ {} ms): {} {} loops, periodic {} loops",
         m.period_s, out.max_p99_ms, out.trigger, m.self_triggered, m.periodic

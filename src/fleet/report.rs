@@ -182,9 +182,10 @@ fn add(a: &mut Messages, b: &Messages) {
         (&mut a.tick, b.tick),
     ] {
         *x = Count {
-            sent: x.sent + y.sent,
-            received: x.received + y.received,
-            skipped: x.skipped + y.skipped,
+            // Unknown in one loop: unknown in the sum.
+            sent: x.sent.zip(y.sent).map(|(a, b)| a + b),
+            received: x.received.zip(y.received).map(|(a, b)| a + b),
+            skipped: x.skipped.zip(y.skipped).map(|(a, b)| a + b),
         };
     }
 }
@@ -255,7 +256,14 @@ pub fn build(plan: &Plan, setup: &Setup, run_ids: &[String], o: Outcome) -> Flee
         removed,
     } = o;
     let mut pooled = DurationHistogram::default();
-    let mut total = Messages::default();
+    let z = Count::ZERO;
+    let mut total = Messages {
+        sample: z,
+        command: z,
+        schedule: z,
+        plant: z,
+        tick: z,
+    };
     let mut cpu = PerRole::<f64>::default();
     let mut rows = Vec::with_capacity(outputs.len());
     let mut missing = false;
@@ -271,7 +279,16 @@ pub fn build(plan: &Plan, setup: &Setup, run_ids: &[String], o: Outcome) -> Flee
     }
     cpu.controller = ctls.iter().filter_map(|c| c.cpu_s).sum();
     let serve_s = ctls.iter().map(|c| c.serve_wall_s).fold(0.0, f64::max);
-    let sent = total.sample.sent + total.command.sent + total.schedule.sent;
+    // (Of the loops whose counts are known: a loop whose sender died without a report adds none.)
+    let sent: u64 = rows
+        .iter()
+        .map(|r| {
+            [r.messages.sample, r.messages.command, r.messages.schedule]
+                .iter()
+                .filter_map(|c| c.sent)
+                .sum::<u64>()
+        })
+        .sum();
     let virt = plan.opts.clock == kairos_link::ClockMode::Virtual;
     let status = if crate::demo::supervisor::interrupted().is_some() {
         "interrupted"

@@ -189,3 +189,77 @@ fn figures(dir: &Path, t_max: Option<f64>) -> Result<Vec<Figure>> {
     }
     Ok(figs)
 }
+
+#[cfg(test)]
+mod fuzz {
+    //! plot's readers on damaged run directories: truncated files, NaN and ±1e308, fields
+    //! missing or extra, garbage bytes. Every directory must give figures or a user error,
+    //! never a panic, within 10 s (drawn).
+
+    use std::time::{Duration, Instant};
+
+    use proptest::prelude::*;
+
+    const SAMPLES: &str = "t_s,x1,x2,u1,interval_s,w1,w2,w3\n0,1,-1,0.5,0.1,1,2,3\n0.1,0.9,-0.9,0.4,0.2,1,2,3\n0.3,0.5,-0.5,0.2,0.3,1,2,3\n";
+    const TRACE: &str = "t_s,x1,x2,u1\n0,1,-1,0.5\n0.01,0.99,-0.99,0.5\n0.1,0.9,-0.9,0.4\n0.3,0.5,-0.5,0.2\n";
+    const REPORT: &str = r#"{"plant":"pendulum","trigger":"paper","samples":3,"weights":[1,2,3],"riccati_weights":[1,2,3],"names":null}"#;
+
+    /// `text` damaged: cut at `cut` (a fraction of its length), with `word` put in at `at`.
+    fn damage(text: &str, cut: f64, at: f64, word: &str) -> String {
+        let n = ((text.len() as f64) * cut) as usize;
+        let mut t: String = text.chars().take(n).collect();
+        let i = ((t.len() as f64) * at) as usize;
+        let i = (0..=i.min(t.len())).rev().find(|&k| t.is_char_boundary(k)).unwrap_or(0);
+        t.insert_str(i, word);
+        t
+    }
+
+    fn word() -> impl Strategy<Value = String> {
+        prop_oneof![
+            Just("NaN".to_string()),
+            Just("1e308".to_string()),
+            Just("-1e308".to_string()),
+            Just("inf".to_string()),
+            Just(",".to_string()),
+            Just("\n".to_string()),
+            Just("\u{0}".to_string()),
+            Just("é".to_string()),
+            Just(String::new()),
+            "[ -~]{0,8}",
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, failure_persistence: None, ..ProptestConfig::default() })]
+
+        #[test]
+        fn damaged_run_directories_never_panic_or_hang(
+            which in 0usize..3,
+            cut in 0.0f64..=1.0,
+            at in 0.0f64..=1.0,
+            w in word(),
+        ) {
+            let dir = std::env::temp_dir().join(format!("kairos-plotfuzz-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).unwrap();
+            let mut files = [("samples.csv", SAMPLES.to_string()), ("trace.csv", TRACE.to_string()), ("report.json", REPORT.to_string())];
+            files[which].1 = damage(&files[which].1, cut, at, &w);
+            for (name, text) in &files {
+                std::fs::write(dir.join(name), text).unwrap();
+            }
+            let t0 = Instant::now();
+            // The figures, and drawn (the drawing is where a span of ±1e308 looped).
+            let r = std::panic::catch_unwind(|| {
+                let figs = super::figures(&dir, None)?;
+                super::theme::register_fonts()?;
+                for f in &figs {
+                    super::draw::save(f, &dir.join("figs"))?;
+                }
+                anyhow::Ok(figs.len())
+            });
+            let _ = std::fs::remove_dir_all(&dir);
+            prop_assert!(r.is_ok(), "panicked on {:?}", files[which]);
+            prop_assert!(t0.elapsed() < Duration::from_secs(10), "took {:?}", t0.elapsed());
+        }
+    }
+}
