@@ -145,7 +145,7 @@ pub const MIN_EXCITATION_OFFLINE: f64 = 1e-14;
 /// `min_excitation` of the largest (the rows determine every unknown) and the solution is
 /// finite; otherwise Err with the number of eigenvalues that pass (the unknowns determined).
 fn solve_normal(ata: DMatrix<f64>, atb: DVector<f64>, min_excitation: f64) -> Result<DVector<f64>, usize> {
-    let eig = ata.clone().symmetric_eigenvalues();
+    let eig = crate::linalg::symmetric_eigenvalues(&ata);
     let top = eig.max();
     let rank = eig.iter().filter(|&&e| top > 0.0 && e >= min_excitation * top).count();
     if rank < eig.len() {

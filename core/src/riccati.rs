@@ -42,19 +42,10 @@ fn check_inputs(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatri
     Ok(n)
 }
 
-/// The stabilising solution P (symmetric) of the CARE.
-pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>, CareError> {
-    let n = check_inputs(a, b, q, r)?;
-    let r_inv = r.clone().try_inverse().ok_or(CareError::NotStabilisable)?;
-    let g = b * &r_inv * b.transpose();
-    let mut h = DMatrix::<f64>::zeros(2 * n, 2 * n);
-    h.view_mut((0, 0), (n, n)).copy_from(a);
-    h.view_mut((0, n), (n, n)).copy_from(&(-&g));
-    h.view_mut((n, 0), (n, n)).copy_from(&(-q));
-    h.view_mut((n, n), (n, n)).copy_from(&(-a.transpose()));
-
+/// The matrix sign of the 2n × 2n Hamiltonian `h` (Newton's iteration with determinant
+/// scaling, at most 100 steps).
+fn sign(h: DMatrix<f64>, n: usize) -> Result<DMatrix<f64>, CareError> {
     let mut z = h;
-    let mut converged = false;
     for _ in 0..100 {
         let lu = z.clone().lu();
         let det = lu.determinant();
@@ -71,13 +62,24 @@ pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f6
             return Err(CareError::NotStabilisable);
         }
         if diff <= 1e-12 * scale {
-            converged = true;
-            break;
+            return Ok(z);
         }
     }
-    if !converged {
-        return Err(CareError::NotStabilisable);
-    }
+    Err(CareError::NotStabilisable)
+}
+
+/// The stabilising solution P (symmetric) of the CARE.
+pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<DMatrix<f64>, CareError> {
+    let n = check_inputs(a, b, q, r)?;
+    let r_inv = r.clone().try_inverse().ok_or(CareError::NotStabilisable)?;
+    let g = b * &r_inv * b.transpose();
+    let mut h = DMatrix::<f64>::zeros(2 * n, 2 * n);
+    h.view_mut((0, 0), (n, n)).copy_from(a);
+    h.view_mut((0, n), (n, n)).copy_from(&(-&g));
+    h.view_mut((n, 0), (n, n)).copy_from(&(-q));
+    h.view_mut((n, n), (n, n)).copy_from(&(-a.transpose()));
+
+    let z = sign(h, n)?;
     // (sign(H) + I) [I; P] = 0  =>  [W12; W22 + I] P = -[W11 + I; W21].
     let eye = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
@@ -87,7 +89,7 @@ pub fn care(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f6
     rhs.view_mut((0, 0), (n, n))
         .copy_from(&(-(z.view((0, 0), (n, n)) + &eye)));
     rhs.view_mut((n, 0), (n, n)).copy_from(&(-z.view((n, 0), (n, n))));
-    let svd = lhs.svd(true, true);
+    let svd = crate::linalg::svd(lhs).ok_or(CareError::NotStabilisable)?;
     let mut p = svd.solve(&rhs, 1e-13).map_err(|_| CareError::NotStabilisable)?;
     p = (&p + p.transpose()) * 0.5;
 
@@ -176,5 +178,29 @@ mod tests {
         // x' = x, no input: no stabilising solution.
         let e = care(&m(1, 1, &[1.0]), &m(1, 1, &[0.0]), &m(1, 1, &[1.0]), &m(1, 1, &[1.0]));
         assert_eq!(e, Err(CareError::NotStabilisable));
+    }
+
+    #[test]
+    fn repeated_eigenvalues_solve_to_the_closed_form() {
+        // A = −I₈, B = 1 (ones), Q = I, R = 1: P = ½(I − uuᵀ) + p uuᵀ with u = 1/√8 and
+        // −2p − 8p² + 1 = 0, p = ¼, so P = ½I − (1/32)·11ᵀ. The closed loop −I − 11ᵀP has seven
+        // eigenvalues at −1: nalgebra's Schur iteration never returned on it.
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let b = DMatrix::from_element(8, 1, 1.0);
+            tx.send(care(
+                &-DMatrix::<f64>::identity(8, 8),
+                &b,
+                &DMatrix::identity(8, 8),
+                &m(1, 1, &[1.0]),
+            ))
+            .ok()
+        });
+        let p = rx
+            .recv_timeout(std::time::Duration::from_secs(5))
+            .expect("the CARE of −I₈ returns within 5 s")
+            .unwrap();
+        let want = DMatrix::<f64>::identity(8, 8) * 0.5 - DMatrix::from_element(8, 8, 1.0 / 32.0);
+        assert!((&p - &want).amax() < 1e-12, "{p}");
     }
 }

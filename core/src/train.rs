@@ -172,7 +172,7 @@ pub fn hjb_residual(plant: &Plant, basis: &Basis, w: &[f64], states: &[Vec<f64>]
 /// Least squares for the weights of one policy evaluation, refused when the rows leave a
 /// basis term undetermined or the solution is not finite.
 pub(crate) fn solve_rows(a: DMatrix<f64>, rhs: &DVector<f64>, l: usize, it: usize) -> Result<Vec<f64>, TrainError> {
-    let svd = a.svd(true, true);
+    let svd = crate::linalg::svd(a).ok_or(TrainError::RankDeficient { rank: 0, terms: l })?;
     let smax = svd.singular_values.max();
     let rank = svd.singular_values.iter().filter(|&&s| s > 1e-10 * smax).count();
     if rank < l {

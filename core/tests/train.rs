@@ -361,3 +361,48 @@ fn optimal_control_of_the_vamvoudakis_lewis_plant_is_closed_form() {
         assert!((u[0] - want).abs() < 1e-14, "{} vs {want}", u[0]);
     }
 }
+
+/// A `[linear]` plant file of A = `a` (n × n) and B = a column of `b`, x0 = ½ everywhere.
+fn linear_file(name: &str, a: &nalgebra::DMatrix<f64>, b: f64) -> String {
+    let n = a.nrows();
+    let row = |i: usize| {
+        format!(
+            "[{}]",
+            (0..n)
+                .map(|j| format!("{:?}", a[(i, j)]))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    };
+    let rows: Vec<String> = (0..n).map(row).collect();
+    let bs = vec![format!("[{b:?}]"); n];
+    let x0 = vec!["0.5"; n];
+    format!(
+        "name = \"{name}\"\nx0 = [{}]\n[linear]\na = [{}]\nb = [{}]\n",
+        x0.join(", "),
+        rows.join(", "),
+        bs.join(", ")
+    )
+}
+
+#[test]
+fn repeated_eigenvalues_train_to_the_closed_form_quickly() {
+    // `[linear] a = −I₈`, b = ones: the LQR start's CARE and the Hurwitz tests used to spin at
+    // 100 % CPU in nalgebra's Schur iteration. P = ½I − (1/32)·11ᵀ
+    // (core/src/riccati.rs, repeated_eigenvalues_solve_to_the_closed_form).
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let text = linear_file("minus-identity-8", &-nalgebra::DMatrix::<f64>::identity(8, 8), 1.0);
+        let plant = Plant::from_toml(&text).unwrap();
+        let r = policy_iteration(&plant, &Basis::quadratic(8), &opts(0.5, 8, InitPolicy::Auto, vec![]));
+        tx.send(r.map(|r| (r.converged, r.weights, r.init))).ok()
+    });
+    let (converged, w, init) = rx
+        .recv_timeout(std::time::Duration::from_secs(10))
+        .expect("policy iteration on −I₈ returns within 10 s")
+        .unwrap();
+    let p = nalgebra::DMatrix::<f64>::identity(8, 8) * 0.5 - nalgebra::DMatrix::from_element(8, 8, 1.0 / 32.0);
+    assert!(converged);
+    assert_eq!(init, "lqr");
+    assert_close("−I₈", &w, &Basis::quadratic(8).weights_of(&p), 1e-6, 1e-9);
+}

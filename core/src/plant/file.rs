@@ -255,7 +255,7 @@ fn expressions(d: &DynamicsFile, n: usize, params: &Params) -> Result<(Model, us
 fn costs(cost: &CostFile, n: usize, m: usize) -> Result<[DMatrix<f64>; 3], ConfigError> {
     let q = weight("cost.q", cost.q.as_ref(), n)?;
     let r = weight("cost.r", cost.r.as_ref(), m)?;
-    let r_min = r.symmetric_eigenvalues().min();
+    let r_min = crate::linalg::symmetric_eigenvalues(&r).min();
     if r_min.is_nan() || r_min < MIN_R_EIGENVALUE {
         return Err(ConfigError::invalid(
             "cost.r",
