@@ -2,7 +2,7 @@
 //! by exmex and evaluated on the hot path without allocating.
 
 use exmex::prelude::*;
-use exmex::{FloatOpsFactory, MatchLiteral};
+use exmex::{FloatOpsFactory, MakeOperators, MatchLiteral};
 
 use crate::error::{one_line, printable, ConfigError};
 use crate::plant::params::Params;
@@ -121,6 +121,38 @@ pub const FUNCTIONS: &[&str] = &[
     "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "asinh", "acosh", "atanh", "exp", "ln", "log",
     "log2", "log10", "sqrt", "cbrt", "abs", "signum", "floor", "ceil", "round", "trunc", "fract",
 ];
+
+/// Why `name` cannot name a parameter (or any other variable of an expression), if it cannot:
+/// it is one of exmex's constants (`e` is Euler's number, `PI`, `π`, `TAU`, `τ`) or functions
+/// (`sin`, `exp`, …), compared ASCII-case-insensitively so that `pi` or `Sin` cannot be
+/// mistaken for them either; or it starts with one of exmex's binary operators written as words
+/// (`min`, `max`, `atan2`), which exmex reads as that operator wherever it starts a name
+/// (`maxf` would be `max` then `f`).
+pub fn reserved(name: &str) -> Option<String> {
+    let ops = FloatOpsFactory::<f64>::make();
+    for op in &ops {
+        let word = op.repr();
+        if !word.chars().any(char::is_alphabetic) {
+            continue;
+        }
+        let what = match op.constant() {
+            Some(v) => format!("the built-in constant {word} = {v}"),
+            None if op.has_bin() => format!("the built-in function {word}(a, b)"),
+            None => format!("the built-in function {word}"),
+        };
+        if name.eq_ignore_ascii_case(word) {
+            return Some(format!("'{}' is {what} of the expressions", printable(name)));
+        }
+        let prefix = name.get(..word.len()).is_some_and(|p| p.eq_ignore_ascii_case(word));
+        if op.has_bin() && prefix {
+            return Some(format!(
+                "'{}' starts with {word}, which the expressions read as {what}",
+                printable(name)
+            ));
+        }
+    }
+    None
+}
 
 /// exmex's parse error in one line, or, when the text calls a function exmex does not know
 /// (`foo(x1)`), that function named with the known ones.

@@ -141,21 +141,33 @@ fn from_toml_with(text: &str, overrides: &Overrides, flag: &str, shown: &str) ->
     })?;
     let mut params: Params = file.params.take().unwrap_or_default().into_iter().collect();
     for (name, v) in &params {
-        if !v.is_finite() {
-            return Err(ConfigError::invalid(
-                format!("params.{name}"),
-                format!("must be finite, got {v}"),
-            ));
-        }
-        if name.starts_with('x') && name[1..].parse::<usize>().is_ok() {
-            return Err(ConfigError::invalid(
-                format!("params.{name}"),
-                "x1..xn are the states; give the parameter another name",
-            ));
-        }
+        check_param(name, *v)?;
     }
     params::apply(&mut params, overrides, flag, shown)?;
     file.build(params)
+}
+
+/// A `[params]` entry: finite, and a name that is neither a state (x1..xn) nor one of the
+/// expressions' own constants and functions ([`crate::plant::expr::reserved`]: `e = 0.5` was
+/// silently Euler's number in every expression).
+fn check_param(name: &str, v: f64) -> Result<(), ConfigError> {
+    let field = format!("params.{}", printable(name));
+    if !v.is_finite() {
+        return Err(ConfigError::invalid(field, format!("must be finite, got {v}")));
+    }
+    if name.starts_with('x') && name[1..].parse::<usize>().is_ok() {
+        return Err(ConfigError::invalid(
+            field,
+            "x1..xn are the states; give the parameter another name",
+        ));
+    }
+    if let Some(why) = crate::plant::expr::reserved(name) {
+        return Err(ConfigError::invalid(
+            field,
+            format!("{why}; give the parameter another name"),
+        ));
+    }
+    Ok(())
 }
 
 fn finite(field: &str, v: &[f64]) -> Result<(), ConfigError> {
@@ -414,5 +426,36 @@ mod tests {
         let mut out = [0.0; 2];
         p.f(&[1.0, 2.0], &mut out);
         assert_eq!(out, [2.0, -1000.0 + 0.05]);
+    }
+
+    #[test]
+    fn a_parameter_may_not_shadow_a_constant_or_a_function() {
+        // `[params] e = 0.5` used to load, and `e` in an expression was Euler's number.
+        let with = |name: &str| {
+            format!("{HEAD}[params]\n{name} = 0.5\n[dynamics]\nf = [\"x2\", \"-{name}*x1\"]\ng = [[\"0\"], [\"1\"]]\n")
+        };
+        for (name, says) in [
+            ("e", "constant E = 2.718"),
+            ("pi", "constant PI"),
+            ("PI", "constant PI"),
+            ("tau", "constant TAU"),
+            ("sin", "function sin"),
+            ("Exp", "function exp"),
+            ("atan2", "function atan2"),
+            ("max_force", "starts with max"),
+        ] {
+            let e = from_toml(&with(name)).unwrap_err();
+            let msg = e.to_string();
+            assert_eq!(field_of(&with(name)), format!("params.{name}"), "{msg}");
+            assert!(msg.contains(&format!("'{name}'")) && msg.contains(says), "{msg}");
+            assert!(!msg.contains('\n'), "{msg}");
+        }
+        // Ordinary names still work, including ones that merely contain a function's name.
+        for name in ["k", "epsilon", "sine_gain", "expo", "e2"] {
+            let p = from_toml(&with(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let mut out = [0.0; 2];
+            p.f(&[2.0, 3.0], &mut out);
+            assert_eq!(out, [3.0, -1.0], "{name}");
+        }
     }
 }
