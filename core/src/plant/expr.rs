@@ -50,6 +50,12 @@ enum Slot {
 /// The most variables an expression may use: the states and up to this many parameters.
 const MAX_VARS: usize = MAX_N + 32;
 
+/// Longest expression accepted, in characters. Parsing is fast (a 150 000-character sum parses
+/// in 0.1 s), but a run evaluates each f and g tens of thousands of times before it starts
+/// (the bound estimates, policy iteration's 1000 states × up to 50 iterations): a 30 000-term
+/// expression took 34 s there. The longest in plants/ is under 100 characters.
+pub const MAX_EXPR_CHARS: usize = 4096;
+
 /// One compiled expression and where its variables come from.
 #[derive(Debug, Clone)]
 pub struct CompiledExpr {
@@ -61,6 +67,13 @@ pub struct CompiledExpr {
 impl CompiledExpr {
     /// Parse `text`, a function of x1..xn and of the named `params`; errors name `field`.
     pub fn compile(text: &str, n: usize, params: &Params, field: &str) -> Result<Self, ConfigError> {
+        let chars = text.chars().count();
+        if chars > MAX_EXPR_CHARS {
+            return Err(ConfigError::invalid(
+                field,
+                format!("expression of {chars} characters, at most {MAX_EXPR_CHARS}"),
+            ));
+        }
         let shown = printable(text);
         let expr = Expr::parse(text).map_err(|e| {
             ConfigError::invalid(
@@ -237,5 +250,31 @@ mod tests {
         // A parameter is a variable, not a function.
         let p: Params = vec![("k".into(), 2.0)];
         assert_eq!(CompiledExpr::compile("k*x1", 1, &p, "f").unwrap().eval(&[3.0]), 6.0);
+    }
+
+    #[test]
+    fn expressions_are_bounded_in_length() {
+        // 4096 characters: `x1 + x1 + … + x1 + 1` (819 terms x1) compiles, quickly, to its value.
+        let mut text = vec!["x1"; 819].join(" + ");
+        text.push_str(" + 1");
+        assert_eq!(text.chars().count(), MAX_EXPR_CHARS);
+        let t = std::time::Instant::now();
+        let e = CompiledExpr::compile(&text, 1, &Vec::new(), "dynamics.f[1]").unwrap();
+        assert_eq!(e.eval(&[0.5]), 410.5);
+        assert!(t.elapsed().as_secs_f64() < 2.0, "compiled in {:?}", t.elapsed());
+        // One character more is refused naming the field and both lengths (in characters, not
+        // bytes: `θ` is two bytes).
+        let long = format!("{text}θ");
+        let e = CompiledExpr::compile(&long, 1, &Vec::new(), "dynamics.f[1]").unwrap_err();
+        assert_eq!(
+            e,
+            ConfigError::invalid("dynamics.f[1]", "expression of 4097 characters, at most 4096")
+        );
+        let huge = vec!["x1"; 30_000].join(" + ");
+        let e = CompiledExpr::compile(&huge, 1, &Vec::new(), "dynamics.g[0][0]").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "dynamics.g[0][0]: expression of 149997 characters, at most 4096"
+        );
     }
 }
