@@ -405,7 +405,7 @@ impl Setup {
             config: tcfg.clone(),
             constants,
         };
-        let controller = Controller::new(Arc::clone(&plant), critic, trigger, cfg.u_max);
+        let controller = Controller::new(Arc::clone(&plant), critic, trigger, cfg.u_max).with_end(num.t_end);
         Ok(Setup {
             plant,
             controller,

@@ -70,6 +70,8 @@ pub struct Controller {
     /// The critic update for the interval ending at the time kept with it ([`Controller::prepare`]).
     staged: Option<(f64, Option<Learned>)>,
     prepared_used: u64,
+    /// The step the run ends at, if known ([`Controller::with_end`]).
+    end_step: Option<u64>,
 }
 
 impl Controller {
@@ -86,7 +88,23 @@ impl Controller {
             last_reading: None,
             staged: None,
             prepared_used: 0,
+            end_step: None,
         }
+    }
+
+    /// The run ends at `t_end_s`: no Δ_k reaches past it, and the predictive triggers
+    /// integrate their model no further than it ([`Trigger::next_interval_steps_within`]).
+    /// Only an interval that would have ended after t_end changes, and the simulator and the
+    /// processes cut those at t_end anyway, so the samples are the same.
+    pub fn with_end(mut self, t_end_s: f64) -> Controller {
+        self.end_step = Some((t_end_s / self.trigger.config.dt_s).round() as u64);
+        self
+    }
+
+    /// Steps from a sample at `t_k_s` to the end of the run (u64::MAX when it is not known).
+    fn horizon_steps(&self, t_k_s: f64) -> u64 {
+        let step = (t_k_s / self.trigger.config.dt_s).round() as u64;
+        self.end_step.map_or(u64::MAX, |end| end.saturating_sub(step))
     }
 
     /// The plant model.
@@ -167,16 +185,45 @@ impl Controller {
     /// Returns a value to pass to `black_box`.
     pub fn warm(&self) -> f64 {
         let mut u = [0.0; MAX_M];
-        if let Some((_, x, u_last)) = &self.last {
+        if let Some((t_k, x, u_last)) = &self.last {
             let (n, m) = (self.plant.n, self.plant.m);
+            let horizon = self.horizon_steps(*t_k);
             self.critic.control(&self.plant, &x[..n], &mut u[..m]);
             // The trigger's prediction too: measured in the loop, the paper trigger's step at
             // the sample fell from 7 to 2.5 µs (warm, it is 0.12 µs: cold caches are the cost).
             // With the predictive trigger this is a whole prediction (≈ 0.1 ms near the origin),
             // run inside the pre-wake margin, before the sample is due.
-            u[0] += self.trigger.next_interval_steps(&self.plant, &x[..n], &u_last[..m]) as f64;
+            u[0] += self
+                .trigger
+                .next_interval_steps_within(&self.plant, &x[..n], &u_last[..m], horizon) as f64;
         }
         u[0]
+    }
+
+    /// Learn on the interval that ends at the sample (t_k, x_k): irl from the integrators'
+    /// readings, the model-based laws from the update prepared for t_k or computed now. False
+    /// when the critic diverged.
+    fn learn_to(&mut self, plant: &Plant, t_k_s: f64, x_k: &[f64], reading: Option<&Reading>) -> bool {
+        let (n, m) = (plant.n, plant.m);
+        let Some((t_prev, x_prev, u_prev)) = self.last else {
+            return true;
+        };
+        match self.staged.take() {
+            _ if self.critic.law() == CriticLaw::Irl => {
+                match reading
+                    .zip(self.last_reading.as_ref())
+                    .and_then(|(r, r0)| r.moments_since(r0, n))
+                {
+                    Some(dm) => self.critic.learn_interval(plant, &x_prev[..n], x_k, &u_prev[..m], &dm),
+                    None => !self.critic.diverged(),
+                }
+            }
+            Some((t, r)) if t.to_bits() == t_k_s.to_bits() => {
+                self.prepared_used += 1;
+                self.critic.commit(r)
+            }
+            _ => self.critic.learn(plant, &x_prev[..n], &u_prev[..m], t_k_s - t_prev),
+        }
     }
 
     /// The step: at t_k with x_k, learn on the interval just ended, compute u_k, predict t_{k+1}.
@@ -203,28 +250,8 @@ impl Controller {
         } else if vnorm(x_k) > self.explode_norm {
             d.refusal = Some(Refusal::StateExploded);
         }
-        if d.refusal.is_none() {
-            if let Some((t_prev, x_prev, u_prev)) = self.last {
-                let ok = match self.staged.take() {
-                    _ if self.critic.law() == CriticLaw::Irl => {
-                        match reading
-                            .zip(self.last_reading.as_ref())
-                            .and_then(|(r, r0)| r.moments_since(r0, n))
-                        {
-                            Some(dm) => self.critic.learn_interval(&plant, &x_prev[..n], x_k, &u_prev[..m], &dm),
-                            None => !self.critic.diverged(),
-                        }
-                    }
-                    Some((t, r)) if t.to_bits() == t_k_s.to_bits() => {
-                        self.prepared_used += 1;
-                        self.critic.commit(r)
-                    }
-                    _ => self.critic.learn(&plant, &x_prev[..n], &u_prev[..m], t_k_s - t_prev),
-                };
-                if !ok {
-                    d.refusal = Some(Refusal::CriticDiverged);
-                }
-            }
+        if d.refusal.is_none() && !self.learn_to(&plant, t_k_s, x_k, reading) {
+            d.refusal = Some(Refusal::CriticDiverged);
         }
         if d.refusal.is_none() {
             self.critic.control(&plant, x_k, &mut d.u[..m]);
@@ -240,7 +267,8 @@ impl Controller {
         if d.refusal.is_some() {
             d.u = [0.0; MAX_M];
         }
-        d.interval_steps = self.trigger.next_interval_steps(&plant, x_k, &d.u[..m]);
+        let horizon = self.horizon_steps(t_k_s);
+        d.interval_steps = self.trigger.next_interval_steps_within(&plant, x_k, &d.u[..m], horizon);
         d.interval_s = d.interval_steps as f64 * self.trigger.config.dt_s;
         d.next_t_s = t_k_s + d.interval_s;
         let mut xs = [0.0; MAX_N];

@@ -295,21 +295,32 @@ impl Trigger {
     /// The next interval in integration steps, decided at the sample (x_k, u_k).
     /// `event` returns its heartbeat: the sensor itself may transmit earlier.
     pub fn next_interval_steps(&self, plant: &Plant, x_k: &[f64], u_k: &[f64]) -> u64 {
+        self.next_interval_steps_within(plant, x_k, u_k, u64::MAX)
+    }
+
+    /// [`Trigger::next_interval_steps`] when the run ends `horizon_steps` after the sample:
+    /// at most that (≥ 1), and the prediction integrates no further (with `--max-interval 1e6`
+    /// it integrated 10⁹ steps past the end). Where the uncapped interval ends before the
+    /// horizon, it is the uncapped interval.
+    pub fn next_interval_steps_within(&self, plant: &Plant, x_k: &[f64], u_k: &[f64], horizon_steps: u64) -> u64 {
         let c = &self.config;
-        match c.kind {
+        let horizon = horizon_steps.max(1);
+        let d = match c.kind {
             TriggerKind::Periodic => steps(c.period_s, c.dt_s),
             TriggerKind::Paper => self.round_paper(self.paper_interval_s(x_k)),
             TriggerKind::Event => steps(c.max_interval_s, c.dt_s),
-            TriggerKind::Predictive | TriggerKind::Guarded => self.predict_steps(plant, x_k, u_k),
-        }
+            TriggerKind::Predictive | TriggerKind::Guarded => self.predict_steps(plant, x_k, u_k, horizon),
+        };
+        d.min(horizon)
     }
 
     /// Integrate the model from x_k under u_k (RK4, dt) to the first step at which the
-    /// threshold fails, clamped to [min_interval, max_interval].
-    fn predict_steps(&self, plant: &Plant, x_k: &[f64], u_k: &[f64]) -> u64 {
+    /// threshold fails, clamped to [min_interval, max_interval], integrating at most
+    /// `horizon` steps.
+    fn predict_steps(&self, plant: &Plant, x_k: &[f64], u_k: &[f64], horizon: u64) -> u64 {
         let c = &self.config;
         let lo = steps(c.min_interval_s, c.dt_s);
-        let hi = steps(c.max_interval_s, c.dt_s).max(lo);
+        let hi = steps(c.max_interval_s, c.dt_s).max(lo).min(horizon);
         let n = plant.n;
         let mut x = [0.0; MAX_N];
         x[..n].copy_from_slice(&x_k[..n]);

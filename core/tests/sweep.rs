@@ -326,3 +326,79 @@ fn a_coarser_event_check_samples_later() {
     // Every realised interval of the coarse sensor is a multiple of 10 ms (or the heartbeat).
     assert!(coarse.interval_min_s.unwrap() >= 0.01 - 1e-12);
 }
+
+#[test]
+fn a_long_max_interval_never_predicts_past_the_end() {
+    // `sim --trigger predictive --critic pi --max-interval 1e6` took 130 s: near the origin
+    // the prediction never leaves the threshold and was integrated to Δmax = 10⁹ steps, far
+    // past t_end. Also `guarded` (the same prediction) and `irl` (its default trigger).
+    let cases = [
+        (TriggerKind::Predictive, CriticLaw::Pi),
+        (TriggerKind::Guarded, CriticLaw::Pi),
+        (TriggerKind::Predictive, CriticLaw::Irl),
+        (TriggerKind::Event, CriticLaw::Pi),
+    ];
+    for (kind, law) in cases {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let c = cfg("pendulum", |c| {
+                c.trigger = Some(kind);
+                c.critic = Some(law);
+                c.max_interval_s = 1e6;
+            });
+            let setup = Setup::build(&c).unwrap();
+            let mut opts = setup.sim;
+            opts.trace_every_steps = Some(1000);
+            let r = kairos_core::sim::simulate_world(&mut setup.controller.clone(), opts, &setup.world);
+            tx.send((opts.t_end_s, r)).ok()
+        });
+        let (t_end, r) = rx
+            .recv_timeout(std::time::Duration::from_secs(10))
+            .unwrap_or_else(|_| panic!("{kind:?} {law:?}: no result within 10 s"));
+        assert_eq!(r.status, "ok", "{kind:?} {law:?}");
+        let rows = r.traces.unwrap().samples;
+        let last = rows.last().unwrap();
+        for row in &rows {
+            assert!(
+                row.t_s + row.planned_interval_s <= t_end + 1e-9,
+                "{kind:?} {law:?}: Δ_k = {} s planned at {} s, past t_end = {t_end} s",
+                row.planned_interval_s,
+                row.t_s
+            );
+        }
+        // The last interval is planned to the end exactly (the prediction never left the band).
+        assert!(
+            (last.t_s + last.planned_interval_s - t_end).abs() < 1e-9,
+            "{kind:?} {law:?}: {last:?}"
+        );
+    }
+}
+
+#[test]
+fn the_prediction_integrates_no_further_than_the_horizon() {
+    let setup = Setup::build(&cfg("pendulum", |c| {
+        c.trigger = Some(TriggerKind::Predictive);
+        c.critic = Some(CriticLaw::Pi);
+        c.max_interval_s = 5.0;
+    }))
+    .unwrap();
+    let (t, p) = (setup.controller.trigger(), &setup.plant);
+    // At the origin under u = 0 the model stays put: never a violation, so Δmax uncapped
+    // (5000 steps) and exactly the horizon below it.
+    assert_eq!(t.next_interval_steps(p, &[0.0, 0.0], &[0.0]), 5000);
+    assert_eq!(t.next_interval_steps_within(p, &[0.0, 0.0], &[0.0], 7), 7);
+    assert_eq!(t.next_interval_steps_within(p, &[0.0, 0.0], &[0.0], 0), 1);
+    assert_eq!(t.next_interval_steps_within(p, &[0.0, 0.0], &[0.0], 10_000), 5000);
+    // Away from it the first violation comes before the horizon and is unchanged.
+    let free = t.next_interval_steps(p, &[1.0, -1.0], &[0.0]);
+    assert!(free < 5000);
+    assert_eq!(t.next_interval_steps_within(p, &[1.0, -1.0], &[0.0], free + 1), free);
+    assert_eq!(
+        t.next_interval_steps_within(p, &[1.0, -1.0], &[0.0], free - 1),
+        free - 1
+    );
+    // The controller caps Δ_k at the time left: 0.3 s before t_end = 50 s, 300 steps.
+    let mut ctl = setup.controller.clone();
+    let d = ctl.on_sample(49.7, &[0.0, 0.0]);
+    assert_eq!((d.interval_steps, d.next_t_s), (300, 50.0));
+}
