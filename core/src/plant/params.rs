@@ -38,8 +38,21 @@ pub fn split_spec(spec: &str) -> Result<Option<(&str, Overrides)>, String> {
     }
 }
 
-/// `name=v,name*f,…` (each name a parameter identifier, each number finite).
+/// `name=v,name*f,…` (each name a parameter identifier, each number finite, each name once:
+/// `mass*1.2,mass*1.5` compounded silently to 1.8).
 pub fn parse_overrides(tail: &str) -> Result<Overrides, String> {
+    let o = parse_changes(tail)?;
+    let twice = o
+        .iter()
+        .enumerate()
+        .find(|(i, (n, _))| o[..*i].iter().any(|(m, _)| m == n));
+    if let Some((_, (name, _))) = twice {
+        return Err(format!("'{name}' is changed twice; name each parameter once"));
+    }
+    Ok(o)
+}
+
+fn parse_changes(tail: &str) -> Result<Overrides, String> {
     tail.split(',')
         .map(|item| {
             let (name, change, v) = match (item.split_once('='), item.split_once('*')) {
@@ -130,6 +143,20 @@ mod tests {
         );
         assert!(parse_overrides("mass*inf").is_err());
         assert!(parse_overrides("mass").is_err());
+        // Twice the same parameter is refused naming it, however it is changed.
+        for spec in ["mass*1.2,mass*1.5", "mass=1,length=2,mass*2", "mass*2, mass=1"] {
+            assert_eq!(
+                parse_overrides(spec),
+                Err("'mass' is changed twice; name each parameter once".to_string()),
+                "{spec}"
+            );
+        }
+        let e = crate::Plant::load_as("pendulum:mass*1.2,mass*1.5", "--world").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--world: 'mass' is changed twice; name each parameter once"
+        );
+        assert_eq!(parse_overrides("mass*1.2,length*1.5").unwrap().len(), 2);
         apply(&mut p, &vec![("mass".into(), Change::Scale(1.5))], "--world", "p").unwrap();
         assert_eq!(p[0].1, 1.5);
     }
