@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::basis::Basis;
 use crate::controller::Controller;
 use crate::critic::{Critic, CriticGains, CriticLaw};
-use crate::error::ConfigError;
+use crate::error::{shown, ConfigError};
 use crate::extrapolate::{Extrapolation, DEFAULT_POINTS, EXTRAPOLATION_GAIN};
 use crate::plant::{Plant, PlantDefaults, MAX_STATE};
 use crate::sim::SimOptions;
@@ -154,15 +154,6 @@ fn check(field: &str, v: f64, ok: bool, want: &str) -> Result<f64, ConfigError> 
         Ok(v)
     } else {
         Err(ConfigError::invalid(field, format!("must be {want}, got {}", shown(v))))
-    }
-}
-
-/// A value as a message shows it: `1e200` rather than its 201 digits.
-fn shown(v: f64) -> String {
-    if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
-        format!("{v:e}")
-    } else {
-        format!("{v}")
     }
 }
 

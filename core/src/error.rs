@@ -61,6 +61,16 @@ pub fn one_line(s: &str) -> String {
         .join("; ")
 }
 
+/// A value as a message shows it: `1e200` rather than its 201 digits (Display writes every
+/// digit of a large f64), `0.05` as it is.
+pub fn shown(v: f64) -> String {
+    if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 /// `s` with control characters (a newline in an expression or a path) escaped, so that a
 /// message quoting it stays one line.
 pub fn printable(s: &str) -> String {

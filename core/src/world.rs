@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::ConfigError;
+use crate::error::{shown, ConfigError};
 use crate::plant::{Plant, MAX_N};
 
 /// The physical side of a run: the plant integrated, how the sensor reads it, how it is
@@ -151,25 +151,26 @@ pub fn check_pushes(pushes: &[Push], n: usize, t_end_s: f64, dt_s: f64) -> Resul
         let bad = |why: String| Err(ConfigError::invalid("--push", why));
         if !(p.at_s.is_finite() && p.at_s > 0.0 && p.at_s < t_end_s) {
             return bad(format!(
-                "the time must be in (0, --t-end = {t_end_s}) s, got {}",
-                p.at_s
+                "the time must be in (0, --t-end = {}) s, got {}",
+                shown(t_end_s),
+                shown(p.at_s)
             ));
         }
         if p.dx.len() != n {
             return bad(format!(
                 "needs {n} values (one per state), got {} at {} s",
                 p.dx.len(),
-                p.at_s
+                shown(p.at_s)
             ));
         }
         if let Some(v) =
             p.dx.iter()
                 .find(|v| !v.is_finite() || v.abs() > crate::plant::MAX_STATE)
         {
-            return bad(format!("every jump must be finite and at most 1e6, got {v}"));
+            return bad(format!("every jump must be finite and at most 1e6, got {}", shown(*v)));
         }
         if p.step(dt_s) == 0 {
-            return bad(format!("{} s rounds to t = 0 on the --dt grid", p.at_s));
+            return bad(format!("{} s rounds to t = 0 on the --dt grid", shown(p.at_s)));
         }
     }
     Ok(())
@@ -331,5 +332,26 @@ mod tests {
         r.on_sample(2250);
         assert!((r.report()[1].reaction_s.unwrap() - 0.25).abs() < 1e-12);
         assert!((r.worst_s().unwrap() - 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn large_times_and_jumps_in_messages_are_short() {
+        // Display writes 1e300 with all its 301 digits.
+        let push = |at_s: f64, dx: f64| Push {
+            at_s,
+            dx: vec![dx, 0.0],
+        };
+        let e = check_pushes(&[push(1e300, 0.1)], 2, 50.0, 1e-3).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--push: the time must be in (0, --t-end = 50) s, got 1e300"
+        );
+        let e = check_pushes(&[push(1.0, 1e300)], 2, 50.0, 1e-3).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "--push: every jump must be finite and at most 1e6, got 1e300"
+        );
+        let e = check_pushes(&[push(1e-300, 0.1)], 2, 50.0, 1e-3).unwrap_err();
+        assert_eq!(e.to_string(), "--push: 1e-300 s rounds to t = 0 on the --dt grid");
     }
 }

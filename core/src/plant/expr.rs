@@ -191,7 +191,28 @@ fn parse_reason(text: &str, exmex: &str) -> String {
             i += 1;
         }
     }
-    one_line(exmex)
+    exmex_reason(exmex)
+}
+
+/// exmex's message in one line, without the Debug dump of its operators (fn pointers
+/// included) that some carry: `…, Operator { repr: "*", bin_op: Some(BinOp { apply:
+/// 0x55…` becomes `… ('*' next to '+')`.
+fn exmex_reason(exmex: &str) -> String {
+    let msg = one_line(exmex);
+    let Some(cut) = msg.find("Operator {") else {
+        return msg;
+    };
+    let reprs: Vec<String> = msg
+        .split("repr: \"")
+        .skip(1)
+        .filter_map(|r| r.split('"').next())
+        .map(|r| format!("'{}'", printable(r)))
+        .collect();
+    let head = msg[..cut].trim_end_matches([' ', ',', '(']);
+    match reprs.is_empty() {
+        true => head.to_string(),
+        false => format!("{head} ({})", reprs.join(" next to ")),
+    }
 }
 
 /// f and g as expressions.
@@ -276,5 +297,36 @@ mod tests {
             e.to_string(),
             "dynamics.g[0][0]: expression of 149997 characters, at most 4096"
         );
+    }
+
+    #[test]
+    fn exmex_messages_carry_no_debug_dump() {
+        // exmex quoted its operators with {:?}: `Operator { repr: "*", bin_op: Some(BinOp {
+        // apply: 0x555a28d5f370, …`.
+        let e = CompiledExpr::compile("+*1", 1, &Vec::new(), "f")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "f: cannot parse '+*1': a binary operator cannot be on the right of another operator ('*' next to '+')"
+        );
+        // No message over 20 000 random strings of exmex's tokens carries a dump.
+        let toks = [
+            "x1", "sin", "(", ")", "+", "-", "*", "/", "^", "1", "e", "atan2", ",", "min", "{", "}", " ", "2.5", "!",
+        ];
+        let mut rng = crate::rng::SplitMix64::new(3);
+        for _ in 0..20_000 {
+            let k = 1 + rng.uniform(0.0, 5.0) as usize;
+            let text: String = (0..k)
+                .map(|_| toks[rng.uniform(0.0, toks.len() as f64) as usize])
+                .collect();
+            if let Err(e) = CompiledExpr::compile(&text, 1, &Vec::new(), "f") {
+                let m = e.to_string();
+                assert!(
+                    !m.contains("0x") && !m.contains("Operator {") && !m.contains('\n'),
+                    "{text:?}: {m}"
+                );
+            }
+        }
     }
 }

@@ -20,8 +20,10 @@ use nalgebra::{DMatrix, DVector};
 use serde::Deserialize;
 
 use super::params::{self, Overrides, Params};
-use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
-use crate::error::{one_line, printable, ConfigError};
+use super::{
+    check_name, check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE,
+};
+use crate::error::{one_line, printable, shown, ConfigError};
 use crate::plant::expr::CompiledExpr;
 use crate::plant::names::NamesFile;
 
@@ -286,7 +288,7 @@ fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, ConfigErro
     if !(v.is_finite() && v > 0.0) {
         return Err(ConfigError::invalid(
             field,
-            format!("must be a positive number, got {v}"),
+            format!("must be a positive number, got {}", shown(v)),
         ));
     }
     Ok(v)
@@ -335,9 +337,7 @@ impl PlantFile {
         };
         let [q, r, r_inv] = costs(&self.cost.unwrap_or_default(), n, m)?;
         let defaults = defaults(self.critic.unwrap_or_default(), self.t_end, n)?;
-        if self.name.trim().is_empty() {
-            return Err(ConfigError::invalid("name", "must not be empty"));
-        }
+        check_name(&self.name)?;
         let names = self.names.unwrap_or_default().build(n, m)?;
         let plant = Plant {
             name: self.name,
@@ -457,5 +457,30 @@ mod tests {
             p.f(&[2.0, 3.0], &mut out);
             assert_eq!(out, [3.0, -1.0], "{name}");
         }
+    }
+
+    #[test]
+    fn a_name_with_a_control_character_is_refused() {
+        let body = "x0 = [1.0, -1.0]\n[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1\"]]\n";
+        for name in ["red\\u001b[31m", "two\\nlines", "bell\\u0007", &"n".repeat(81)] {
+            let text = format!("name = \"{name}\"\n{body}");
+            let e = from_toml(&text).unwrap_err();
+            let msg = e.to_string();
+            assert_eq!(field_of(&text), "name", "{msg}");
+            assert!(!msg.chars().any(char::is_control), "{msg:?}");
+        }
+        assert_eq!(
+            from_toml(&format!("name = \"van-der-pol θ\"\n{body}")).unwrap().name,
+            "van-der-pol θ"
+        );
+    }
+
+    #[test]
+    fn large_numbers_in_messages_are_short() {
+        let dynamics = "[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1\"]]\n";
+        let e = from_toml(&format!("{HEAD}t_end = -1e300\n{dynamics}")).unwrap_err();
+        assert_eq!(e.to_string(), "t_end: must be a positive number, got -1e300");
+        let e = crate::Plant::load_as("pendulum:mass=-1e300", "--world").unwrap_err();
+        assert_eq!(e.to_string(), "--world: mass must be > 0, got -1e300");
     }
 }

@@ -20,7 +20,7 @@ pub use expr::{CompiledExpr, ExprDynamics};
 pub use names::Names;
 pub use presets::{Crane, Pendulum};
 
-use crate::error::{printable, ConfigError};
+use crate::error::{printable, shown, ConfigError};
 
 /// Largest state dimension kairos carries on the wire (fixed-size payloads).
 pub const MAX_N: usize = 16;
@@ -164,7 +164,7 @@ impl Plant {
             return Plant::load_plain(spec, &Vec::new(), flag);
         };
         let mut p = Plant::load_plain(base, &overrides, flag)?;
-        p.name = spec.to_string();
+        p.name = printable(spec);
         Ok(p)
     }
 
@@ -177,7 +177,10 @@ impl Plant {
         let preset = |mut p: params::Params, build: fn(params::Params) -> Plant| {
             params::apply(&mut p, overrides, flag, name_or_path)?;
             if let Some((name, v)) = p.iter().find(|(_, v)| *v <= 0.0) {
-                return Err(ConfigError::invalid(flag, format!("{name} must be > 0, got {v}")));
+                return Err(ConfigError::invalid(
+                    flag,
+                    format!("{name} must be > 0, got {}", shown(*v)),
+                ));
             }
             Ok(build(p))
         };
@@ -219,8 +222,10 @@ impl Plant {
             ));
         }
         check_x0(&x0)?;
+        let name = name.into();
+        check_name(&name)?;
         let plant = Plant {
-            name: name.into(),
+            name,
             n,
             m,
             x0,
@@ -402,6 +407,28 @@ impl Plant {
         }
         Ok(())
     }
+}
+
+/// Longest plant name accepted, in characters (it heads reports and figures).
+pub const MAX_PLANT_NAME_CHARS: usize = 80;
+
+/// A plant's name: not blank, at most [`MAX_PLANT_NAME_CHARS`], and no control character (an
+/// ESC or a newline in it reached the terminal raw), as the `[names]` entries
+/// (core/src/plant/names.rs).
+pub(crate) fn check_name(name: &str) -> Result<(), ConfigError> {
+    if name.trim().is_empty() {
+        return Err(ConfigError::invalid("name", "must not be empty"));
+    }
+    if name.chars().any(char::is_control) || name.chars().count() > MAX_PLANT_NAME_CHARS {
+        return Err(ConfigError::invalid(
+            "name",
+            format!(
+                "must be at most {MAX_PLANT_NAME_CHARS} characters, none of them a control character, got '{}'",
+                printable(&name.chars().take(MAX_PLANT_NAME_CHARS).collect::<String>())
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// x0 finite and within ±[`MAX_STATE`].
