@@ -40,7 +40,7 @@ pub struct TrainOptions {
     pub states: usize,
     /// Iteration limit.
     pub max_iterations: usize,
-    /// ξ: stop when ‖W_{p+1} − W_p‖ ≤ ξ.
+    /// ξ: stop when ‖W_{p+1} − W_p‖ ≤ ξ, or ≤ ξ‖W_{p+1}‖ once it no longer shrinks.
     pub tolerance: f64,
     /// Seed of the state draw.
     pub seed: u64,
@@ -82,7 +82,7 @@ pub struct TrainReport {
     pub iterations: usize,
     /// RMS of the HJB residual H(x, û(x), W) over the states, relative to RMS xᵀQx.
     pub hjb_residual: f64,
-    /// Whether ‖ΔW‖ ≤ ξ was reached.
+    /// Whether ‖ΔW‖ ≤ ξ was reached (or ≤ ξ‖W‖ where it stopped shrinking).
     pub converged: bool,
     /// Which initial policy was used.
     pub init: String,
@@ -171,7 +171,41 @@ pub fn hjb_residual(plant: &Plant, basis: &Basis, w: &[f64], states: &[Vec<f64>]
 
 /// Least squares for the weights of one policy evaluation, refused when the rows leave a
 /// basis term undetermined or the solution is not finite.
+///
+/// Numerical rank is judged on the singular values relative to the largest. Where a term's
+/// column is merely small — a long integrator chain's value weights span six decades (‖W‖ ≈
+/// 2·10⁶ at n = 14), and its 16-state evaluation lost one of 136 terms at 10⁻¹⁰ — that
+/// misreads scale as rank, so a deficient plain solve is retried on the matrix with unit-norm
+/// columns, whose rank is the terms' own. A solve that passes plainly is kept as it was.
 pub(crate) fn solve_rows(a: DMatrix<f64>, rhs: &DVector<f64>, l: usize, it: usize) -> Result<Vec<f64>, TrainError> {
+    let w = match solve_scaled(a.clone(), rhs, l, it, None) {
+        Err(TrainError::RankDeficient { rank, terms }) => {
+            let norms: Vec<f64> = a.column_iter().map(|c| c.norm()).collect();
+            if norms.contains(&0.0) {
+                return Err(TrainError::RankDeficient { rank, terms });
+            }
+            let mut scaled = a;
+            for (mut col, c) in scaled.column_iter_mut().zip(&norms) {
+                col /= *c;
+            }
+            solve_scaled(scaled, rhs, l, it, Some(&norms))?
+        }
+        other => other?,
+    };
+    if !w.iter().all(|v| v.is_finite()) {
+        return Err(TrainError::Diverged(it));
+    }
+    Ok(w)
+}
+
+/// The SVD solve of [`solve_rows`]; `norms`: the columns were divided by these.
+fn solve_scaled(
+    a: DMatrix<f64>,
+    rhs: &DVector<f64>,
+    l: usize,
+    it: usize,
+    norms: Option<&[f64]>,
+) -> Result<Vec<f64>, TrainError> {
     let svd = crate::linalg::svd(a).ok_or(TrainError::RankDeficient { rank: 0, terms: l })?;
     let smax = svd.singular_values.max();
     let rank = svd.singular_values.iter().filter(|&&s| s > 1e-10 * smax).count();
@@ -179,11 +213,21 @@ pub(crate) fn solve_rows(a: DMatrix<f64>, rhs: &DVector<f64>, l: usize, it: usiz
         return Err(TrainError::RankDeficient { rank, terms: l });
     }
     let w = svd.solve(rhs, 1e-12 * smax).map_err(|_| TrainError::Diverged(it))?;
-    let w: Vec<f64> = w.iter().cloned().collect();
-    if !w.iter().all(|v| v.is_finite()) {
-        return Err(TrainError::Diverged(it));
-    }
-    Ok(w)
+    Ok(match norms {
+        None => w.iter().cloned().collect(),
+        Some(c) => w.iter().zip(c).map(|(v, c)| v / c).collect(),
+    })
+}
+
+/// Whether policy iteration has converged, given the last two changes ‖ΔW‖ (`prev_change`
+/// None at the first): ‖ΔW‖ ≤ ξ, or the weights are at the accuracy of the least squares —
+/// ‖ΔW‖ ≤ ξ‖W‖ and no smaller than the change before (the iteration no longer contracts).
+/// Weights of 10⁶ are known to about 10⁻¹⁰ of themselves, never to an absolute 10⁻⁹: a
+/// 12-state chain ended "not converged" after 50 iterations with its weights at the CARE to
+/// 3·10⁻¹¹. A contracting iteration still runs until ‖ΔW‖ ≤ ξ, as it always did.
+fn settled(change: f64, prev_change: Option<f64>, w: &[f64], tolerance: f64) -> bool {
+    let at_floor = prev_change.is_some_and(|p| change >= p) && change <= tolerance * crate::linalg::vnorm(w);
+    change <= tolerance || at_floor
 }
 
 /// Draw the training states of `opts`.
@@ -197,6 +241,7 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
     let states = training_states(opts);
     let (mut policy, init) = initial_policy(plant, opts)?;
     let mut w_prev: Option<Vec<f64>> = None;
+    let mut prev_change: Option<f64> = None;
     let mut history = Vec::new();
     let mut u = [0.0; MAX_M];
     let mut xd = [0.0; MAX_N];
@@ -221,9 +266,11 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
         }
         let w = solve_rows(a, &rhs, l, it)?;
         history.push(w.clone());
-        let done = w_prev
+        let change = w_prev
             .as_ref()
-            .is_some_and(|p| p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() <= opts.tolerance);
+            .map(|p| p.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt());
+        let done = change.is_some_and(|c| settled(c, prev_change, &w, opts.tolerance));
+        prev_change = change;
         w_prev = Some(w.clone());
         policy = Policy::Critic(w);
         if done {
@@ -242,4 +289,50 @@ pub fn policy_iteration(plant: &Plant, basis: &Basis, opts: &TrainOptions) -> Re
         init: init.into(),
         history,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_column_is_not_a_missing_term() {
+        // Full rank, one column 10⁻¹² of the others: the plain singular values put it below
+        // the 10⁻¹⁰ threshold; the unit-column solve recovers w = (1, 2·10¹², −3) exactly.
+        let a = DMatrix::from_fn(6, 3, |i, j| {
+            let v = [1.0, (i as f64).sin(), (i * i) as f64 * 0.1][j];
+            if j == 1 {
+                v * 1e-12
+            } else {
+                v
+            }
+        });
+        let w_true = DVector::from_vec(vec![1.0, 2e12, -3.0]);
+        let rhs = &a * &w_true;
+        let w = solve_rows(a.clone(), &rhs, 3, 1).unwrap();
+        for (g, t) in w.iter().zip(w_true.iter()) {
+            assert!(((g - t) / t).abs() < 1e-9, "{w:?}");
+        }
+        // A column that is truly another's multiple is still refused.
+        let mut dup = a;
+        let c0 = dup.column(0).clone_owned();
+        dup.column_mut(1).copy_from(&(c0 * 1e-12));
+        assert_eq!(
+            solve_rows(dup, &rhs, 3, 1),
+            Err(TrainError::RankDeficient { rank: 2, terms: 3 })
+        );
+    }
+
+    #[test]
+    fn convergence_is_absolute_or_at_the_least_squares_floor() {
+        let w = [1e6, 0.0];
+        // Below ξ: converged whatever came before.
+        assert!(settled(5e-10, None, &w, 1e-9));
+        // Above ξ but within ξ‖W‖ = 10⁻³: only once the change stops shrinking.
+        assert!(!settled(1e-4, None, &w, 1e-9));
+        assert!(!settled(1e-4, Some(1e-2), &w, 1e-9));
+        assert!(settled(1e-4, Some(5e-5), &w, 1e-9));
+        // Beyond ξ‖W‖: not converged.
+        assert!(!settled(1e-2, Some(1e-3), &w, 1e-9));
+    }
 }

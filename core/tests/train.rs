@@ -406,3 +406,25 @@ fn repeated_eigenvalues_train_to_the_closed_form_quickly() {
     assert_eq!(init, "lqr");
     assert_close("−I₈", &w, &Basis::quadratic(8).weights_of(&p), 1e-6, 1e-9);
 }
+
+#[test]
+fn long_integrator_chains_converge_to_the_care() {
+    // x_i' = x_{i+1}, x_n' = u: controllable, and its value weights span six decades (‖W‖ from
+    // 2·10⁴ at n = 10 to 1.7·10⁷ at n = 16). n = 15, 16 were refused as rank deficient (one term
+    // short at the singular-value threshold, whatever --states, --region, --init) and
+    // n = 11..14 ended "not converged" after 50 iterations with the weights at the CARE to
+    // 10⁻¹¹: the stop test ‖ΔW‖ ≤ 10⁻⁹ was absolute.
+    for n in 10..=16 {
+        let a = nalgebra::DMatrix::from_fn(n, n, |i, j| if j == i + 1 { 1.0 } else { 0.0 });
+        let mut text = linear_file(&format!("chain-{n}"), &a, 0.0);
+        let last_b = format!("[{}[1.0]]", "[0.0], ".repeat(n - 1));
+        text = text.replace(&format!("[{}]", vec!["[0.0]"; n].join(", ")), &last_b);
+        let plant = Plant::from_toml(&text).unwrap();
+        let want = care_weights(&plant);
+        let r = policy_iteration(&plant, &Basis::quadratic(n), &opts(0.5, n, InitPolicy::Auto, vec![]))
+            .unwrap_or_else(|e| panic!("n = {n}: {e}"));
+        assert!(r.converged, "n = {n}: not converged after {} iterations", r.iterations);
+        assert!(r.iterations < 50, "n = {n}: {} iterations", r.iterations);
+        assert_close(&plant.name, &r.weights, &want, 1e-6, 1e-6);
+    }
+}
