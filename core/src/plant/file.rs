@@ -23,7 +23,7 @@ use super::params::{self, Overrides, Params};
 use super::{
     check_name, check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE,
 };
-use crate::error::{one_line, printable, shown, ConfigError};
+use crate::error::{printable, shown, ConfigError};
 use crate::plant::expr::CompiledExpr;
 use crate::plant::names::NamesFile;
 
@@ -137,10 +137,7 @@ pub fn from_toml(text: &str) -> Result<Plant, ConfigError> {
 }
 
 fn from_toml_with(text: &str, overrides: &Overrides, flag: &str, shown: &str) -> Result<Plant, ConfigError> {
-    let mut file: PlantFile = toml::from_str(text).map_err(|e| ConfigError::PlantFile {
-        path: String::new(),
-        reason: one_line(e.message()),
-    })?;
+    let mut file: PlantFile = toml::from_str(text).map_err(|e| super::toml_error::plant_file_error(text, &e))?;
     let mut params: Params = file.params.take().unwrap_or_default().into_iter().collect();
     for (name, v) in &params {
         check_param(name, *v)?;

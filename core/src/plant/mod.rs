@@ -9,6 +9,7 @@ pub mod linear_gen;
 pub mod names;
 pub mod params;
 pub mod presets;
+mod toml_error;
 
 use std::path::Path;
 use std::sync::Arc;
