@@ -2,7 +2,7 @@
 //! by exmex and evaluated on the hot path without allocating.
 
 use exmex::prelude::*;
-use exmex::{FloatOpsFactory, MatchLiteral};
+use exmex::{FloatOpsFactory, MakeOperators, MatchLiteral};
 
 use crate::error::{one_line, printable, ConfigError};
 use crate::plant::params::Params;
@@ -50,6 +50,12 @@ enum Slot {
 /// The most variables an expression may use: the states and up to this many parameters.
 const MAX_VARS: usize = MAX_N + 32;
 
+/// Longest expression accepted, in characters. Parsing is fast (a 150 000-character sum parses
+/// in 0.1 s), but a run evaluates each f and g tens of thousands of times before it starts
+/// (the bound estimates, policy iteration's 1000 states × up to 50 iterations): a 30 000-term
+/// expression took 34 s there. The longest in plants/ is under 100 characters.
+pub const MAX_EXPR_CHARS: usize = 4096;
+
 /// One compiled expression and where its variables come from.
 #[derive(Debug, Clone)]
 pub struct CompiledExpr {
@@ -61,6 +67,13 @@ pub struct CompiledExpr {
 impl CompiledExpr {
     /// Parse `text`, a function of x1..xn and of the named `params`; errors name `field`.
     pub fn compile(text: &str, n: usize, params: &Params, field: &str) -> Result<Self, ConfigError> {
+        let chars = text.chars().count();
+        if chars > MAX_EXPR_CHARS {
+            return Err(ConfigError::invalid(
+                field,
+                format!("expression of {chars} characters, at most {MAX_EXPR_CHARS}"),
+            ));
+        }
         let shown = printable(text);
         let expr = Expr::parse(text).map_err(|e| {
             ConfigError::invalid(
@@ -122,6 +135,38 @@ pub const FUNCTIONS: &[&str] = &[
     "log2", "log10", "sqrt", "cbrt", "abs", "signum", "floor", "ceil", "round", "trunc", "fract",
 ];
 
+/// Why `name` cannot name a parameter (or any other variable of an expression), if it cannot:
+/// it is one of exmex's constants (`e` is Euler's number, `PI`, `π`, `TAU`, `τ`) or functions
+/// (`sin`, `exp`, …), compared ASCII-case-insensitively so that `pi` or `Sin` cannot be
+/// mistaken for them either; or it starts with one of exmex's binary operators written as words
+/// (`min`, `max`, `atan2`), which exmex reads as that operator wherever it starts a name
+/// (`maxf` would be `max` then `f`).
+pub fn reserved(name: &str) -> Option<String> {
+    let ops = FloatOpsFactory::<f64>::make();
+    for op in &ops {
+        let word = op.repr();
+        if !word.chars().any(char::is_alphabetic) {
+            continue;
+        }
+        let what = match op.constant() {
+            Some(v) => format!("the built-in constant {word} = {v}"),
+            None if op.has_bin() => format!("the built-in function {word}(a, b)"),
+            None => format!("the built-in function {word}"),
+        };
+        if name.eq_ignore_ascii_case(word) {
+            return Some(format!("'{}' is {what} of the expressions", printable(name)));
+        }
+        let prefix = name.get(..word.len()).is_some_and(|p| p.eq_ignore_ascii_case(word));
+        if op.has_bin() && prefix {
+            return Some(format!(
+                "'{}' starts with {word}, which the expressions read as {what}",
+                printable(name)
+            ));
+        }
+    }
+    None
+}
+
 /// exmex's parse error in one line, or, when the text calls a function exmex does not know
 /// (`foo(x1)`), that function named with the known ones.
 fn parse_reason(text: &str, exmex: &str) -> String {
@@ -146,7 +191,28 @@ fn parse_reason(text: &str, exmex: &str) -> String {
             i += 1;
         }
     }
-    one_line(exmex)
+    exmex_reason(exmex)
+}
+
+/// exmex's message in one line, without the Debug dump of its operators (fn pointers
+/// included) that some carry: `…, Operator { repr: "*", bin_op: Some(BinOp { apply:
+/// 0x55…` becomes `… ('*' next to '+')`.
+fn exmex_reason(exmex: &str) -> String {
+    let msg = one_line(exmex);
+    let Some(cut) = msg.find("Operator {") else {
+        return msg;
+    };
+    let reprs: Vec<String> = msg
+        .split("repr: \"")
+        .skip(1)
+        .filter_map(|r| r.split('"').next())
+        .map(|r| format!("'{}'", printable(r)))
+        .collect();
+    let head = msg[..cut].trim_end_matches([' ', ',', '(']);
+    match reprs.is_empty() {
+        true => head.to_string(),
+        false => format!("{head} ({})", reprs.join(" next to ")),
+    }
 }
 
 /// f and g as expressions.
@@ -205,5 +271,62 @@ mod tests {
         // A parameter is a variable, not a function.
         let p: Params = vec![("k".into(), 2.0)];
         assert_eq!(CompiledExpr::compile("k*x1", 1, &p, "f").unwrap().eval(&[3.0]), 6.0);
+    }
+
+    #[test]
+    fn expressions_are_bounded_in_length() {
+        // 4096 characters: `x1 + x1 + … + x1 + 1` (819 terms x1) compiles, quickly, to its value.
+        let mut text = vec!["x1"; 819].join(" + ");
+        text.push_str(" + 1");
+        assert_eq!(text.chars().count(), MAX_EXPR_CHARS);
+        let t = std::time::Instant::now();
+        let e = CompiledExpr::compile(&text, 1, &Vec::new(), "dynamics.f[1]").unwrap();
+        assert_eq!(e.eval(&[0.5]), 410.5);
+        assert!(t.elapsed().as_secs_f64() < 2.0, "compiled in {:?}", t.elapsed());
+        // One character more is refused naming the field and both lengths (in characters, not
+        // bytes: `θ` is two bytes).
+        let long = format!("{text}θ");
+        let e = CompiledExpr::compile(&long, 1, &Vec::new(), "dynamics.f[1]").unwrap_err();
+        assert_eq!(
+            e,
+            ConfigError::invalid("dynamics.f[1]", "expression of 4097 characters, at most 4096")
+        );
+        let huge = vec!["x1"; 30_000].join(" + ");
+        let e = CompiledExpr::compile(&huge, 1, &Vec::new(), "dynamics.g[0][0]").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "dynamics.g[0][0]: expression of 149997 characters, at most 4096"
+        );
+    }
+
+    #[test]
+    fn exmex_messages_carry_no_debug_dump() {
+        // exmex quoted its operators with {:?}: `Operator { repr: "*", bin_op: Some(BinOp {
+        // apply: 0x555a28d5f370, …`.
+        let e = CompiledExpr::compile("+*1", 1, &Vec::new(), "f")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "f: cannot parse '+*1': a binary operator cannot be on the right of another operator ('*' next to '+')"
+        );
+        // No message over 20 000 random strings of exmex's tokens carries a dump.
+        let toks = [
+            "x1", "sin", "(", ")", "+", "-", "*", "/", "^", "1", "e", "atan2", ",", "min", "{", "}", " ", "2.5", "!",
+        ];
+        let mut rng = crate::rng::SplitMix64::new(3);
+        for _ in 0..20_000 {
+            let k = 1 + rng.uniform(0.0, 5.0) as usize;
+            let text: String = (0..k)
+                .map(|_| toks[rng.uniform(0.0, toks.len() as f64) as usize])
+                .collect();
+            if let Err(e) = CompiledExpr::compile(&text, 1, &Vec::new(), "f") {
+                let m = e.to_string();
+                assert!(
+                    !m.contains("0x") && !m.contains("Operator {") && !m.contains('\n'),
+                    "{text:?}: {m}"
+                );
+            }
+        }
     }
 }

@@ -20,8 +20,10 @@ use nalgebra::{DMatrix, DVector};
 use serde::Deserialize;
 
 use super::params::{self, Overrides, Params};
-use super::{check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE};
-use crate::error::{one_line, printable, ConfigError};
+use super::{
+    check_name, check_x0, ExprDynamics, Linear, Model, Plant, PlantDefaults, MAX_GAIN, MAX_M, MAX_N, MIN_R_EIGENVALUE,
+};
+use crate::error::{printable, shown, ConfigError};
 use crate::plant::expr::CompiledExpr;
 use crate::plant::names::NamesFile;
 
@@ -135,27 +137,36 @@ pub fn from_toml(text: &str) -> Result<Plant, ConfigError> {
 }
 
 fn from_toml_with(text: &str, overrides: &Overrides, flag: &str, shown: &str) -> Result<Plant, ConfigError> {
-    let mut file: PlantFile = toml::from_str(text).map_err(|e| ConfigError::PlantFile {
-        path: String::new(),
-        reason: one_line(e.message()),
-    })?;
+    let mut file: PlantFile = toml::from_str(text).map_err(|e| super::toml_error::plant_file_error(text, &e))?;
     let mut params: Params = file.params.take().unwrap_or_default().into_iter().collect();
     for (name, v) in &params {
-        if !v.is_finite() {
-            return Err(ConfigError::invalid(
-                format!("params.{name}"),
-                format!("must be finite, got {v}"),
-            ));
-        }
-        if name.starts_with('x') && name[1..].parse::<usize>().is_ok() {
-            return Err(ConfigError::invalid(
-                format!("params.{name}"),
-                "x1..xn are the states; give the parameter another name",
-            ));
-        }
+        check_param(name, *v)?;
     }
     params::apply(&mut params, overrides, flag, shown)?;
     file.build(params)
+}
+
+/// A `[params]` entry: finite, and a name that is neither a state (x1..xn) nor one of the
+/// expressions' own constants and functions ([`crate::plant::expr::reserved`]: `e = 0.5` was
+/// silently Euler's number in every expression).
+fn check_param(name: &str, v: f64) -> Result<(), ConfigError> {
+    let field = format!("params.{}", printable(name));
+    if !v.is_finite() {
+        return Err(ConfigError::invalid(field, format!("must be finite, got {v}")));
+    }
+    if name.starts_with('x') && name[1..].parse::<usize>().is_ok() {
+        return Err(ConfigError::invalid(
+            field,
+            "x1..xn are the states; give the parameter another name",
+        ));
+    }
+    if let Some(why) = crate::plant::expr::reserved(name) {
+        return Err(ConfigError::invalid(
+            field,
+            format!("{why}; give the parameter another name"),
+        ));
+    }
+    Ok(())
 }
 
 fn finite(field: &str, v: &[f64]) -> Result<(), ConfigError> {
@@ -255,7 +266,7 @@ fn expressions(d: &DynamicsFile, n: usize, params: &Params) -> Result<(Model, us
 fn costs(cost: &CostFile, n: usize, m: usize) -> Result<[DMatrix<f64>; 3], ConfigError> {
     let q = weight("cost.q", cost.q.as_ref(), n)?;
     let r = weight("cost.r", cost.r.as_ref(), m)?;
-    let r_min = r.symmetric_eigenvalues().min();
+    let r_min = crate::linalg::symmetric_eigenvalues(&r).min();
     if r_min.is_nan() || r_min < MIN_R_EIGENVALUE {
         return Err(ConfigError::invalid(
             "cost.r",
@@ -274,7 +285,7 @@ fn positive(field: &str, v: Option<f64>, default: f64) -> Result<f64, ConfigErro
     if !(v.is_finite() && v > 0.0) {
         return Err(ConfigError::invalid(
             field,
-            format!("must be a positive number, got {v}"),
+            format!("must be a positive number, got {}", shown(v)),
         ));
     }
     Ok(v)
@@ -323,9 +334,7 @@ impl PlantFile {
         };
         let [q, r, r_inv] = costs(&self.cost.unwrap_or_default(), n, m)?;
         let defaults = defaults(self.critic.unwrap_or_default(), self.t_end, n)?;
-        if self.name.trim().is_empty() {
-            return Err(ConfigError::invalid("name", "must not be empty"));
-        }
+        check_name(&self.name)?;
         let names = self.names.unwrap_or_default().build(n, m)?;
         let plant = Plant {
             name: self.name,
@@ -414,5 +423,61 @@ mod tests {
         let mut out = [0.0; 2];
         p.f(&[1.0, 2.0], &mut out);
         assert_eq!(out, [2.0, -1000.0 + 0.05]);
+    }
+
+    #[test]
+    fn a_parameter_may_not_shadow_a_constant_or_a_function() {
+        // `[params] e = 0.5` used to load, and `e` in an expression was Euler's number.
+        let with = |name: &str| {
+            format!("{HEAD}[params]\n{name} = 0.5\n[dynamics]\nf = [\"x2\", \"-{name}*x1\"]\ng = [[\"0\"], [\"1\"]]\n")
+        };
+        for (name, says) in [
+            ("e", "constant E = 2.718"),
+            ("pi", "constant PI"),
+            ("PI", "constant PI"),
+            ("tau", "constant TAU"),
+            ("sin", "function sin"),
+            ("Exp", "function exp"),
+            ("atan2", "function atan2"),
+            ("max_force", "starts with max"),
+        ] {
+            let e = from_toml(&with(name)).unwrap_err();
+            let msg = e.to_string();
+            assert_eq!(field_of(&with(name)), format!("params.{name}"), "{msg}");
+            assert!(msg.contains(&format!("'{name}'")) && msg.contains(says), "{msg}");
+            assert!(!msg.contains('\n'), "{msg}");
+        }
+        // Ordinary names still work, including ones that merely contain a function's name.
+        for name in ["k", "epsilon", "sine_gain", "expo", "e2"] {
+            let p = from_toml(&with(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let mut out = [0.0; 2];
+            p.f(&[2.0, 3.0], &mut out);
+            assert_eq!(out, [3.0, -1.0], "{name}");
+        }
+    }
+
+    #[test]
+    fn a_name_with_a_control_character_is_refused() {
+        let body = "x0 = [1.0, -1.0]\n[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1\"]]\n";
+        for name in ["red\\u001b[31m", "two\\nlines", "bell\\u0007", &"n".repeat(81)] {
+            let text = format!("name = \"{name}\"\n{body}");
+            let e = from_toml(&text).unwrap_err();
+            let msg = e.to_string();
+            assert_eq!(field_of(&text), "name", "{msg}");
+            assert!(!msg.chars().any(char::is_control), "{msg:?}");
+        }
+        assert_eq!(
+            from_toml(&format!("name = \"van-der-pol θ\"\n{body}")).unwrap().name,
+            "van-der-pol θ"
+        );
+    }
+
+    #[test]
+    fn large_numbers_in_messages_are_short() {
+        let dynamics = "[dynamics]\nf = [\"x2\", \"-x1\"]\ng = [[\"0\"], [\"1\"]]\n";
+        let e = from_toml(&format!("{HEAD}t_end = -1e300\n{dynamics}")).unwrap_err();
+        assert_eq!(e.to_string(), "t_end: must be a positive number, got -1e300");
+        let e = crate::Plant::load_as("pendulum:mass=-1e300", "--world").unwrap_err();
+        assert_eq!(e.to_string(), "--world: mass must be > 0, got -1e300");
     }
 }
