@@ -702,3 +702,239 @@ fn a_run_without_its_controller_keeps_its_pace() {
     let overruns = r["sensor_overruns"].as_u64().unwrap();
     assert!(overruns < 20, "sensor overruns {overruns}");
 }
+
+/// 20 short realtime demos back to back (the start-up race's realtime sibling): none fails,
+/// every count agrees.
+#[test]
+fn twenty_short_realtime_demos_back_to_back() {
+    let _g = serial();
+    let id = run_id("rt20");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    for i in 0..20 {
+        let args = [
+            "demo",
+            "--t-end",
+            "0.5",
+            "--speed",
+            "1",
+            "--no-baseline",
+            "--json",
+            "--run-id",
+            &id,
+            "--root",
+            &root_s,
+        ];
+        let out = kairos(&args, Duration::from_secs(60));
+        assert!(out.status.success(), "run {i}: {}", stderr(&out));
+        let r = json(&out);
+        assert_eq!(r["lost"], false, "run {i}: {}", r["messages"]);
+        assert_eq!(
+            r["messages"]["schedule"]["sent"], r["messages"]["schedule"]["received"],
+            "run {i}"
+        );
+    }
+    assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A /dev/shm too small for the run (a tmpfs of 64 KiB in a mount namespace of its own): the
+/// roles said nothing and died of SIGBUS; now the run fails (exit 1) naming shared memory.
+#[test]
+fn a_full_dev_shm_is_named_not_a_death_by_sigbus() {
+    let _g = serial();
+    let probe = Command::new("unshare").args(["-m", "true"]).status();
+    if !probe.is_ok_and(|s| s.success()) {
+        eprintln!("SKIP: cannot make a mount namespace here (unshare -m)");
+        return;
+    }
+    let id = run_id("shm");
+    let script = format!(
+        "mount -t tmpfs -o size=64k tmpfs /dev/shm && exec {} demo --clock virtual --t-end 2 --no-baseline --run-id {id} --root /tmp/kt-{id}",
+        env!("CARGO_BIN_EXE_kairos")
+    );
+    let child = Command::new("unshare")
+        .args(["-m", "--propagation", "private", "sh", "-c", &script])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_output(child, Duration::from_secs(60));
+    let e = format!("{}{}", String::from_utf8_lossy(&out.stdout), stderr(&out));
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("shared memory full"), "{e}");
+    assert!(!e.contains("signal 7") && !e.contains("panicked"), "{e}");
+    let _ = std::fs::remove_dir_all(format!("/tmp/kt-{id}"));
+}
+
+/// A killed fleet leaves its lock and work directories; the last role of its loops removes
+/// them once nobody holds the fleet's id.
+#[test]
+fn a_killed_fleet_leaves_nothing_once_its_roles_are_gone() {
+    let _g = serial();
+    let id = run_id("fkill");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let fleet = Group::spawn(&[
+        "fleet",
+        "--loops",
+        "2",
+        "--t-end",
+        "30",
+        "--speed",
+        "1",
+        "--no-baseline",
+        "--json",
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+    ]);
+    assert!(wait_for_claim(&root, "sensor", Duration::from_secs(20)));
+    std::thread::sleep(Duration::from_millis(1500));
+    fleet.signal(libc::SIGKILL);
+    // The roles get SIGTERM from the kernel (parent death) and leave within an interval; the
+    // group is waited for only once they are gone (dropping it would SIGKILL them).
+    let t0 = Instant::now();
+    // SAFETY: probing our own child's process group with signal 0.
+    let alive = || unsafe { libc::kill(-fleet.pid(), 0) } == 0 && group_has_others(fleet.pid());
+    while (alive() || !leftovers(&id, &root).is_empty()) && t0.elapsed() < Duration::from_secs(15) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = fleet.wait(Duration::from_secs(5));
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_root_is_refused_as_a_symlink_with_a_slash_and_with_unprintable_bytes() {
+    let tmp = TempDir::new("rootlink");
+    let real = tmp.join("real");
+    std::fs::create_dir_all(&real).unwrap();
+    let link = tmp.join("L");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    for root in [link.clone(), format!("{link}/"), format!("{link}//")] {
+        let out = kairos(&["sensor", "--run-id", "rl", "--root", &root], Duration::from_secs(20));
+        assert_refused(&root, &out, &["--root", "symbolic link"]);
+    }
+    for bad in ["/tmp/kairos-é", "/tmp/kairos-a\nb", "/tmp/kairos-\u{7}"] {
+        let out = kairos(&["sensor", "--run-id", "rl", "--root", bad], Duration::from_secs(20));
+        assert_refused(bad, &out, &["--root", "printable ASCII"]);
+        assert!(!Path::new(bad).exists(), "{bad:?} was created");
+    }
+    assert!(
+        std::fs::read_dir(&real).unwrap().next().is_none(),
+        "something was made in the link's target"
+    );
+}
+
+#[test]
+fn a_preset_is_named_in_any_case_as_every_other_value() {
+    let a = kairos(
+        &["sim", "--plant", "PENDULUM", "--t-end", "2", "--json"],
+        Duration::from_secs(60),
+    );
+    let b = kairos(
+        &["sim", "--plant", "pendulum", "--t-end", "2", "--json"],
+        Duration::from_secs(60),
+    );
+    assert!(a.status.success(), "{}", stderr(&a));
+    assert_eq!(json(&a)["trajectory_hash"], json(&b)["trajectory_hash"]);
+    assert_eq!(json(&a)["plant"], "pendulum");
+}
+
+#[test]
+fn numbers_too_small_to_mean_a_run_are_refused_naming_them() {
+    for (args, want) in [
+        (vec!["sim", "--t-end", "1e-300"], "--t-end"),
+        (vec!["demo", "--startup-timeout", "1e-300"], "--startup-timeout"),
+        (vec!["demo", "--peer-timeout", "1e-9"], "--peer-timeout"),
+    ] {
+        let out = kairos(&args, Duration::from_secs(30));
+        assert_refused(&format!("{args:?}"), &out, &[want]);
+        assert!(!stderr(&out).contains("got 0\n"), "{}", stderr(&out));
+    }
+    // A coarse --dt takes the default period along: train has no --period to name.
+    let out = kairos(
+        &["train", "--dt", "0.06", "--states", "50", "--json"],
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+/// A SIGTERM in the demo's first milliseconds (while it checks its plan) still gives the
+/// report, status interrupted, exit 143 (it died by the default action with none).
+#[test]
+fn a_sigterm_as_the_demo_starts_still_reports() {
+    let _g = serial();
+    let id = run_id("early");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    // --critic pi: policy iteration before anything starts gives the signal time to land there.
+    let demo = Group::spawn(&[
+        "demo", "--json", "--critic", "pi", "--states", "20000", "--run-id", &id, "--root", &root_s,
+    ]);
+    std::thread::sleep(Duration::from_millis(30));
+    demo.signal(libc::SIGTERM);
+    let out = demo.wait(Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(143), "{}", stderr(&out));
+    let r = json(&out);
+    assert_eq!(r["status"], "interrupted", "{r}");
+    assert!(leftovers(&id, &root).is_empty());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The controller killed from outside (no --fault, so no checkpoint): its counts are not
+/// known, and are null, never 0 (command sent 0 / received 17 before).
+#[test]
+fn a_dead_roles_counts_are_null_not_zero() {
+    let _g = serial();
+    let id = run_id("deadc");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let demo = Group::spawn(&[
+        "demo",
+        "--json",
+        "--t-end",
+        "8",
+        "--speed",
+        "1",
+        "--no-baseline",
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+    ]);
+    assert!(wait_for_claim(&root, "controller", Duration::from_secs(10)));
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = std::fs::read_dir(&root)
+        .unwrap()
+        .flatten()
+        .flat_map(|d| std::fs::read_dir(d.path()).into_iter().flatten().flatten())
+        .find(|f| f.file_name().to_string_lossy().ends_with("controller.lock"))
+        .and_then(|f| std::fs::read_to_string(f.path()).ok())
+        .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+        .and_then(|v| v["pid"].as_i64())
+        .expect("the controller's pid in its claim");
+    // SAFETY: a process of our own demo.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let out = demo.wait(Duration::from_secs(60));
+    let r = json(&out);
+    let m = &r["messages"];
+    assert!(m["command"]["sent"].is_null(), "{m}");
+    assert!(m["sample"]["received"].is_null(), "{m}");
+    assert!(m["command"]["received"].as_u64().is_some_and(|n| n > 0), "{m}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// Whether a process other than the (dead, unreaped) leader is in process group `pgid`.
+fn group_has_others(pgid: i32) -> bool {
+    std::fs::read_dir("/proc").into_iter().flatten().flatten().any(|e| {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            return false;
+        };
+        // SAFETY: getpgid has no memory effects.
+        pid != pgid && unsafe { libc::getpgid(pid) } == pgid
+    })
+}

@@ -186,7 +186,9 @@ impl Numbers {
         check("--delta", delta, delta > 0.0 && delta <= 1.0, "in (0, 1]")?;
         let lambda = cfg.lambda.unwrap_or(d.lambda);
         check("--lambda", lambda, lambda > 0.0, "> 0")?;
-        let period = cfg.period_s.unwrap_or(d.period_s);
+        // As the event check's default, the plant's default period follows a coarser --dt (train has
+        // no --period to name).
+        let period = cfg.period_s.unwrap_or(d.period_s.max(dt));
         check("--period", period, period >= dt, "≥ the integration step --dt")?;
         check("--sigma", cfg.sigma, cfg.sigma >= 0.0, "≥ 0")?;
         check("--epsilon", cfg.epsilon, cfg.epsilon >= 0.0, "≥ 0")?;

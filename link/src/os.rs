@@ -107,13 +107,29 @@ extern "C" fn hangup_as_terminate(_: libc::c_int) {
     unsafe { libc::kill(libc::getpid(), libc::SIGTERM) };
 }
 
+/// What a process of the loop says when it touches shared memory that is not there.
+const SHM_FULL: &[u8] = b"kairos: shared memory full: a page of the run's shared memory could not be had (SIGBUS); free space in /dev/shm or make it larger\n";
+
+extern "C" fn shared_memory_full(_: libc::c_int) {
+    // SAFETY: write and _exit are async-signal-safe; returning would fault again.
+    unsafe {
+        libc::write(2, SHM_FULL.as_ptr().cast(), SHM_FULL.len());
+        libc::_exit(1);
+    }
+}
+
 /// Install the termination handling of a process of the loop: iceoryx2's handler for SIGINT
-/// and SIGTERM (what its WaitSet answers), and SIGHUP (a closed terminal) as SIGTERM: iceoryx2
-/// leaves SIGHUP at its default, death, which left the run's files behind.
+/// and SIGTERM (what its WaitSet answers), SIGHUP (a closed terminal) as SIGTERM (iceoryx2
+/// leaves SIGHUP at its default, death, which left the run's files behind), and SIGBUS — what
+/// a tmpfs /dev/shm too small for the run's segments gives on first touch — as one line and
+/// exit 1 rather than a death by signal 7.
 pub fn handle_termination() {
     let _ = termination_requested();
-    // SAFETY: installing a handler that only calls async-signal-safe functions.
-    unsafe { libc::signal(libc::SIGHUP, hangup_as_terminate as *const () as libc::sighandler_t) };
+    // SAFETY: installing handlers that only call async-signal-safe functions.
+    unsafe {
+        libc::signal(libc::SIGHUP, hangup_as_terminate as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGBUS, shared_memory_full as *const () as libc::sighandler_t);
+    }
 }
 
 #[cfg(test)]

@@ -127,6 +127,15 @@ pub struct Messages {
 }
 
 impl Messages {
+    /// Nothing counted yet, all known (a sum's start).
+    pub const ZERO: Messages = Messages {
+        sample: Count::ZERO,
+        command: Count::ZERO,
+        schedule: Count::ZERO,
+        plant: Count::ZERO,
+        tick: Count::ZERO,
+    };
+
     /// Whether a lossless service lost a message (of those whose both ends are known).
     pub fn lost(&self) -> bool {
         [self.sample, self.command, self.schedule, self.tick]
@@ -155,6 +164,17 @@ pub struct SimSummary {
     pub trajectory_hash: String,
     /// Cost.
     pub cost: f64,
+}
+
+impl SimSummary {
+    /// What `kairos sim` gives on the same arguments.
+    fn of(sim: kairos_core::SimReport) -> SimSummary {
+        SimSummary {
+            samples: sim.samples,
+            trajectory_hash: sim.trajectory_hash,
+            cost: sim.cost,
+        }
+    }
 }
 
 /// One run of the loop (one trigger).
@@ -357,6 +377,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
     let faults = fault_reports(r, &res.faults);
     let guarded = setup.trigger.kind == kairos_core::trigger::TriggerKind::Guarded;
     let settled = diverged_at.is_none() && a.is_some_and(|a| a.settling_time_s.is_some());
+    let ended = a.map(|a| (a.final_state.as_slice(), settled));
     RunReport {
         plant: setup.plant.name.clone(),
         world: setup.world.plant.name.clone(),
@@ -379,13 +400,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         hjb_residual: crate::report::residual_of(setup, &weights),
         weights,
         final_state: a.map(|a| a.final_state.clone()),
-        status: status(
-            &res,
-            diverged_at.is_some(),
-            a.map(|a| (a.final_state.as_slice(), settled)),
-            &setup.world,
-        )
-        .into(),
+        status: status(&res, diverged_at.is_some(), ended, &setup.world).into(),
         diverged_at_s: diverged_at,
         diverged_reason: diverged_reason(a, c),
         lost: messages.lost(),
@@ -411,11 +426,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         duration_s: res.wall_s,
         matches_sim: hash.as_deref() == Some(sim.trajectory_hash.as_str()),
         trajectory_hash: hash,
-        sim: SimSummary {
-            samples: sim.samples,
-            trajectory_hash: sim.trajectory_hash,
-            cost: sim.cost,
-        },
+        sim: SimSummary::of(sim),
         shm_files_removed: removed,
         errors: res.errors.clone(),
         faults,

@@ -14,10 +14,8 @@ fn row(name: &str, a: String, c: String) {
     println!("  {name:<28} {a:>18} {c:>18}");
 }
 
-/// Print `r` beside its baseline (if it ran).
-pub fn print_table(r: &RunReport) {
-    let b = r.baseline.as_deref();
-    let bs = |g: &dyn Fn(&RunReport) -> String| b.map_or("-".into(), g);
+/// The first line of a run that did not end `ok`: it diverged, or did not stabilise the plant.
+fn print_outcome(r: &RunReport) {
     if r.status == "diverged" {
         println!("DIVERGED at t = {} s", f(r.diverged_at_s, 3));
     } else if r.status == kairos_core::outcome::NOT_STABILISED {
@@ -26,6 +24,13 @@ pub fn print_table(r: &RunReport) {
             r.status
         );
     }
+}
+
+/// Print `r` beside its baseline (if it ran).
+pub fn print_table(r: &RunReport) {
+    let b = r.baseline.as_deref();
+    let bs = |g: &dyn Fn(&RunReport) -> String| b.map_or("-".into(), g);
+    print_outcome(r);
     println!(
         "kairos demo — plant {}, critic {}, {} clock{}",
         r.plant,

@@ -256,14 +256,7 @@ pub fn build(plan: &Plan, setup: &Setup, run_ids: &[String], o: Outcome) -> Flee
         removed,
     } = o;
     let mut pooled = DurationHistogram::default();
-    let z = Count::ZERO;
-    let mut total = Messages {
-        sample: z,
-        command: z,
-        schedule: z,
-        plant: z,
-        tick: z,
-    };
+    let mut total = Messages::ZERO;
     let mut cpu = PerRole::<f64>::default();
     let mut rows = Vec::with_capacity(outputs.len());
     let mut missing = false;

@@ -185,7 +185,9 @@ impl Plant {
             }
             Ok(build(p))
         };
-        match name_or_path {
+        // A preset's name in any case, as every other named value (`--trigger PAPER`): a file
+        // of that name is not read (a preset name always means the preset).
+        match name_or_path.to_ascii_lowercase().as_str() {
             "pendulum" => return preset(Plant::pendulum_params(), Plant::pendulum_with),
             "crane" => return preset(Plant::crane_params(), Plant::crane_with),
             _ => {}
