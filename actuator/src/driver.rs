@@ -14,6 +14,7 @@ use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, RunScop
 
 use crate::role::{Actuator, Wire};
 use crate::tail::{cycle_line, Tail, CYCLES_HEADER};
+use kairos_core::physics::Physics;
 
 /// The actuator's ports. `ticks` exists in lockstep only.
 pub struct Ports<S: Transport> {
@@ -159,7 +160,7 @@ impl<'a, S: Transport> Driver<'a, S> {
 
     /// Start: publish the first plant state. A resumed actuator's plant went on without it:
     /// it runs the plant to now with nothing applied (the safe state) until a command comes.
-    pub fn start(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+    pub fn start<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         self.clock.set_epoch(a.resumed_epoch_ns);
         if self.clock.epoch_ns().is_some() {
             a.on_resume(self.now_step(a));
@@ -173,12 +174,12 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// The plant step of wall time now (realtime), at most the end.
-    fn now_step(&self, a: &Actuator) -> u64 {
+    fn now_step<W: Physics>(&self, a: &Actuator<W>) -> u64 {
         ((self.clock.now_s() / self.dt) as u64).min(a.end())
     }
 
     /// Publish the plant state.
-    pub fn publish(&self, a: &Actuator) -> Result<(), LinkError> {
+    pub fn publish<W: Physics>(&self, a: &Actuator<W>) -> Result<(), LinkError> {
         let epoch = self.clock.epoch_ns().unwrap_or(0);
         self.ports
             .plant
@@ -187,7 +188,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Write the checkpoint (when asked), keeping the first failure.
-    pub fn save(&mut self, a: &Actuator) {
+    pub fn save<W: Physics>(&mut self, a: &Actuator<W>) {
         let (wire, epoch) = (self.wire(), self.clock.epoch_ns().unwrap_or(0));
         self.saver.save(|| a.checkpoint(wire, epoch));
         if self.opts.checkpoint {
@@ -197,7 +198,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Append the state rows recorded since the last flush to the run's trace file.
-    pub fn flush_trace(&mut self, a: &Actuator) {
+    pub fn flush_trace<W: Physics>(&mut self, a: &Actuator<W>) {
         self.trace
             .flush(self.scope, a.trace_rows(), kairos_core::trace::trace_line);
         self.cycles.flush(self.scope, self.tail.rows(), cycle_line);
@@ -238,7 +239,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// The next event: a command, a tick (lockstep), a command overdue past the margin
     /// ([`Event::Deadline`]), or the end of the run ([`Event::End`]). Between them the
     /// wall clock moves the plant when it must ([`Actuator::paced_by_wall`]).
-    pub fn next(&mut self, a: &mut Actuator) -> Result<Event, LinkError> {
+    pub fn next<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<Event, LinkError> {
         loop {
             // What is there is handled first (no syscall before the message).
             if let Some(e) = self.receive()? {
@@ -278,7 +279,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Wall-clock pace: the world goes on, one integration step at a time.
-    fn pace(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+    fn pace<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         let to = self.now_step(a);
         if to > a.step() {
             a.run_to(to);
@@ -328,7 +329,7 @@ impl<'a, S: Transport> Driver<'a, S> {
 
     /// Apply a command: the plant feels it at its wall instant (realtime) or at once
     /// (lockstep); then the next command's deadline is armed.
-    pub fn on_command(&mut self, a: &mut Actuator, c: &Command) -> Result<(), LinkError> {
+    pub fn on_command<W: Physics>(&mut self, a: &mut Actuator<W>, c: &Command) -> Result<(), LinkError> {
         if self.clock.epoch_ns().is_none() {
             self.clock.set_epoch(c.t_sample_pub_ns);
             if let Some(e) = self.clock.epoch_ns() {
@@ -367,7 +368,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// Lockstep: move the plant by every tick whose command is in force, publishing each.
-    pub fn advance(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+    pub fn advance<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         while a.advance_pending() {
             self.publish(a)?;
         }
@@ -375,7 +376,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// A command overdue: run the plant to now and go safe.
-    pub fn on_deadline(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+    pub fn on_deadline<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         if a.on_deadline(self.now_step(a)) {
             self.publish(a)?;
         }
@@ -383,7 +384,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     }
 
     /// The run ended (realtime: a last state and checkpoint).
-    pub fn finish(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+    pub fn finish<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         if !self.clock.lockstep() {
             self.take_late(a)?;
             self.publish(a)?;
@@ -396,7 +397,7 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// still be on their way (a loaded host; the loops of a fleet all ending at once): each is
     /// taken until its deadline like any command (counted and applied; the plant does not move
     /// past its end), and one that does not come in time is a missed deadline.
-    fn take_late(&mut self, a: &mut Actuator) -> Result<(), LinkError> {
+    fn take_late<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         while !a.is_safe() && self.next_step.is_some_and(|s| s < a.end()) {
             let Some(due) = self.due else { break };
             if let Some(Event::Command(c)) = self.receive()? {

@@ -25,6 +25,7 @@ pub mod tail;
 use std::time::Instant;
 
 use iceoryx2::node::Node;
+use kairos_core::physics::Physics;
 use kairos_core::Setup;
 use kairos_link::clock::cpu_time_s;
 use kairos_link::prewake::PrewakeStats;
@@ -133,7 +134,7 @@ pub fn run_on<S: Transport>(
 }
 
 /// The loop: commands, ticks and deadlines until the plant reaches the end of the run.
-fn serve<S: Transport>(a: &mut Actuator, driver: &mut Driver<S>) -> Result<(), LinkError> {
+fn serve<S: Transport, W: Physics>(a: &mut Actuator<W>, driver: &mut Driver<S>) -> Result<(), LinkError> {
     driver.start(a)?;
     loop {
         match driver.next(a)? {
@@ -148,8 +149,8 @@ fn serve<S: Transport>(a: &mut Actuator, driver: &mut Driver<S>) -> Result<(), L
     }
 }
 
-fn report<S: Transport>(
-    a: &Actuator,
+fn report<S: Transport, W: Physics>(
+    a: &Actuator<W>,
     ports: &Ports<S>,
     driver: &Driver<S>,
     resumed: bool,

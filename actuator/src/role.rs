@@ -5,8 +5,9 @@
 use std::collections::VecDeque;
 
 use kairos_core::integrate::MAX_MOMENTS;
+use kairos_core::physics::Physics;
 use kairos_core::sim::{world_integrator, IntegratorState};
-use kairos_core::trace::{advance_traced, StateTrace, TraceRow};
+use kairos_core::trace::{StateTrace, TraceRow};
 use kairos_core::{Integrator, Setup, MAX_M, MAX_N};
 use kairos_link::payload::{Command, PlantState, Tick, NONE_U64};
 use kairos_link::stats::DurationHistogram;
@@ -71,10 +72,11 @@ pub struct Wire {
     pub plant_sent: u64,
 }
 
-/// The actuator's state.
+/// The actuator's state, driving the world `W` (the world seam, core/src/physics.rs; the
+/// built-in RK4 [`Integrator`] by default).
 #[derive(Debug, Clone)]
-pub struct Actuator {
-    integ: Integrator,
+pub struct Actuator<W = Integrator> {
+    integ: W,
     n: usize,
     m: usize,
     end: u64,
@@ -107,12 +109,22 @@ pub struct Actuator {
     trace: Option<StateTrace>,
 }
 
-impl Actuator {
-    /// The world of `setup` at its x0 (or a dead actuator's plant, from its checkpoint).
+impl Actuator<Integrator> {
+    /// The world of `setup` at its x0, integrated by kairos's own RK4 (or a dead actuator's
+    /// plant, from its checkpoint).
     pub fn new(setup: &Setup, safe_mode: SafeMode, resume: Option<Checkpoint>) -> Actuator {
+        let world = world_integrator(&setup.world, setup.sim.dt_s, setup.critic);
+        Actuator::with_world(setup, world, safe_mode, resume)
+    }
+}
+
+impl<W: Physics> Actuator<W> {
+    /// The actuator of `setup` driving `world` (at the world's own state; a checkpoint's plant
+    /// is restored into it).
+    pub fn with_world(setup: &Setup, world: W, safe_mode: SafeMode, resume: Option<Checkpoint>) -> Actuator<W> {
         let dt = setup.sim.dt_s;
         let mut a = Actuator {
-            integ: world_integrator(&setup.world, dt, setup.critic),
+            integ: world,
             n: setup.plant.n,
             m: setup.plant.m,
             end: (setup.sim.t_end_s / dt).round() as u64,
@@ -163,7 +175,7 @@ impl Actuator {
 
     /// Record the state and the input held every `every` integration steps, and at an
     /// instant on that grid where the input changes (the rows of `kairos sim`'s trace.csv).
-    pub fn with_trace(mut self, every: u64) -> Actuator {
+    pub fn with_trace(mut self, every: u64) -> Actuator<W> {
         self.trace = Some(StateTrace::new(every));
         self
     }
@@ -213,7 +225,7 @@ impl Actuator {
     }
 
     /// The plant.
-    pub fn integrator(&self) -> &Integrator {
+    pub fn integrator(&self) -> &W {
         &self.integ
     }
 
@@ -228,7 +240,7 @@ impl Actuator {
         if step > self.integ.step() {
             let u = self.u;
             let steps = step - self.integ.step();
-            advance_traced(&mut self.integ, &u[..self.m], steps, self.trace.as_mut());
+            self.integ.hold(&u[..self.m], steps, self.trace.as_mut());
         }
     }
 

@@ -17,6 +17,7 @@ pub mod irl;
 pub mod linalg;
 mod names;
 pub mod outcome;
+pub mod physics;
 pub mod plant;
 pub mod riccati;
 pub mod rng;

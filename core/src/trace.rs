@@ -67,7 +67,7 @@ impl StateTrace {
     }
 
     /// Record the plant's state under input `u` if its step is on the grid.
-    pub fn record(&mut self, integ: &Integrator, u: &[f64]) {
+    pub fn record(&mut self, integ: &(impl crate::physics::Physics + ?Sized), u: &[f64]) {
         if integ.step().is_multiple_of(self.every) {
             self.rows.push(TraceRow {
                 t_s: integ.t_s(),
