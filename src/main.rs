@@ -31,17 +31,28 @@ fn main() -> ExitCode {
     // SAFETY: restoring a signal's default disposition.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     quiet_on_write_errors();
-    let code = parse_and_run();
+    // A write error unwinds (destructors run: a demo's namespaces, claims and run files go)
+    // and ends here as exit 1; any other panic goes on as before.
+    let code = match std::panic::catch_unwind(parse_and_run) {
+        Ok(code) => code,
+        Err(_) if WRITE_FAILED.load(std::sync::atomic::Ordering::SeqCst) => return ExitCode::from(1),
+        Err(p) => std::panic::resume_unwind(p),
+    };
     // print! without a newline stays buffered until here: a write error then is the run's too.
     if let Err(e) = std::io::Write::flush(&mut std::io::stdout()) {
-        write_failed("stdout", &e.to_string());
+        say_write_failed("stdout", &e.to_string());
+        return ExitCode::from(1);
     }
     code
 }
 
+/// A write on stdout or stderr failed (the panic hook saw it).
+static WRITE_FAILED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 /// A write error on stdout or stderr (`kairos sim > /dev/full`) ends the process with exit 1
 /// and one line, whatever command was printing: `println!` panics on such an error, and this
-/// hook turns that panic into the line. Any other panic keeps the default report.
+/// hook turns that panic into the line (main then returns 1). Any other panic keeps the
+/// default report.
 fn quiet_on_write_errors() {
     let default = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
@@ -53,20 +64,21 @@ fn quiet_on_write_errors() {
             .unwrap_or("");
         for stream in ["stdout", "stderr"] {
             if let Some(why) = msg.strip_prefix(&format!("failed printing to {stream}: ")) {
-                write_failed(stream, why);
+                WRITE_FAILED.store(true, std::sync::atomic::Ordering::SeqCst);
+                say_write_failed(stream, why);
+                return;
             }
         }
         default(info);
     }));
 }
 
-/// Say (where stderr still takes it) that `stream` could not be written, and exit 1.
-fn write_failed(stream: &str, why: &str) -> ! {
+/// Say (where stderr still takes it) that `stream` could not be written.
+fn say_write_failed(stream: &str, why: &str) {
     let _ = std::io::Write::write_all(
         &mut std::io::stderr(),
         format!("kairos: cannot write to {stream}: {why}\n").as_bytes(),
     );
-    std::process::exit(1)
 }
 
 fn parse_and_run() -> ExitCode {

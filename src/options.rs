@@ -42,7 +42,10 @@ pub const MAX_WALL_S: f64 = 30.0 * 86_400.0;
 pub fn loop_options(lp: &LoopArgs, t_end_s: f64) -> Result<LoopOptions> {
     let speed = lp.speed.unwrap_or(default_speed(t_end_s));
     if !(speed.is_finite() && speed > 0.0 && speed <= 1e4) {
-        return Err(user_msg(format!("--speed: must be in (0, 1e4], got {speed}")));
+        return Err(user_msg(format!(
+            "--speed: must be in (0, 1e4], got {}",
+            kairos_core::error::shown(speed)
+        )));
     }
     let wall_s = t_end_s / speed;
     if lp.clock == kairos_link::ClockMode::Realtime && (wall_s.is_nan() || wall_s > MAX_WALL_S) {
@@ -62,7 +65,7 @@ pub fn loop_options(lp: &LoopArgs, t_end_s: f64) -> Result<LoopOptions> {
     if !(lp.margin_ms.is_finite() && (1.0..=60_000.0).contains(&lp.margin_ms)) {
         return Err(user_msg(format!(
             "--margin-ms: must be in [1, 60000] ms, got {}",
-            lp.margin_ms
+            kairos_core::error::shown(lp.margin_ms)
         )));
     }
     let o = LoopOptions {

@@ -855,6 +855,16 @@ fn numbers_too_small_to_mean_a_run_are_refused_naming_them() {
         assert_refused(&format!("{args:?}"), &out, &[want]);
         assert!(!stderr(&out).contains("got 0\n"), "{}", stderr(&out));
     }
+    // A huge value is shown short (Display writes all 301 digits of 1e300).
+    for (flag, v) in [
+        ("--speed", "1e300"),
+        ("--margin-ms", "1e300"),
+        ("--startup-timeout", "1e300"),
+    ] {
+        let out = kairos(&["demo", flag, v], Duration::from_secs(30));
+        assert_refused(flag, &out, &[flag, "1e300"]);
+        assert!(stderr(&out).len() < 200, "{}", stderr(&out));
+    }
     // A coarse --dt takes the default period along: train has no --period to name.
     let out = kairos(
         &["train", "--dt", "0.06", "--states", "50", "--json"],

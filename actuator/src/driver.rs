@@ -345,9 +345,7 @@ impl<'a, S: Transport> Driver<'a, S> {
         if !self.clock.lockstep() {
             self.tail.record(c, own, now, now > next_sample);
         }
-        if self.cpu0.is_none() {
-            self.scope.mark_started("actuator");
-        }
+        let first = self.cpu0.is_none();
         self.cpu0.get_or_insert_with(cpu_time_s);
         if let Some(d) = self.missed.take() {
             self.prewake.arrived_late(d);
@@ -358,13 +356,18 @@ impl<'a, S: Transport> Driver<'a, S> {
         if self.prewake_on && c.step + c.interval_steps < a.end() {
             self.next_deadline = Some(next_sample);
         }
-        if self.clock.lockstep() {
+        let moved = if self.clock.lockstep() {
             self.advance(a)
         } else {
             self.publish(a)?;
             self.save(a);
             Ok(())
+        };
+        // Marked after the first checkpoint (see controller/src/lib.rs `serve`).
+        if first {
+            self.scope.mark_started("actuator");
         }
+        moved
     }
 
     /// Lockstep: move the plant by every tick whose command is in force, publishing each.

@@ -65,6 +65,9 @@ pub struct ActuatorReport {
     pub cost: f64,
     /// State at the end.
     pub final_state: Vec<f64>,
+    /// The largest ‖x‖ the plant reached (core/src/outcome.rs).
+    #[serde(default)]
+    pub peak_norm: f64,
     /// Plant time reached, s.
     pub t_end_s: f64,
     /// First t after which ‖x‖ ≤ 2% ‖x0‖ for good.
@@ -173,6 +176,7 @@ fn report<S: Transport, W: Physics>(
         hop2_us: a.hop2.percentiles(),
         cost: integ.cost(),
         final_state: integ.x().to_vec(),
+        peak_norm: integ.peak_norm(),
         t_end_s: integ.t_s(),
         settling_time_s: integ.settling_time_s(),
         diverged_at_s: integ.diverged_at().map(|s| s as f64 * integ.dt_s()),

@@ -150,12 +150,14 @@ fn serve<S: Transport>(ctl: &mut Controller, driver: &mut Driver<S>, saver: &mut
         match driver.next(ctl)? {
             Event::Sample(s) => {
                 let a = driver.answer(ctl, &s)?;
-                if !std::mem::replace(&mut started, true) {
-                    saver.scope.mark_started("controller");
-                }
                 saver.ckpt.save(|| ctl.checkpoint(driver.wire()));
                 if checkpoints {
                     saver.flush(ctl);
+                }
+                // Marked after the first checkpoint: a controller killed before it can still
+                // be restarted with --resume (it finds no checkpoint, and no mark).
+                if !std::mem::replace(&mut started, true) {
+                    saver.scope.mark_started("controller");
                 }
                 if ctl.done_after(&a) {
                     return Ok(());

@@ -124,6 +124,9 @@ pub struct IntegratorState {
     /// The moments so far (empty when not kept).
     #[serde(default)]
     pub moments: Vec<f64>,
+    /// The largest ‖x‖ so far.
+    #[serde(default)]
+    pub peak_norm: f64,
 }
 
 /// The plant: state, accumulated cost, settling and divergence bookkeeping.
@@ -142,6 +145,8 @@ pub struct Integrator {
     pushes: PushTrain,
     /// ∫x and ∫x xᵀ since t = 0 ([`moments_len`]), when kept ([`Integrator::with_moments`]).
     moments: Vec<f64>,
+    /// The largest ‖x‖ so far (core/src/outcome.rs judges a run by it).
+    peak_norm: f64,
 }
 
 impl Integrator {
@@ -171,6 +176,7 @@ impl Integrator {
             diverged_at: None,
             pushes: PushTrain::default(),
             moments: Vec::new(),
+            peak_norm: 0.0,
         };
         it.observe();
         it
@@ -204,6 +210,7 @@ impl Integrator {
             last_outside: self.last_outside,
             diverged_at: self.diverged_at,
             moments: self.moments.clone(),
+            peak_norm: self.peak_norm,
         }
     }
 
@@ -215,6 +222,7 @@ impl Integrator {
         self.cost = s.cost;
         self.last_outside = s.last_outside;
         self.diverged_at = s.diverged_at;
+        self.peak_norm = self.peak_norm.max(s.peak_norm);
         if s.moments.len() == self.moments.len() {
             self.moments.copy_from_slice(&s.moments);
         }
@@ -231,6 +239,14 @@ impl Integrator {
         if !within(self.settle_norm) {
             self.last_outside = Some(self.step);
         }
+        if nx > self.peak_norm {
+            self.peak_norm = nx;
+        }
+    }
+
+    /// The largest ‖x‖ the plant reached so far (x0 included).
+    pub fn peak_norm(&self) -> f64 {
+        self.peak_norm
     }
 
     /// Advance `steps` integration steps under the held input u. Stops early (returning

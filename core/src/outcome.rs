@@ -9,23 +9,28 @@ use crate::world::World;
 /// The `status` of a run that completed without diverging but did not stabilise the plant.
 pub const NOT_STABILISED: &str = "not_stabilised";
 
-/// Whether a run on `world` that ended at `final_state` stabilised the plant: it settled, or it
-/// ended closer to the origin than the largest state it was given (x0, or a push).
-pub fn stabilised(world: &World, final_state: &[f64], settled: bool) -> bool {
+/// Whether a run on `world` that ended at `final_state`, having reached `peak_norm` at its
+/// farthest, stabilised the plant: it settled; or it ended closer to the origin than the
+/// largest state it was given (x0, or a push); or it turned back, ending within half of the
+/// farthest it went (a transient cut short: the crane's swing rate rises for its first
+/// second). A pole lying where it fell, a cart still driving off (each at its farthest at the
+/// end) or a limit cycle (back out at most of its peak) is not.
+pub fn stabilised(world: &World, final_state: &[f64], settled: bool, peak_norm: f64) -> bool {
     if settled {
         return true;
     }
     let x0 = world.x0.as_deref().unwrap_or(&world.plant.x0);
     let given = world.pushes.iter().map(|p| vnorm(&p.dx)).fold(vnorm(x0), f64::max);
+    let end = vnorm(final_state);
     // Written so that a NaN final state is not stabilised.
-    vnorm(final_state) < given.max(1e-9)
+    end < given.max(1e-9) || end < 0.5 * peak_norm
 }
 
 /// The reason a not-stabilised run is given in its report.
 pub fn describe(world: &World, final_state: &[f64]) -> String {
     let x0 = world.x0.as_deref().unwrap_or(&world.plant.x0);
     format!(
-        "the state did not settle and ended at ‖x‖ = {:.3e}, no closer to the origin than it started (‖x0‖ = {:.3e})",
+        "the state did not settle and ended at ‖x‖ = {:.3e}, no closer to the origin than it started (‖x0‖ = {:.3e}) nor back from its farthest",
         vnorm(final_state),
         vnorm(x0)
     )
@@ -45,9 +50,15 @@ mod tests {
         let w = pendulum();
         let far: Vec<f64> = w.plant.x0.iter().map(|v| v * 3.0 + 1.0).collect();
         let near: Vec<f64> = w.plant.x0.iter().map(|v| v * 0.5).collect();
-        assert!(!stabilised(&w, &far, false));
-        assert!(stabilised(&w, &near, false));
-        assert!(stabilised(&w, &far, true));
-        assert!(!stabilised(&w, &[f64::NAN, 0.0], false));
+        let at = |x: &[f64]| vnorm(x);
+        // Still at its farthest at the end: not stabilised; settled: stabilised.
+        assert!(!stabilised(&w, &far, false, at(&far)));
+        assert!(stabilised(&w, &near, false, at(&w.plant.x0)));
+        assert!(stabilised(&w, &far, true, at(&far)));
+        assert!(!stabilised(&w, &[f64::NAN, 0.0], false, at(&far)));
+        // Farther than x0 but well back from a peak three times as far: a transient cut short.
+        assert!(stabilised(&w, &far, false, 3.0 * at(&far)));
+        // Back out at 60 % of its peak (a limit cycle): not.
+        assert!(!stabilised(&w, &far, false, at(&far) / 0.6));
     }
 }

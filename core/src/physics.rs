@@ -28,6 +28,8 @@ pub trait Physics {
     fn settling_time_s(&self) -> Option<f64>;
     /// The step at which the state diverged (the plant then no longer moves).
     fn diverged_at(&self) -> Option<u64>;
+    /// The largest ‖x‖ reached so far.
+    fn peak_norm(&self) -> f64;
     /// Hold `u` for `steps` steps (fewer if the state diverges), recording the state rows of
     /// `trace` as it goes; false if it diverged.
     fn hold(&mut self, u: &[f64], steps: u64, trace: Option<&mut StateTrace>) -> bool;
@@ -62,6 +64,9 @@ impl Physics for Integrator {
     }
     fn diverged_at(&self) -> Option<u64> {
         Integrator::diverged_at(self)
+    }
+    fn peak_norm(&self) -> f64 {
+        Integrator::peak_norm(self)
     }
     fn hold(&mut self, u: &[f64], steps: u64, trace: Option<&mut StateTrace>) -> bool {
         advance_traced(self, u, steps, trace)

@@ -186,7 +186,7 @@ fn report(
     let settled = divergence.is_none() && integ.settling_time_s().is_some();
     let status = if divergence.is_some() {
         "diverged"
-    } else if !crate::outcome::stabilised(side.world, integ.x(), settled) {
+    } else if !crate::outcome::stabilised(side.world, integ.x(), settled, integ.peak_norm()) {
         crate::outcome::NOT_STABILISED
     } else {
         "ok"

@@ -390,14 +390,15 @@ impl RunScope {
             // Unlink only the file this lock is on: between the open and the lock it may have
             // been unlinked, and the name taken by a new demo's file.
             if try_flock(&f, libc::LOCK_EX) && names(&path, &f) {
-                let _ = std::fs::remove_file(&path);
                 // A killed fleet's work directories (its controllers' plans, the roles'
-                // output) go with its lock: nobody holds the fleet's id.
+                // output) go with its lock: nobody holds the fleet's id. First, while the
+                // name is still locked (a new fleet of that id cannot have made its own yet).
                 if fleet_base(id).is_some() {
                     for tag in ['s', 'p'] {
                         let _ = std::fs::remove_dir_all(root.join(format!("kairos_{base}-{tag}.fleet")));
                     }
                 }
+                let _ = std::fs::remove_file(&path);
             }
         }
     }

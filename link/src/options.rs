@@ -93,7 +93,10 @@ impl LoopOptions {
     pub fn validate(&self) -> Result<(), String> {
         let s = self.speed;
         if !(s.is_finite() && s > 0.0 && s <= 1e4) {
-            return Err(format!("--speed: must be in (0, 1e4], got {s}"));
+            return Err(format!(
+                "--speed: must be in (0, 1e4], got {}",
+                kairos_core::error::shown(s)
+            ));
         }
         for (name, v) in [
             ("--startup-timeout", self.startup_timeout),
@@ -105,12 +108,16 @@ impl LoopOptions {
         }
         let m = self.margin.as_secs_f64() * 1e3;
         if !(1.0..=60_000.0).contains(&m) {
-            return Err(format!("--margin-ms: must be in [1, 60000] ms, got {m}"));
+            return Err(format!(
+                "--margin-ms: must be in [1, 60000] ms, got {}",
+                kairos_core::error::shown(m)
+            ));
         }
         let b = self.prewake_budget * 100.0;
         if !(b.is_finite() && b > 0.0 && b <= 50.0) {
             return Err(format!(
-                "--prewake-budget: must be in (0, 50] % of the interval, got {b}"
+                "--prewake-budget: must be in (0, 50] % of the interval, got {}",
+                kairos_core::error::shown(b)
             ));
         }
         if self.prewake && self.clock == ClockMode::Virtual {

@@ -231,10 +231,11 @@ fn check_root_path(root: &Path) -> Result<(), LinkError> {
     }
     // iceoryx2's paths take printable ASCII only (it said "ExceedsMaximumLength" of others,
     // after the run's directory was made); refused here, before anything is created.
-    if let Some(c) = root_s.chars().find(|c| !(c.is_ascii_graphic() || *c == ' ')) {
+    // (Nor the characters iceoryx2's paths refuse.)
+    let refused = |c: char| !(c.is_ascii_graphic() || c == ' ') || "\"<>|?*\\".contains(c);
+    if let Some(c) = root_s.chars().find(|c| refused(*c)) {
         return Err(LinkError::BadRoot(format!(
-            "{:?} has the character {c:?}: a root path is printable ASCII",
-            root_s
+            "{root_s:?} has the character {c:?}: a root path is printable ASCII without \" < > | ? * \\"
         )));
     }
     Ok(())

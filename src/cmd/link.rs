@@ -33,7 +33,10 @@ pub fn check(a: &LinkArgs) -> Result<(Endpoints, LinkOptions)> {
     a.endpoints.validate().map_err(user_msg)?;
     let p = a.peer_timeout_s;
     if !(p.is_finite() && p > 0.0 && p <= 3600.0) {
-        return Err(user_msg(format!("--peer-timeout: must be in (0, 3600] s, got {p}")));
+        return Err(user_msg(format!(
+            "--peer-timeout: must be in (0, 3600] s, got {}",
+            kairos_core::error::shown(p)
+        )));
     }
     let host = match a.host {
         Some(h)

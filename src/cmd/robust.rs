@@ -150,11 +150,15 @@ pub(crate) fn check_args(run: &RunArgs, args: &RobustArgs) -> Result<()> {
     refuse_single_run_flags(run)?;
     let m = args.mismatch;
     if !(m.is_finite() && m > 0.0 && m < 1.0) {
-        return Err(user_msg(format!("--mismatch: must be in (0, 1), got {m}")));
+        return Err(user_msg(format!(
+            "--mismatch: must be in (0, 1), got {}",
+            kairos_core::error::shown(m)
+        )));
     }
     if let Some(bad) = args.noises.iter().find(|s| !(s.is_finite() && **s > 0.0 && **s <= 1e6)) {
         return Err(user_msg(format!(
-            "--noises: every level must be in (0, 1e6], got {bad}"
+            "--noises: every level must be in (0, 1e6], got {}",
+            kairos_core::error::shown(*bad)
         )));
     }
     // A value twice is a row twice (and, with --out, the same file written twice).

@@ -91,7 +91,8 @@ pub fn fingerprint(cfg: &RunConfig, setup: &Setup, opts: &LoopOptions) -> serde_
         // The world by its parameter changes; its file is in the digest.
         let world = cfg.world.as_deref().map(|spec| {
             if setup.world.plant.preset {
-                return spec.to_string();
+                // A preset's name in any case (its parameters are lower-case).
+                return spec.to_ascii_lowercase();
             }
             kairos_core::plant::params::split_spec(spec)
                 .ok()

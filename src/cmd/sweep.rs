@@ -179,18 +179,22 @@ pub fn run(run: &RunArgs, values: Values, json: bool, out: Option<PathBuf>) -> R
     let mut diverged: Vec<String> = table
         .iter()
         .filter(|(_, r, _)| r.status != "ok")
-        .map(|(v, _, _)| format!("{sym} = {v}"))
+        .map(|(v, r, _)| format!("{sym} = {v}: {}", r.status))
         .collect();
     if base.status != "ok" {
-        diverged.push("the periodic baseline".into());
+        diverged.push(format!("the periodic baseline: {}", base.status));
     }
     if json {
         let v = json!({"parameter": param.key(), "rows": rows, "baseline": b});
         println!("{}", serde_json::to_string(&v)?);
     } else {
         if !diverged.is_empty() {
+            // DIVERGED when every run that is not ok diverged; NOT OK when one only did not
+            // stabilise the plant (core/src/outcome.rs).
+            let all_diverged = diverged.iter().all(|d| d.ends_with(": diverged"));
             println!(
-                "DIVERGED: {} of {} runs ({}; see status)",
+                "{}: {} of {} runs ({}; see status)",
+                if all_diverged { "DIVERGED" } else { "NOT OK" },
                 diverged.len(),
                 table.len() + 1,
                 diverged.join(", ")

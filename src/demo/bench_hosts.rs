@@ -46,7 +46,8 @@ pub fn net_floor(
     ep.validate().map_err(user_msg)?;
     if !(interval_ms.is_finite() && (0.1..=1000.0).contains(&interval_ms)) {
         return Err(user_msg(format!(
-            "--interval-ms: must be in [0.1, 1000], got {interval_ms}"
+            "--interval-ms: must be in [0.1, 1000], got {}",
+            kairos_core::error::shown(interval_ms)
         )));
     }
     let err = |e: kairos_link::LinkError| anyhow::anyhow!("{e}");

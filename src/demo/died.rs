@@ -77,6 +77,7 @@ pub fn actuator(c: kairos_actuator::Checkpoint) -> ActuatorReport {
         hop2_us: Percentiles::default(),
         latency_buckets: c.latency_buckets,
         cost: c.plant.cost,
+        peak_norm: c.plant.peak_norm,
         final_state: c.plant.x,
         t_end_s: 0.0,
         settling_time_s: None,

@@ -229,7 +229,8 @@ pub fn fault_reports(roles: &Roles, records: &[FaultRecord]) -> Vec<FaultReport>
             FaultReport {
                 what: format!("{kind}-{}", r.role.name()),
                 at_s: r.at_s,
-                happened: r.at_s.is_some(),
+                // A kill is planned (it happened once its time came); a crash or stall was seen.
+                happened: r.kind != Kind::Kill || r.at_s.is_some(),
                 detected_at_s: first(detected, r.supervisor_detected_at_s),
                 safe_state_at_s: safe,
                 supervisor_detected_at_s: r.supervisor_detected_at_s,

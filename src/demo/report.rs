@@ -300,11 +300,11 @@ pub(crate) fn messages(r: &Roles) -> Messages {
     }
 }
 
-/// The run's status; `ended` is the actuator's final state and whether it settled.
+/// The run's status; `ended` is the actuator's final state, whether it settled and its peak ‖x‖.
 fn status(
     res: &LoopResult,
     diverged: bool,
-    ended: Option<(&[f64], bool)>,
+    ended: Option<(&[f64], bool, f64)>,
     world: &kairos_core::world::World,
 ) -> &'static str {
     if res.interrupted.is_some() {
@@ -313,7 +313,7 @@ fn status(
         "diverged"
     } else if !res.errors.is_empty() || ended.is_none() {
         "failed"
-    } else if ended.is_some_and(|(x, settled)| !kairos_core::outcome::stabilised(world, x, settled)) {
+    } else if ended.is_some_and(|(x, settled, peak)| !kairos_core::outcome::stabilised(world, x, settled, peak)) {
         kairos_core::outcome::NOT_STABILISED
     } else {
         "ok"
@@ -377,7 +377,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
     let faults = fault_reports(r, &res.faults);
     let guarded = setup.trigger.kind == kairos_core::trigger::TriggerKind::Guarded;
     let settled = diverged_at.is_none() && a.is_some_and(|a| a.settling_time_s.is_some());
-    let ended = a.map(|a| (a.final_state.as_slice(), settled));
+    let ended = a.map(|a| (a.final_state.as_slice(), settled, a.peak_norm));
     RunReport {
         plant: setup.plant.name.clone(),
         world: setup.world.plant.name.clone(),

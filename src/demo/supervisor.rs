@@ -15,9 +15,13 @@ use super::report::Roles;
 use super::spawn::{Loop, Spawner};
 use crate::cmd::role::Role;
 
-/// A poll this much later than its period means the supervisor was stopped (SIGSTOP, Ctrl-Z
-/// of the process group, a suspended machine), not merely scheduled late.
-const STOPPED_AFTER: Duration = Duration::from_millis(500);
+/// The supervisor was continued after a stop (SIGCONT: Ctrl-Z of the process group and `fg`):
+/// a late poll is then a stop, not a loaded machine.
+static CONTINUED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_continue(_: libc::c_int) {
+    CONTINUED.store(true, Ordering::SeqCst);
+}
 
 /// The termination signal the supervisor received (0: none).
 static SIGNAL: AtomicI32 = AtomicI32::new(0);
@@ -33,6 +37,8 @@ pub fn catch_signals() {
         // SAFETY: the handler only stores to an atomic.
         unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
     }
+    // SAFETY: as above; SIGCONT still continues the process whatever its handler.
+    unsafe { libc::signal(libc::SIGCONT, on_continue as *const () as libc::sighandler_t) };
 }
 
 /// The signal received, if any.
@@ -107,9 +113,9 @@ impl Watch<'_> {
         }
     }
 
-    /// The supervisor itself was stopped for `gap` (Ctrl-Z stops the whole process group, the
-    /// supervisor with its roles, so it never sees them stopped): every live role stalled as
-    /// long, from the last poll before the gap.
+    /// The supervisor itself was stopped for `gap` and continued (Ctrl-Z stops the whole
+    /// process group, the supervisor with its roles, so it never sees them stopped): every live
+    /// role stalled as long, from the last poll before the gap.
     fn stalled_with_us(&mut self, l: &Loop, gap: Duration) {
         let speed = self.sp.opts.speed;
         let now = self.plant_now_s();
@@ -278,10 +284,11 @@ pub fn supervise(
     let mut stopped_by = None;
     let mut last_poll = Instant::now();
     while w.done.iter().any(|d| !d) {
-        // A poll far later than its period: the supervisor was stopped (with its roles).
+        // Continued after a stop (the roles stopped with it, as Ctrl-Z stops the group): the
+        // time since the last poll, less the poll, is the stall.
         let gap = last_poll.elapsed();
         last_poll = Instant::now();
-        if gap > poll + STOPPED_AFTER {
+        if CONTINUED.swap(false, Ordering::SeqCst) && gap > poll {
             w.stalled_with_us(&l, gap - poll);
         }
         if let Some(sig) = interrupted() {

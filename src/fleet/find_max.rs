@@ -183,7 +183,7 @@ fn check_bounds(fa: &FleetArgs) -> Result<(usize, String)> {
     if !(fa.max_p99_ms.is_finite() && fa.max_p99_ms > 0.0 && fa.max_p99_ms <= 60_000.0) {
         return Err(user_msg(format!(
             "--max-p99-ms: must be in (0, 60000] ms, got {}",
-            fa.max_p99_ms
+            kairos_core::error::shown(fa.max_p99_ms)
         )));
     }
     let limit = super::system_limit(fa.controllers);

@@ -222,7 +222,12 @@ fn row(plan: &Plan, setup: &Setup, i: usize, run_id: &str, out: &LoopOutput) -> 
         stabilised: a.is_none_or(|a| {
             let mut world = setup.world.clone();
             world.x0 = Some(plan.x0s[i].clone());
-            kairos_core::outcome::stabilised(&world, &a.final_state, !diverged && a.settling_time_s.is_some())
+            kairos_core::outcome::stabilised(
+                &world,
+                &a.final_state,
+                !diverged && a.settling_time_s.is_some(),
+                a.peak_norm,
+            )
         }),
         diverged,
         matches_sim: sim.as_ref().map(|s| hash.as_deref() == Some(s.1.as_str())),

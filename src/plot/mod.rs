@@ -60,7 +60,8 @@ pub fn cmd_plot(
     if let Some(t) = t_max {
         if !(t.is_finite() && t > 0.0) {
             return Err(user_msg(format!(
-                "plot: --t-max must be a positive number of seconds, got {t}"
+                "plot: --t-max must be a positive number of seconds, got {}",
+                kairos_core::error::shown(t)
             )));
         }
     }

@@ -104,7 +104,10 @@ fn check(run_id: &str, root: Option<&Path>, wait_s: f64) -> Result<Plan> {
     }
     kairos_link::scope::check_socket_room(&root, run_id).map_err(link_err)?;
     if !(wait_s.is_finite() && (0.0..=3600.0).contains(&wait_s)) {
-        return Err(user_msg(format!("--wait: must be in [0, 3600] s, got {wait_s}")));
+        return Err(user_msg(format!(
+            "--wait: must be in [0, 3600] s, got {}",
+            kairos_core::error::shown(wait_s)
+        )));
     }
     Ok(Plan {
         run_id: run_id.into(),
