@@ -948,3 +948,105 @@ fn group_has_others(pgid: i32) -> bool {
         pid != pgid && unsafe { libc::getpgid(pid) } == pgid
     })
 }
+
+#[test]
+fn robust_with_no_row_ending_ok_exits_3() {
+    // The faithful critic (eqs. 16–17 as printed) diverges on every world and trigger.
+    let out = kairos(&["robust", "--critic", "faithful", "--json"], Duration::from_secs(120));
+    assert_eq!(out.status.code(), Some(3), "{}", stderr(&out));
+    let r = json(&out);
+    let rows = r["rows"].as_array().unwrap();
+    assert!(!rows.is_empty());
+    assert!(rows.iter().all(|row| row["status"] != "ok"), "{r}");
+    // A table with rows that are ok exits 0 (the pendulum's own, README): tests/world.rs.
+}
+
+/// train's text and JSON give the same three distances (the text called the model's CARE's
+/// distance from the world's "the model's CARE … off", which read as the weights' distance).
+#[test]
+fn train_says_each_care_distance_once_and_the_same_in_text_and_json() {
+    let args = ["train", "--world", "pendulum:mass*1.2", "--states", "200"];
+    let j = json(&kairos(&[&args[..], &["--json"]].concat(), Duration::from_secs(60)));
+    let text = String::from_utf8_lossy(&kairos(&args, Duration::from_secs(60)).stdout).to_string();
+    let pct = |k: &str| format!("{:.2} %", 100.0 * j[k].as_f64().unwrap_or_else(|| panic!("{k}: {j}")));
+    let line = text
+        .lines()
+        .find(|l| l.contains("(world;"))
+        .unwrap_or_else(|| panic!("{text}"));
+    for (k, words) in [
+        ("error_vs_world_care", "% off it"),
+        ("error_vs_model_care", "% off the model's CARE"),
+        ("model_care_vs_world_care", "% off the world's"),
+    ] {
+        let want = format!("{}{}", pct(k), &words[1..]);
+        assert!(line.contains(&want), "{k}: want '{want}' in: {line}");
+    }
+}
+
+#[test]
+fn a_fleets_work_directory_is_this_users_only() {
+    let _g = serial();
+    let id = run_id("fperm");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let fleet = Group::spawn(&[
+        "fleet",
+        "--loops",
+        "2",
+        "--t-end",
+        "20",
+        "--speed",
+        "1",
+        "--no-baseline",
+        "--json",
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+    ]);
+    let work = root.join(format!("kairos_{id}-s.fleet"));
+    let t0 = Instant::now();
+    while !work.is_dir() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    use std::os::unix::fs::PermissionsExt;
+    let mode = std::fs::metadata(&work).map(|m| m.permissions().mode() & 0o777);
+    fleet.signal(libc::SIGTERM);
+    let _ = fleet.wait(Duration::from_secs(30));
+    assert_eq!(mode.ok(), Some(0o700), "{}", work.display());
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// An interrupted --find-max prints what its finished probes measured, status interrupted,
+/// exit 128 + the signal (it printed nothing).
+#[test]
+fn an_interrupted_find_max_still_reports_its_probes() {
+    let _g = serial();
+    let id = run_id("fmax");
+    let root = root(&id);
+    let root_s = root.display().to_string();
+    let fm = Group::spawn(&[
+        "fleet",
+        "--find-max",
+        "--max-loops",
+        "4",
+        "--t-end",
+        "2",
+        "--json",
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+    ]);
+    std::thread::sleep(Duration::from_millis(6000));
+    fm.signal(libc::SIGINT);
+    let out = fm.wait(Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));
+    let r = json(&out);
+    assert_eq!(r["status"], "interrupted", "{r}");
+    assert!(r["probes"].is_array(), "{r}");
+    assert!(r["max_loops"]["ratio"].is_null(), "{r}");
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
+    let _ = std::fs::remove_dir_all(&root);
+}
