@@ -885,7 +885,9 @@ fn a_sigterm_as_the_demo_starts_still_reports() {
     let demo = Group::spawn(&[
         "demo", "--json", "--critic", "pi", "--states", "20000", "--run-id", &id, "--root", &root_s,
     ]);
-    std::thread::sleep(Duration::from_millis(30));
+    // Early: while it checks its plan or starts its roles (the handlers are the first thing it
+    // installs; 100 ms leaves a loaded host time to get that far).
+    std::thread::sleep(Duration::from_millis(100));
     demo.signal(libc::SIGTERM);
     let out = demo.wait(Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(143), "{}", stderr(&out));
@@ -1032,14 +1034,16 @@ fn an_interrupted_find_max_still_reports_its_probes() {
         "--max-loops",
         "4",
         "--t-end",
-        "2",
+        "10",
         "--json",
         "--run-id",
         &id,
         "--root",
         &root_s,
     ]);
-    std::thread::sleep(Duration::from_millis(6000));
+    // Each probe runs 10 plant s at 1x: at 4 s the first is under way, whatever the host's load
+    // (a search of 2 s probes could end before the signal, every probe failing fast).
+    std::thread::sleep(Duration::from_millis(4000));
     fm.signal(libc::SIGINT);
     let out = fm.wait(Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(130), "{}", stderr(&out));

@@ -1,7 +1,7 @@
 //! The operating system's side of time and CPUs: CLOCK_MONOTONIC timestamps shared by all
 //! processes, absolute-deadline sleep, CPU time, affinity and scheduling class.
 
-/// A span of `s` seconds as a [`Duration`], saturating: NaN and negative spans are zero, and a
+/// A span of `s` seconds as a [`std::time::Duration`], saturating: NaN and negative spans are zero, and a
 /// span past what a `Duration` holds is `Duration::MAX` (a user's numbers feed these: a run
 /// timeout of t_end / speed must never panic).
 pub fn secs(s: f64) -> std::time::Duration {

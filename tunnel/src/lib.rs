@@ -6,7 +6,7 @@
 //! What kairos adds around the tunnel:
 //! - zenoh with the endpoints the user names and nothing else: no multicast or gossip
 //!   scouting ([`zenoh_config`]);
-//! - the crossing services created up front with the roles' own settings ([`Anchor`]), so the
+//! - the crossing services created up front with the roles' own settings (`Anchor`), so the
 //!   tunnel exports them from the start and never mirrors one with other settings;
 //! - wake-ups both ways: a thread sleeping on the three event services signals the link when
 //!   a local role published (the tunnel wakes only for what arrives from the carrier), and
