@@ -109,6 +109,12 @@ fn check_hosts(hosts: u32, opts: &LoopOptions, restart: Restart) -> Result<()> {
     netns::check_rights()
 }
 
+/// The wall time a lockstep run may take per plant second before the supervisor calls it hung
+/// (on top of its start-ups, a peer timeout and 30 s): a 500 s event-triggered virtual run (half
+/// a million lockstep ticks) took 55–63 s here, near the fixed 60 s the timeout was; 0.5 s is
+/// four times that pace. A stalled role is caught sooner by its peers' timeout.
+pub const VIRTUAL_WALL_PER_PLANT_S: f64 = 0.5;
+
 impl Plan {
     /// How long the supervisor lets one run of `setup` take before it kills it: the run's wall
     /// time, two start-ups, a peer timeout and 30 s.
@@ -116,7 +122,7 @@ impl Plan {
         let o = &self.opts;
         let expected = match o.clock {
             ClockMode::Realtime => setup.sim.t_end_s / o.speed,
-            ClockMode::Virtual => 0.0,
+            ClockMode::Virtual => setup.sim.t_end_s * VIRTUAL_WALL_PER_PLANT_S,
         };
         let slack = 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0;
         kairos_link::clock::secs(expected + slack)

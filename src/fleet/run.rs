@@ -219,7 +219,7 @@ fn supervise(plan: &Plan, mut procs: Procs, n: usize) -> Result<Collected> {
     let o = &plan.opts;
     let expected = match o.clock {
         ClockMode::Realtime => plan.setup.sim.t_end_s / o.speed,
-        ClockMode::Virtual => 0.0,
+        ClockMode::Virtual => plan.setup.sim.t_end_s * crate::demo::VIRTUAL_WALL_PER_PLANT_S * n as f64,
     };
     let timeout = kairos_link::clock::secs(
         expected + 2.0 * o.startup_timeout.as_secs_f64() + o.peer_timeout.as_secs_f64() + 30.0,
