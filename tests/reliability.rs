@@ -6,40 +6,16 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{json, kairos, leftovers, root, run_id, Group};
+use common::{json, kairos, leftovers, root, run_id, Group, TempDir};
 
 /// One test of this file at a time: several start demos, which share the two cores.
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// A per-test directory under the system temp dir, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> TempDir {
-        let dir = std::env::temp_dir().join(format!("kairos-rel-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self) -> &Path {
-        &self.0
-    }
-    fn join(&self, name: &str) -> String {
-        self.0.join(name).display().to_string()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 fn stderr(out: &std::process::Output) -> String {
@@ -376,6 +352,13 @@ fn single_sample_virtual_demos_never_lose_their_schedule() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// `kairos ROLE FLAGS…` started by hand.
+fn role(r: &str, flags: &[&str]) -> Group {
+    let mut a = vec![r];
+    a.extend_from_slice(flags);
+    Group::spawn(&a)
+}
+
 /// The roles' lock files under `root` whose holder is alive (any file of a run directory).
 fn wait_for_claim(root: &Path, role: &str, within: Duration) -> bool {
     let t0 = Instant::now();
@@ -490,11 +473,7 @@ fn an_actuator_in_its_safe_state_answers_sigterm_at_once() {
         "--speed",
         "1",
     ];
-    let spawn = |r: &str| {
-        let mut a = vec![r];
-        a.extend_from_slice(&flags);
-        Group::spawn(&a)
-    };
+    let spawn = |r: &str| role(r, &flags);
     let (act, ctl, sen) = (spawn("actuator"), spawn("controller"), spawn("sensor"));
     assert!(wait_for_claim(&root, "sensor", Duration::from_secs(10)));
     std::thread::sleep(Duration::from_millis(1500));
@@ -517,6 +496,8 @@ fn an_actuator_in_its_safe_state_answers_sigterm_at_once() {
     );
     sen.signal(libc::SIGTERM);
     let _ = sen.wait(Duration::from_secs(20));
+    // The last to leave removed the run's files, the killed controller's with them.
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -655,11 +636,7 @@ fn a_role_started_afresh_into_a_run_in_progress_is_refused() {
         "--speed",
         "1",
     ];
-    let spawn = |r: &str| {
-        let mut a = vec![r];
-        a.extend_from_slice(&flags);
-        Group::spawn(&a)
-    };
+    let spawn = |r: &str| role(r, &flags);
     let (act, ctl, sen) = (spawn("actuator"), spawn("controller"), spawn("sensor"));
     assert!(wait_for_claim(&root, "sensor", Duration::from_secs(10)));
     std::thread::sleep(Duration::from_millis(1500));
@@ -671,6 +648,7 @@ fn a_role_started_afresh_into_a_run_in_progress_is_refused() {
         g.signal(libc::SIGTERM);
         let _ = g.wait(Duration::from_secs(20));
     }
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
     let _ = std::fs::remove_dir_all(&root);
 }
 

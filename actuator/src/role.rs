@@ -188,7 +188,7 @@ impl<W: Physics> Actuator<W> {
     /// A row with the input now held, if the plant's step is on the trace grid.
     fn mark(&mut self) {
         if let Some(tr) = self.trace.as_mut() {
-            tr.record(&self.integ, &self.u[..self.m]);
+            tr.record(self.integ.step(), self.integ.t_s(), self.integ.x(), &self.u[..self.m]);
         }
     }
 

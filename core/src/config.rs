@@ -179,6 +179,24 @@ pub const DEFAULT_EVENT_CHECK_S: f64 = 1e-3;
 /// The default `--guard-period`, s (or --dt when that is coarser).
 pub const DEFAULT_GUARD_PERIOD_S: f64 = 0.05;
 
+/// Every interval is counted in whole steps of --dt (u64): bound them so that no count
+/// saturates and t_k + Δ_k never overflows (docs/method.md, "Input bounds").
+fn check_steps(dt: f64, durations: &[(&str, f64)]) -> Result<(), ConfigError> {
+    for &(field, v) in durations {
+        if v / dt > MAX_STEPS {
+            return Err(ConfigError::invalid(
+                field,
+                format!(
+                    "must be at most {MAX_STEPS:e} integration steps of --dt = {} s, got {} s",
+                    shown(dt),
+                    shown(v)
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl Numbers {
     fn resolve(cfg: &RunConfig, d: &PlantDefaults) -> Result<Numbers, ConfigError> {
         let dt = check("--dt", cfg.dt_s, cfg.dt_s > 0.0 && cfg.dt_s <= 0.1, "in (0, 0.1] s")?;
@@ -227,28 +245,17 @@ impl Numbers {
         if let Some(r) = cfg.region {
             check("--region", r, r > 0.0 && r <= MAX_STATE, "in (0, 1e6]")?;
         }
-        // Every interval is counted in whole steps of --dt (u64): bound them so that no count
-        // saturates and t_k + Δ_k never overflows (docs/method.md, "Input bounds").
-        let durations = [
-            ("--t-end", t_end),
-            ("--period", period),
-            ("--max-interval", cfg.max_interval_s),
-            ("--min-interval", min_interval),
-            ("--event-check", event_check),
-            ("--guard-period", guard_period),
-        ];
-        for (field, v) in durations {
-            if v / dt > MAX_STEPS {
-                return Err(ConfigError::invalid(
-                    field,
-                    format!(
-                        "must be at most {MAX_STEPS:e} integration steps of --dt = {} s, got {} s",
-                        shown(dt),
-                        shown(v)
-                    ),
-                ));
-            }
-        }
+        check_steps(
+            dt,
+            &[
+                ("--t-end", t_end),
+                ("--period", period),
+                ("--max-interval", cfg.max_interval_s),
+                ("--min-interval", min_interval),
+                ("--event-check", event_check),
+                ("--guard-period", guard_period),
+            ],
+        )?;
         Ok(Numbers {
             dt,
             delta,

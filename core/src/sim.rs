@@ -278,7 +278,7 @@ pub fn simulate_world(controller: &mut Controller, opts: SimOptions, world: &Wor
         let d = controller.on_reading(step as f64 * dt, &x_k[..n], reading.as_ref());
         log.record(step, &x_k[..n], &d.u[..m]);
         if let Some(tr) = states.as_mut() {
-            tr.record(&integ, &d.u[..m]);
+            tr.record(integ.step(), integ.t_s(), integ.x(), &d.u[..m]);
             samples.push(SampleRow {
                 t_s: step as f64 * dt,
                 x: x_k[..n].to_vec(),

@@ -66,12 +66,13 @@ impl StateTrace {
         }
     }
 
-    /// Record the plant's state under input `u` if its step is on the grid.
-    pub fn record(&mut self, integ: &(impl crate::physics::Physics + ?Sized), u: &[f64]) {
-        if integ.step().is_multiple_of(self.every) {
+    /// Record the plant's state `x` at `step` (plant time `t_s`) under input `u` if the step is
+    /// on the grid (any world's: core/src/physics.rs).
+    pub fn record(&mut self, step: u64, t_s: f64, x: &[f64], u: &[f64]) {
+        if step.is_multiple_of(self.every) {
             self.rows.push(TraceRow {
-                t_s: integ.t_s(),
-                x: integ.x().to_vec(),
+                t_s,
+                x: x.to_vec(),
                 u: u.to_vec(),
             });
         }
@@ -93,7 +94,7 @@ pub fn advance_traced(integ: &mut Integrator, u: &[f64], steps: u64, trace: Opti
         if integ.step() == before {
             break;
         }
-        tr.record(integ, u);
+        tr.record(integ.step(), integ.t_s(), integ.x(), u);
     }
     ok && integ.diverged_at().is_none()
 }
