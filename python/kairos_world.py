@@ -52,7 +52,7 @@ import stat
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
 
@@ -66,8 +66,12 @@ from kairos_tap import MAX_M, MAX_N, MAX_RUN_ID, QUEUE_DEPTH, ROLES, TapError, c
 WORLD_INPUT = "kairos/world/input"
 WORLD_STATE = "kairos/world/state"
 
-# link/src/payload.rs: WorldInput::flags bit 0, the run is over.
+# link/src/payload.rs: WorldInput::flags bit 0, the run is over; bit 1, realtime: the world
+# paces itself (step k at due_ns + (k - to_step) * dt / speed), holding u until the next input,
+# and holds still after WORLD_FREE_HOLD_S without one (the actuator re-sends it every 0.1 s).
 WORLD_END = 1
+WORLD_FREE = 2
+WORLD_FREE_HOLD_S = 0.5
 
 # link/src/world.rs: the role name a world claims (one per run), and its input wait.
 WORLD = "world"
@@ -85,11 +89,13 @@ class WorldInput(ctypes.Structure):
         ("m", ctypes.c_uint32),
         ("flags", ctypes.c_uint32),
         ("t_pub_ns", ctypes.c_uint64),
+        ("speed", ctypes.c_double),
+        ("due_ns", ctypes.c_uint64),
     ]
 
     @staticmethod
     def type_name() -> str:
-        return "kairos.world_input.v1"
+        return "kairos.world_input.v2"
 
 
 class WorldState(ctypes.Structure):
@@ -140,11 +146,23 @@ class Input:
     flags: int
     t_pub_ns: int
     applied_ns: int
+    speed: float = 1.0
+    due_ns: int = 0
 
     @property
     def end(self) -> bool:
         """The run is over (flags bit 0, WORLD_END)."""
         return bool(self.flags & WORLD_END)
+
+    @property
+    def free(self) -> bool:
+        """Realtime: pace yourself under this input (flags bit 1, WORLD_FREE)."""
+        return bool(self.flags & WORLD_FREE)
+
+    def due_of(self, step: int) -> int:
+        """WORLD_FREE: the CLOCK_MONOTONIC ns at which `step` is due."""
+        span = (step - self.to_step) * self.dt / max(self.speed, 1e-9) * 1e9
+        return max(0, int(self.due_ns + span))
 
 
 @dataclass(frozen=True)
@@ -530,6 +548,8 @@ class World:
             flags=int(w.flags),
             t_pub_ns=int(w.t_pub_ns),
             applied_ns=now_ns(),
+            speed=float(w.speed),
+            due_ns=int(w.due_ns),
         )
 
     def next_input(self, timeout_s: float = WAIT_S) -> Optional[Input]:
@@ -556,6 +576,13 @@ class World:
         """Yield each input as it comes, until the run is over (an input with WORLD_END, not
         yielded), the actuator leaves (no input for `idle_s` once it was there), or
         SIGTERM/SIGINT. `reason` says which."""
+        for inp in self.inputs_or_none(idle_s):
+            if inp is not None:
+                yield inp
+
+    def inputs_or_none(self, idle_s: float = 30.0, wait=lambda: WAIT_S) -> Iterator[Optional[Input]]:
+        """As `inputs`, but also yield None each time `wait()` seconds (called before every
+        wait; 0: do not wait) passed without one: the loop of a world that paces itself."""
         quiet = time.monotonic()
         seen = False
         subs_since: Optional[float] = None
@@ -563,7 +590,8 @@ class World:
             if self.stop_requested:
                 self.reason = "signal"
                 return
-            inp = self.next_input(WAIT_S)
+            w = wait()
+            inp = self.next_input(w) if w > 0 else self._receive()
             now = time.monotonic()
             if inp is None:
                 # Quiet: is the actuator there, did it leave (link/src/world.rs `serve`)?
@@ -579,6 +607,7 @@ class World:
                 if seen and now - quiet > idle_s:
                     self.reason = "idle"
                     return
+                yield None
                 continue
             quiet = now
             seen = True
@@ -673,7 +702,38 @@ def serve_world(run_id: str, world, rate_hz: Optional[float] = None, root: Optio
     dt = 1.0 / rate_hz if rate_hz is not None else 0.0
     with World(run_id, n, int(m), root=root, dt=dt) as port:
         step = 0
-        for inp in port.inputs(idle_s=idle_s):
+        free: Optional[Input] = None  # realtime: the input held, the world pacing itself
+        last = time.monotonic()
+
+        def wait() -> float:
+            # Pacing itself: on the input's event up to a millisecond before the next step is
+            # due, then slept to it precisely (below; an input meanwhile is read at the step).
+            if free is None:
+                return WAIT_S
+            left = (free.due_of(step + 1) - now_ns()) / 1e9
+            return min(WAIT_S, left - 0.001) if left > 0.002 else 0.0
+
+        for inp in port.inputs_or_none(idle_s=idle_s, wait=wait):
+            if inp is None or inp.free:
+                if inp is not None:
+                    last = time.monotonic()
+                    # The same u again (the actuator's keep-alive) keeps its first read's stamp.
+                    same = free is not None and np.array_equal(free.u, inp.u)
+                    free = replace(inp, applied_ns=free.applied_ns) if same else inp
+                elif free is not None and time.monotonic() - last > WORLD_FREE_HOLD_S:
+                    free = None  # the actuator went silent: hold still
+                elif free is not None:
+                    left = (free.due_of(step + 1) - now_ns()) / 1e9
+                    if 0 < left <= 0.002:
+                        time.sleep(left)
+                # Every step that is due (a world that fell behind catches up at once).
+                while free is not None and now_ns() >= free.due_of(step + 1):
+                    x = _state(world.step(free.u, free.dt), n)
+                    step += 1
+                    port.publish(free, step, x)
+                continue
+            free = None
+            last = time.monotonic()
             if inp.to_step <= step:
                 port.publish(inp, step, x)
                 continue

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use kairos_core::Setup;
 use kairos_link::checkpoint::{Checkpointer, TraceFile};
-use kairos_link::clock::{cpu_time_s, now_ns, sleep_until_ns, Clock};
+use kairos_link::clock::{cpu_time_s, now_ns, Clock};
 use kairos_link::payload::{Command, PlantState, Tick};
 use kairos_link::prewake::{Catch, Prewake, PrewakeStats};
 use kairos_link::{names, wait_until, Event, LinkError, LoopOptions, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
@@ -162,7 +162,8 @@ impl<'a, S: Transport> Driver<'a, S> {
     /// it runs the plant to now with nothing applied (the safe state) until a command comes.
     pub fn start<W: Physics>(&mut self, a: &mut Actuator<W>) -> Result<(), LinkError> {
         self.clock.set_epoch(a.resumed_epoch_ns);
-        if self.clock.epoch_ns().is_some() {
+        if let Some(e) = self.clock.epoch_ns() {
+            a.world_mut().anchor(e);
             a.on_resume(self.now_step(a));
             self.due = Some(now_ns() + self.margin_ns());
         }
@@ -294,8 +295,14 @@ impl<'a, S: Transport> Driver<'a, S> {
         if self.last_save.elapsed() > Duration::from_millis(20) {
             self.save(a);
         }
+        // To the next step, or until a command comes: it is applied as it arrives, not at
+        // the next step (hop 2 was up to a step long with a world that paces itself).
+        let now = now_ns();
         let next = self.clock.wall_of((a.step() + 1) as f64 * self.dt).unwrap_or(0);
-        sleep_until_ns(next.min(now_ns() + 1_000_000));
+        let left = next.min(now + 1_000_000).saturating_sub(now);
+        if left > 0 {
+            self.waiter.wait(Duration::from_nanos(left))?;
+        }
         Ok(())
     }
 
@@ -341,6 +348,7 @@ impl<'a, S: Transport> Driver<'a, S> {
             if let Some(e) = self.clock.epoch_ns() {
                 // For a supervisor timing faults on the plant clock (once per run).
                 let _ = self.scope.write_epoch(e);
+                a.world_mut().anchor(e);
             }
         }
         let now_step = (!self.clock.lockstep()).then(|| self.now_step(a));

@@ -312,6 +312,12 @@ impl<W: Physics> Actuator<W> {
         }
         self.apply(c, now_ns);
         self.integ.input_from(c.t_sample_pub_ns);
+        if now_step.is_some() && self.integ.paced() {
+            // A world that paces itself gets the new input now, not at the next step.
+            let u = self.u;
+            self.integ.hold(&u[..self.m], 0, None);
+            self.take_trouble();
+        }
         self.mark();
         if now_step.is_some() && self.schedule_known && !self.is_safe() && !self.integ.paced() {
             self.run_to(c.step + c.interval_steps);

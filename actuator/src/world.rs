@@ -6,6 +6,7 @@
 //! A state that is not finite, or of another dimension, is refused and counted; a world that
 //! is gone or silent past the timeout is lost, and the plant cannot move on.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -14,7 +15,7 @@ use kairos_core::integrate::IntegratorState;
 use kairos_core::physics::{Physics, Trouble};
 use kairos_core::trace::StateTrace;
 use kairos_core::{Integrator, MAX_M};
-use kairos_link::payload::{WorldInput, WorldState, WORLD_END};
+use kairos_link::payload::{WorldInput, WorldState, WORLD_END, WORLD_FREE};
 use kairos_link::world::{CHUNK_STEPS, WORLD};
 use kairos_link::{names, LinkError, Qos, RunScope, Rx, Transport, Tx, Waiter, Wake};
 use serde::{Deserialize, Serialize};
@@ -32,9 +33,13 @@ pub struct WorldReport {
     pub inputs_sent: u64,
     /// States the actuator received.
     pub states_received: u64,
-    /// Realtime: holds that took longer on the wall than the plant time they covered
+    /// Realtime: states the world published more than one step after their due instant
     /// (the world slower than real time).
     pub overruns: u64,
+    /// Realtime: steps whose state never reached the actuator (its queue overflowed while it
+    /// was stopped); the books hold the last state over them.
+    #[serde(default)]
+    pub states_missed: u64,
     /// States refused (not finite, or of another dimension).
     pub refused: u64,
     /// Sample publish → input applied in the world, from the world's own stamps (µs).
@@ -63,7 +68,21 @@ pub struct ExternalWorld<S: Transport> {
     scope: Option<RunScope>,
     /// Where the world said it was at the hello: its step and state.
     hello: (u64, Vec<f64>),
+    /// Realtime: the plant clock's epoch (wall ns of plant time 0), once the loop has one.
+    epoch_ns: Option<u64>,
+    /// Realtime: the inputs sent that the world may still be holding, oldest first (seq, u).
+    held: VecDeque<(u64, [f64; MAX_M])>,
+    /// Realtime: when the input in force was last sent (re-sent as a keep-alive).
+    last_free: Option<Instant>,
+    /// Realtime: the first self-paced input (states answering earlier ones are not steps).
+    first_free: Option<u64>,
+    /// The input whose first state gives sample → applied.
+    latency_seq: Option<u64>,
 }
+
+/// Realtime: the input in force is sent again this often, well inside the world's
+/// `WORLD_FREE_HOLD_MS` (link/src/payload.rs).
+const KEEP_ALIVE: Duration = Duration::from_millis(100);
 
 impl<S: Transport> ExternalWorld<S> {
     /// Open the world channels on `node`; nothing is sent yet ([`ExternalWorld::connect`]).
@@ -92,6 +111,11 @@ impl<S: Transport> ExternalWorld<S> {
             applied: Default::default(),
             scope: None,
             hello: (0, Vec::new()),
+            epoch_ns: None,
+            held: VecDeque::new(),
+            last_free: None,
+            first_free: None,
+            latency_seq: None,
         })
     }
 
@@ -198,6 +222,8 @@ impl<S: Transport> ExternalWorld<S> {
     fn send(&mut self, seq: u64, to_step: u64, u: &[f64], flags: u32) -> Result<(), LinkError> {
         let mut uu = [0.0; MAX_M];
         uu[..u.len().min(MAX_M)].copy_from_slice(&u[..u.len().min(MAX_M)]);
+        let r = self.wall_per_plant.unwrap_or(1.0);
+        let due_ns = self.epoch_ns.map_or(0, |e| e + self.wall_ns(to_step));
         self.inputs.send(
             WorldInput {
                 seq,
@@ -207,6 +233,8 @@ impl<S: Transport> ExternalWorld<S> {
                 m: self.m as u32,
                 flags,
                 t_pub_ns: 0,
+                speed: 1.0 / r,
+                due_ns,
             },
             Wake::Now,
         )?;
@@ -234,7 +262,77 @@ impl<S: Transport> ExternalWorld<S> {
         }
     }
 
-    /// One input: advance `steps` (≤ CHUNK_STEPS) under `u`. False if the world is lost.
+    /// Wall ns from plant time 0 to `step` (realtime).
+    fn wall_ns(&self, step: u64) -> u64 {
+        (step as f64 * self.acc.dt_s() * self.wall_per_plant.unwrap_or(1.0) * 1e9) as u64
+    }
+
+    /// The next state the world publishes, waiting for it; None (and the world lost, or the
+    /// run terminated) if it is gone, silent past the timeout, or cannot be read. `last` is
+    /// when the previous state came.
+    fn next_state(&mut self, last: &mut Instant) -> Option<WorldState> {
+        loop {
+            match self.states.next() {
+                Ok(Some(s)) => {
+                    *last = Instant::now();
+                    self.count(&s);
+                    return Some(s);
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    self.lose(format!("cannot receive its state: {e}"));
+                    return None;
+                }
+            }
+            // Waiting on a world that paces itself: it holds still without the keep-alive.
+            if let (Some(_), Some(&(_, u))) = (self.first_free, self.held.back()) {
+                if self.last_free.is_some_and(|t| t.elapsed() > KEEP_ALIVE) && !self.send_free(&u[..self.m]) {
+                    return None;
+                }
+            }
+            // A dead world's publisher stays registered until its node is cleaned; its claim
+            // goes with the process.
+            let quiet = last.elapsed() > Duration::from_millis(20);
+            let gone = quiet && self.scope.as_ref().is_some_and(|sc| sc.held_claim(WORLD).is_none());
+            if self.states.publishers() == 0 || gone {
+                self.lose(format!("it left at plant time {:.3} s", self.acc.t_s()));
+                return None;
+            }
+            if last.elapsed() > self.timeout {
+                let t = self.timeout.as_secs_f64();
+                self.lose(format!("no state for {t:.1} s at plant time {:.3} s", self.acc.t_s()));
+                return None;
+            }
+            if let Err(LinkError::Terminated) = self.waiter_wait(Duration::from_millis(100)) {
+                self.lost = true;
+                self.trouble = Some(Trouble::Terminated);
+                return None;
+            }
+        }
+    }
+
+    /// Book one step the world took, to state `s` under `u`. False if the plant diverged.
+    fn book(&mut self, s: &WorldState, u: &[f64], trace: &mut Option<&mut StateTrace>) -> bool {
+        let x = self.accept(s);
+        self.acc.take_step(x.as_deref(), u);
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.record(self.acc.step(), self.acc.t_s(), self.acc.x(), u);
+        }
+        if self.acc.diverged_at().is_some() {
+            return false;
+        }
+        if x.is_none() {
+            // Refused: the world has stepped on under this input, so its states are taken to
+            // the input's end; the actuator goes safe when the hold returns (realtime: within
+            // the few steps a hold covers).
+            self.report.refused += 1;
+            self.trouble.get_or_insert(Trouble::Refused);
+        }
+        true
+    }
+
+    /// Lockstep, one input: advance `steps` (≤ CHUNK_STEPS) under `u`. False if the world is
+    /// lost or the plant diverged.
     fn chunk(&mut self, u: &[f64], steps: u64, trace: &mut Option<&mut StateTrace>) -> bool {
         let seq = self.inputs.sent();
         let to = self.acc.step() + steps;
@@ -244,36 +342,9 @@ impl<S: Transport> ExternalWorld<S> {
         }
         let mut last = Instant::now();
         while self.acc.step() < to {
-            let s = match self.states.next() {
-                Ok(Some(s)) => s,
-                Ok(None) => {
-                    // A dead world's publisher stays registered until its node is cleaned;
-                    // its claim goes with the process.
-                    let quiet = last.elapsed() > Duration::from_millis(20);
-                    let gone = quiet && self.scope.as_ref().is_some_and(|sc| sc.held_claim(WORLD).is_none());
-                    if self.states.publishers() == 0 || gone {
-                        self.lose(format!("it left at plant time {:.3} s", self.acc.t_s()));
-                        return false;
-                    }
-                    if last.elapsed() > self.timeout {
-                        let t = self.timeout.as_secs_f64();
-                        self.lose(format!("no state for {t:.1} s at plant time {:.3} s", self.acc.t_s()));
-                        return false;
-                    }
-                    if let Err(LinkError::Terminated) = self.waiter_wait(Duration::from_millis(100)) {
-                        self.lost = true;
-                        self.trouble = Some(Trouble::Terminated);
-                        return false;
-                    }
-                    continue;
-                }
-                Err(e) => {
-                    self.lose(format!("cannot receive its state: {e}"));
-                    return false;
-                }
+            let Some(s) = self.next_state(&mut last) else {
+                return false;
             };
-            last = Instant::now();
-            self.count(&s);
             if s.input_seq != seq {
                 continue; // an answer to an earlier input (the hello's repeats)
             }
@@ -288,20 +359,77 @@ impl<S: Transport> ExternalWorld<S> {
             if let Some(t) = self.input_from_ns.take() {
                 self.applied.record_diff_ns(s.applied_ns, t);
             }
-            let x = self.accept(&s);
-            self.acc.take_step(x.as_deref(), u);
-            if let Some(tr) = trace.as_deref_mut() {
-                tr.record(self.acc.step(), self.acc.t_s(), self.acc.x(), u);
-            }
-            if self.acc.diverged_at().is_some() {
+            if !self.book(&s, u, trace) {
                 return false;
             }
-            if x.is_none() {
-                // Refused: the world has stepped on under this input, so its states are taken
-                // to the input's end; the actuator goes safe when the hold returns (realtime:
-                // within the few steps a hold covers).
-                self.report.refused += 1;
-                self.trouble.get_or_insert(Trouble::Refused);
+        }
+        true
+    }
+
+    /// Realtime: send the world `u` to hold from the plant's step on, pacing itself. False
+    /// (the world lost) if it cannot be sent.
+    fn send_free(&mut self, u: &[f64]) -> bool {
+        let seq = self.inputs.sent();
+        if let Err(e) = self.send(seq, self.acc.step(), u, WORLD_FREE) {
+            self.lose(format!("cannot send it an input: {e}"));
+            return false;
+        }
+        let mut uu = [0.0; MAX_M];
+        uu[..u.len()].copy_from_slice(u);
+        self.held.push_back((seq, uu));
+        self.last_free = Some(Instant::now());
+        self.first_free.get_or_insert(seq);
+        if self.input_from_ns.is_some() && self.latency_seq.is_none() {
+            self.latency_seq = Some(seq);
+        }
+        true
+    }
+
+    /// Realtime: the world paces itself ([`WORLD_FREE`]). Send it `u` if it is new (or as the
+    /// keep-alive), then take its states until the plant is `steps` further on, each booked
+    /// under the input the world says it held. A state more than a step after its due instant
+    /// is an overrun; steps whose state was lost (a full queue) are counted and booked at the
+    /// last state. False if the world is lost or the plant diverged.
+    fn hold_free(&mut self, u: &[f64], steps: u64, epoch: u64, trace: &mut Option<&mut StateTrace>) -> bool {
+        let to = self.acc.step() + steps;
+        let new_u = self.held.back().is_none_or(|(_, h)| h[..u.len()] != *u);
+        if (new_u || self.last_free.is_none_or(|t| t.elapsed() > KEEP_ALIVE)) && !self.send_free(u) {
+            return false;
+        }
+        let first = self.first_free.unwrap_or(0);
+        let step_ns = self.wall_ns(1);
+        let mut last = Instant::now();
+        while self.acc.step() < to {
+            let Some(s) = self.next_state(&mut last) else {
+                return false;
+            };
+            if s.input_seq < first || s.step <= self.acc.step() {
+                continue; // an answer to the hello, or a step already booked
+            }
+            while self.held.len() > 1 && self.held[0].0 < s.input_seq {
+                self.held.pop_front();
+            }
+            let Some(&(_, held)) = self.held.iter().find(|(q, _)| *q == s.input_seq) else {
+                self.lose(format!("its state at step {} answers input {}, never sent", s.step, s.input_seq));
+                return false;
+            };
+            let held = &held[..u.len()];
+            let missed = s.step - self.acc.step() - 1;
+            self.report.states_missed += missed;
+            for _ in 0..missed {
+                self.acc.take_step(None, held);
+            }
+            if s.t_pub_ns > epoch + self.wall_ns(s.step) + step_ns {
+                self.report.overruns += 1;
+            }
+            if let (Some(q), Some(t)) = (self.latency_seq, self.input_from_ns) {
+                if s.input_seq >= q {
+                    self.applied.record_diff_ns(s.applied_ns, t);
+                    (self.latency_seq, self.input_from_ns) = (None, None);
+                }
+            }
+            if !self.book(&s, held, trace) {
+                return false;
             }
         }
         true
@@ -353,13 +481,16 @@ impl<S: Transport> Physics for ExternalWorld<S> {
     fn peak_norm(&self) -> f64 {
         self.acc.peak_norm()
     }
-    /// Ask the world for `steps` steps under `u`, [`CHUNK_STEPS`] at a time. In realtime a
-    /// hold that took longer on the wall than the plant time it covered is an overrun.
+    /// Lockstep: ask the world for `steps` steps under `u`, [`CHUNK_STEPS`] at a time.
+    /// Realtime (once the loop's clock is anchored): the world paces itself, and its states
+    /// are taken as plant time passes ([`ExternalWorld::hold_free`]).
     fn hold(&mut self, u: &[f64], steps: u64, mut trace: Option<&mut StateTrace>) -> bool {
         if self.lost {
             return false;
         }
-        let t0 = Instant::now();
+        if let (Some(_), Some(epoch)) = (self.wall_per_plant, self.epoch_ns) {
+            return self.hold_free(u, steps, epoch, &mut trace);
+        }
         let mut left = steps;
         while left > 0 {
             let k = left.min(CHUNK_STEPS);
@@ -371,11 +502,6 @@ impl<S: Transport> Physics for ExternalWorld<S> {
                 return true;
             }
             left -= k;
-        }
-        if let Some(r) = self.wall_per_plant {
-            if t0.elapsed().as_secs_f64() > steps as f64 * self.acc.dt_s() * r {
-                self.report.overruns += 1;
-            }
         }
         true
     }
@@ -403,5 +529,9 @@ impl<S: Transport> Physics for ExternalWorld<S> {
     }
     fn input_from(&mut self, t_sample_pub_ns: u64) {
         self.input_from_ns = Some(t_sample_pub_ns);
+        self.latency_seq = None;
+    }
+    fn anchor(&mut self, epoch_ns: u64) {
+        self.epoch_ns.get_or_insert(epoch_ns);
     }
 }

@@ -51,6 +51,9 @@ pub trait Physics {
     /// The input held from now on answers the sample published at `t_sample_pub_ns` (wall ns):
     /// an external world measures sample → input applied in the world from it.
     fn input_from(&mut self, _t_sample_pub_ns: u64) {}
+    /// Realtime: plant time 0 is the wall instant `epoch_ns` (CLOCK_MONOTONIC); an external
+    /// world paces itself from it.
+    fn anchor(&mut self, _epoch_ns: u64) {}
 }
 
 /// Why a world could not take a step as asked.

@@ -139,11 +139,21 @@ pub struct Tick {
 /// [`WorldInput::flags`] bit: the run is over; the world may leave.
 pub const WORLD_END: u32 = 1;
 
+/// [`WorldInput::flags`] bit: realtime, the world paces itself. Hold `u` from now on and take
+/// step k at the wall instant `due_ns + (k − to_step) · dt / speed` (CLOCK_MONOTONIC), publishing
+/// each state as it is taken, until the next input; stop stepping when no input came for
+/// [`WORLD_FREE_HOLD_MS`] (the actuator re-sends the input in force more often than that).
+pub const WORLD_FREE: u32 = 2;
+
+/// A self-paced world stops stepping after this long without an input ([`WORLD_FREE`]).
+pub const WORLD_FREE_HOLD_MS: u64 = 500;
+
 /// actuator → an external world process: advance to `to_step` under `u`, publishing a
-/// [`WorldState`] after every step. The world protocol: docs/world.md.
+/// [`WorldState`] after every step (lockstep), or, with [`WORLD_FREE`], hold `u` and step on
+/// the world's own clock. The world protocol: docs/world.md.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("kairos.world_input.v1")]
+#[type_name("kairos.world_input.v2")]
 pub struct WorldInput {
     /// Inputs sent.
     pub seq: u64,
@@ -156,10 +166,14 @@ pub struct WorldInput {
     pub u: [f64; MAX_M],
     /// Input dimension.
     pub m: u32,
-    /// Bit 0 ([`WORLD_END`]): the run is over.
+    /// Bit 0 ([`WORLD_END`]): the run is over; bit 1 ([`WORLD_FREE`]): pace yourself.
     pub flags: u32,
     /// When the actuator published it, ns.
     pub t_pub_ns: u64,
+    /// [`WORLD_FREE`]: plant seconds per wall second (the run's `--speed`).
+    pub speed: f64,
+    /// [`WORLD_FREE`]: the wall instant (CLOCK_MONOTONIC ns) at which step `to_step` is due.
+    pub due_ns: u64,
 }
 
 /// an external world process → actuator: its state after each step, and one answer to an

@@ -1,21 +1,24 @@
 //! The world protocol, the world process's side: a plant that lives outside kairos (a physics
-//! engine, a rig's driver, a simulator the user trusts) serves the actuator of a run. The
-//! actuator asks it to advance to a step under an input ([`WorldInput`]); it steps, publishing
-//! its state after every step ([`WorldState`]); an input that asks for no step gets one
-//! answer, its current state (the first, input 0, is its hello). docs/world.md has the
+//! engine, a rig's driver, a simulator the user trusts) serves the actuator of a run. In
+//! lockstep the actuator asks it to advance to a step under an input ([`WorldInput`]); it
+//! steps, publishing its state after every step ([`WorldState`]); an input that asks for no
+//! step gets one answer, its current state (the first, input 0, is its hello). In realtime
+//! the input says [`WORLD_FREE`]: the world holds it and paces itself on CLOCK_MONOTONIC ×
+//! speed, publishing each state as it takes the step. docs/world.md has the
 //! sequence; actuator/src/world.rs is the actuator's side; python/kairos_world.py is the
 //! same protocol for Python worlds.
 
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use kairos_core::{MAX_M, MAX_N};
 
 use crate::channel::{Qos, Rx, Tx, Waiter, Wake};
 use crate::clock::now_ns;
+use crate::os::sleep_until_ns;
 use crate::error::LinkError;
 use crate::membership::Claim;
-use crate::payload::{WorldInput, WorldState, WORLD_END};
+use crate::payload::{WorldInput, WorldState, WORLD_END, WORLD_FREE, WORLD_FREE_HOLD_MS};
 use crate::{names, Ipc, RunScope};
 
 /// The role name a world claims in its run (one world per run).
@@ -142,34 +145,115 @@ fn serve_in(scope: &RunScope, world: &mut dyn World, idle: Duration) -> Result<S
         )));
     }
     let port = WorldPort::open(scope, n, m)?;
-    let mut x = world.reset();
-    let mut step = 0u64;
+    let mut w = Serving {
+        x: world.reset(),
+        step: 0,
+        free: None,
+    };
     let mut seen = false;
-    let mut quiet = std::time::Instant::now();
+    let mut quiet = Instant::now();
     loop {
-        let Some(input) = port.next_input(Duration::from_millis(100))? else {
+        let Some(input) = w.next_input(&port)? else {
             seen |= port.actuator_there();
-            if seen && quiet.elapsed() > idle {
+            if w.free.is_some() {
+                if quiet.elapsed() > Duration::from_millis(WORLD_FREE_HOLD_MS) {
+                    w.free = None; // the actuator went silent: hold still
+                } else {
+                    w.pace(&port, world, m)?;
+                }
+            } else if seen && quiet.elapsed() > idle {
                 return Ok(done(&port, false));
             }
             continue;
         };
-        quiet = std::time::Instant::now();
+        quiet = Instant::now();
         seen = true;
         if input.flags & WORLD_END != 0 {
             return Ok(done(&port, true));
         }
         let applied = now_ns();
-        let u = &input.u[..(input.m as usize).min(MAX_M)];
-        if input.to_step <= step {
-            port.publish(&input, step, &x, m, applied)?;
+        if input.flags & WORLD_FREE != 0 {
+            // The same u again (the actuator's keep-alive) keeps its first read's stamp.
+            let applied = match &w.free {
+                Some(f) if f.input.u == input.u => f.applied_ns,
+                _ => applied,
+            };
+            w.free = Some(Free {
+                input,
+                applied_ns: applied,
+            });
+            w.pace(&port, world, m)?;
             continue;
         }
-        while step < input.to_step {
-            x = world.step(u, input.dt);
-            step += 1;
-            port.publish(&input, step, &x, m, applied)?;
+        w.free = None;
+        let u = &input.u[..(input.m as usize).min(MAX_M)];
+        if input.to_step <= w.step {
+            port.publish(&input, w.step, &w.x, m, applied)?;
+            continue;
         }
+        while w.step < input.to_step {
+            w.x = world.step(u, input.dt);
+            w.step += 1;
+            port.publish(&input, w.step, &w.x, m, applied)?;
+        }
+    }
+}
+
+/// Where a served world is, and the input it paces itself under, if it does.
+struct Serving {
+    x: Vec<f64>,
+    step: u64,
+    free: Option<Free>,
+}
+
+/// A [`WORLD_FREE`] input in force, and when the world first read its u.
+struct Free {
+    input: WorldInput,
+    applied_ns: u64,
+}
+
+impl Free {
+    /// The wall instant step `k` is due.
+    fn due_of(&self, k: u64) -> u64 {
+        let i = &self.input;
+        let span = (k as f64 - i.to_step as f64) * i.dt / i.speed.max(1e-9) * 1e9;
+        (i.due_ns as f64 + span).max(0.0) as u64
+    }
+}
+
+impl Serving {
+    /// The next input: waited for on its event (up to 100 ms), or, pacing itself, up to a
+    /// millisecond before the next step is due, then slept to the step precisely (an input
+    /// that comes meanwhile is read at the step, where it would apply anyway).
+    fn next_input(&self, port: &WorldPort) -> Result<Option<WorldInput>, LinkError> {
+        let Some(f) = &self.free else {
+            return port.next_input(Duration::from_millis(100));
+        };
+        let due = f.due_of(self.step + 1);
+        let left = due.saturating_sub(now_ns());
+        if left > 2_000_000 {
+            return port.next_input(Duration::from_nanos(left - 1_000_000).min(Duration::from_millis(100)));
+        }
+        if let Some(i) = port.inputs.next()? {
+            return Ok(Some(i));
+        }
+        sleep_until_ns(due);
+        port.inputs.next()
+    }
+
+    /// Take every step that is due (a world that fell behind catches up at once).
+    fn pace(&mut self, port: &WorldPort, world: &mut dyn World, m: usize) -> Result<(), LinkError> {
+        let Some(f) = &self.free else { return Ok(()) };
+        let u = &f.input.u[..(f.input.m as usize).min(MAX_M)];
+        while now_ns() >= f.due_of(self.step + 1) {
+            self.x = world.step(u, f.input.dt);
+            self.step += 1;
+            port.publish(&f.input, self.step, &self.x, m, f.applied_ns)?;
+            if port.inputs.has_pending() {
+                break; // a new input first
+            }
+        }
+        Ok(())
     }
 }
 

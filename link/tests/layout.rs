@@ -273,6 +273,8 @@ fn world_input_layout() {
         field!(WorldInput, m),
         field!(WorldInput, flags),
         field!(WorldInput, t_pub_ns),
+        field!(WorldInput, speed),
+        field!(WorldInput, due_ns),
     ];
     let want = [
         ("seq", 0, 8),
@@ -282,6 +284,8 @@ fn world_input_layout() {
         ("m", 56, 4),
         ("flags", 60, 4),
         ("t_pub_ns", 64, 8),
+        ("speed", 72, 8),
+        ("due_ns", 80, 8),
     ];
     check(
         "WorldInput",
@@ -291,8 +295,8 @@ fn world_input_layout() {
         align_of::<WorldInput>(),
     );
     python_mirror_in("kairos_world.py", "WorldInput", &want, type_name::<WorldInput>());
-    assert_eq!(size_of::<WorldInput>(), 72);
-    assert_eq!(type_name::<WorldInput>(), "kairos.world_input.v1");
+    assert_eq!(size_of::<WorldInput>(), 88);
+    assert_eq!(type_name::<WorldInput>(), "kairos.world_input.v2");
 }
 
 #[test]
