@@ -713,7 +713,10 @@ def serve_world(run_id: str, world, rate_hz: Optional[float] = None, root: Optio
             left = (free.due_of(step + 1) - now_ns()) / 1e9
             return min(WAIT_S, left - 0.001) if left > 0.002 else 0.0
 
+        greeted = False  # it takes no step before it answered a hello (see link/src/world.rs)
         for inp in port.inputs_or_none(idle_s=idle_s, wait=wait):
+            if inp is not None and not greeted and (inp.free or inp.to_step > step):
+                continue  # an actuator that met a world before this one: its hello comes next
             if inp is None or inp.free:
                 if inp is not None:
                     last = time.monotonic()
@@ -736,6 +739,7 @@ def serve_world(run_id: str, world, rate_hz: Optional[float] = None, root: Optio
             last = time.monotonic()
             if inp.to_step <= step:
                 port.publish(inp, step, x)
+                greeted = True
                 continue
             while step < inp.to_step:
                 x = _state(world.step(inp.u, inp.dt), n)

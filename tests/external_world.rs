@@ -143,6 +143,66 @@ fn a_killed_world_puts_the_plant_safe_and_the_run_fails_saying_so() {
     assert!(errors.contains("the world process: it left"), "{errors}");
 }
 
+#[test]
+fn a_killed_world_restarted_by_the_demo_is_rejoined_and_the_loop_goes_on() {
+    let cmd = world_bin();
+    let (code, r) = failing_demo(
+        "wr",
+        &[
+            "--t-end",
+            "10",
+            "--speed",
+            "5",
+            "--no-baseline",
+            "--trigger",
+            "periodic",
+            "--world-cmd",
+            &cmd,
+            "--restart",
+            "on-failure",
+            "--fault",
+            "kill-world@4",
+        ],
+    );
+    assert_eq!(code, Some(0), "{r}");
+    assert_eq!(r["status"], "ok", "{r}");
+    assert_eq!(r["restarts"], 1, "{r}");
+    let f = &r["faults"][0];
+    assert_eq!(f["what"], "kill-world", "{r}");
+    let (at, back) = (
+        f["at_s"].as_f64().unwrap(),
+        f["restarted_at_s"].as_f64().expect("restarted"),
+    );
+    let w = &r["world_process"];
+    assert_eq!(u(w, &["restarts"]), 1, "{w}");
+    // Plant time passed without a world (realtime), booked at the last state.
+    assert!(u(w, &["steps_without_world"]) > 0, "{w}");
+    assert!(u(w, &["states_received"]) <= u(w, &["states_published"]), "{w}");
+    // Safe from the kill (at the plant time the world last reached) to the first command
+    // after the new world's hello: within two periods of its restart.
+    let ev: Vec<&Value> = r["safe_events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["why"] == "world-lost")
+        .collect();
+    assert_eq!(ev.len(), 1, "{r}");
+    let (from, until) = (
+        ev[0]["at_s"].as_f64().unwrap(),
+        ev[0]["until_s"].as_f64().expect("ended"),
+    );
+    assert!((from - at).abs() < 0.1, "killed at {at}, safe at {from}: {r}");
+    assert!(
+        until >= back - 0.05 && until < back + 2.0 * 0.05 + 0.5,
+        "back at {back}, safe until {until}: {r}"
+    );
+    // The run went on to its end (10 000 steps), each step a state received, one the queue
+    // dropped, or one without a world.
+    let booked = u(w, &["states_received"]) + u(w, &["states_missed"]) + u(w, &["steps_without_world"]);
+    assert!(booked >= 10_000, "{w}");
+    assert_ne!(w["pid"], Value::Null);
+}
+
 /// The lock file of the world of run `id` under `root`, once it is there.
 fn world_pid(root: &Path, timeout: Duration) -> Option<i32> {
     let t0 = std::time::Instant::now();
@@ -336,10 +396,6 @@ fn bad_world_flags_are_refused_before_anything_starts() {
     refused(
         &["demo", "--world-cmd", "/etc/passwd"],
         &["--world-cmd", "not an executable file"],
-    );
-    refused(
-        &["demo", "--world-cmd", &w, "--restart", "on-failure"],
-        &["--restart", "--world-cmd"],
     );
 }
 

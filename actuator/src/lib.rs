@@ -142,7 +142,8 @@ pub fn run_on<S: Transport>(
     let acc = kairos_core::sim::world_integrator(&setup.world, setup.sim.dt_s, setup.critic);
     let lockstep = opts.make_clock().lockstep();
     let wall_per_plant = (!lockstep).then(|| 1.0 / opts.speed);
-    let mut w = ExternalWorld::open(node, acc, opts.peer_timeout, wall_per_plant)?;
+    let rejoin = opts.restarts.then_some(opts.startup_timeout);
+    let mut w = ExternalWorld::open(node, acc, opts.peer_timeout, wall_per_plant, rejoin)?;
     w.connect(scope, setup.plant.m, opts.startup_timeout)?;
     if ckpt.is_none() && w.hello_step() > 0 {
         w.end();

@@ -281,6 +281,7 @@ impl<W: Physics> Actuator<W> {
                 self.enter_safe("world-lost");
                 self.lost.get_or_insert(why);
             }
+            Some(Trouble::Away(_)) => self.enter_safe("world-lost"),
             Some(Trouble::Terminated) => self.terminated = true,
             None => {}
         }
@@ -338,6 +339,9 @@ impl<W: Physics> Actuator<W> {
         self.last = Some(c.seq);
         self.last_sample_step = Some(c.step);
         let u = &c.u[..self.m];
+        if !self.integ.present() {
+            return; // no world to apply it to: safe (world-lost) until one is back
+        }
         if c.refusal != 0 || !u.iter().all(|v| v.is_finite()) {
             self.refused += 1;
             self.enter_safe(if c.refusal != 0 { "refused" } else { "non-finite" });

@@ -42,6 +42,13 @@ pub struct WorldReport {
     pub states_missed: u64,
     /// States refused (not finite, or of another dimension).
     pub refused: u64,
+    /// Worlds that joined after the first (a world restarted by its supervisor).
+    #[serde(default)]
+    pub restarts: u64,
+    /// Realtime: steps that passed with no world (between one's death and the next one's
+    /// hello); the books hold the last state over them.
+    #[serde(default)]
+    pub steps_without_world: u64,
     /// Sample publish → input applied in the world, from the world's own stamps (µs).
     #[serde(default)]
     pub applied_latency_us: Option<kairos_link::stats::Percentiles>,
@@ -78,6 +85,17 @@ pub struct ExternalWorld<S: Transport> {
     first_free: Option<u64>,
     /// The input whose first state gives sample → applied.
     latency_seq: Option<u64>,
+    /// How long a world that left may take to come back (its supervisor restarts it); None:
+    /// a world that leaves is lost.
+    rejoin: Option<Duration>,
+    /// Since when the world is gone, waiting for another; and when we last looked for one.
+    away: Option<(Instant, Instant)>,
+    /// The actuator's step at the world's step 0 (a restarted world counts from its start).
+    base: u64,
+    /// The counts of the worlds before this one (states published, inputs read).
+    before: (u64, u64),
+    /// The last state's seq (a world's states count up: a lower one is another world's).
+    last_seq: Option<u64>,
 }
 
 /// Realtime: the input in force is sent again this often, well inside the world's
@@ -87,12 +105,14 @@ const KEEP_ALIVE: Duration = Duration::from_millis(100);
 impl<S: Transport> ExternalWorld<S> {
     /// Open the world channels on `node`; nothing is sent yet ([`ExternalWorld::connect`]).
     /// `acc` is the bookkeeping plant (the model: its dimensions, Q and R); `timeout` bounds
-    /// every wait for a state; `wall_per_plant` is 1/speed in realtime, None in lockstep.
+    /// every wait for a state; `wall_per_plant` is 1/speed in realtime, None in lockstep;
+    /// `rejoin` how long a world that left may take to come back (None: it is lost).
     pub fn open(
         node: &Node<S>,
         acc: Integrator,
         timeout: Duration,
         wall_per_plant: Option<f64>,
+        rejoin: Option<Duration>,
     ) -> Result<Self, LinkError> {
         let (n, m) = (acc.x().len(), 0);
         Ok(ExternalWorld {
@@ -116,6 +136,11 @@ impl<S: Transport> ExternalWorld<S> {
             last_free: None,
             first_free: None,
             latency_seq: None,
+            rejoin,
+            away: None,
+            base: 0,
+            before: (0, 0),
+            last_seq: None,
         })
     }
 
@@ -125,15 +150,36 @@ impl<S: Transport> ExternalWorld<S> {
     pub fn connect(&mut self, scope: &RunScope, m: usize, startup: Duration) -> Result<(), LinkError> {
         self.m = m;
         let t0 = Instant::now();
-        kairos_link::wait_until("the world process (--world external)", startup, || {
-            Ok(scope.held_claim(WORLD).is_some()
-                && self.inputs.subscribers() >= 1
-                && self.states.publishers_connected() >= 1)
-        })?;
+        kairos_link::wait_until(
+            "the world process (--world external)",
+            startup,
+            || Ok(self.there(scope)),
+        )?;
         self.scope = Some(scope.clone());
+        let (hello, x) = self.meet(scope, t0, startup)?;
+        let dt = self.acc.dt_s();
+        let fresh = Integrator::starting_at(Arc::clone(self.acc.plant()), dt, Some(&x));
+        self.acc = match self.acc.moments().is_empty() {
+            true => fresh,
+            false => fresh.with_moments(),
+        };
+        self.hello = (hello.step, x);
+        // Answers to the hello's repeats are not steps.
+        self.settle_hello()
+    }
+
+    /// Whether a world holds the run's claim and both its ports are connected.
+    fn there(&self, scope: &RunScope) -> bool {
+        scope.held_claim(WORLD).is_some() && self.inputs.subscribers() >= 1 && self.states.publishers_connected() >= 1
+    }
+
+    /// Meet the world that is there: its dimensions from its claim (the model's, or
+    /// [`LinkError::Mismatch`] naming both), its hello, its step (the run's `dt`), its state.
+    fn meet(&mut self, scope: &RunScope, t0: Instant, startup: Duration) -> Result<(WorldState, Vec<f64>), LinkError> {
         let claim = scope.held_claim(WORLD).unwrap_or_default();
         self.report.pid = claim["pid"].as_u64();
         let (wn, wm) = (claim["config"]["n"].as_u64(), claim["config"]["m"].as_u64());
+        let m = self.m;
         if wn != Some(self.n as u64) || wm != Some(m as u64) {
             return Err(LinkError::Mismatch {
                 peer: "world".into(),
@@ -160,30 +206,101 @@ impl<S: Transport> ExternalWorld<S> {
                 &hello.x[..(hello.n as usize).min(hello.x.len())]
             ))
         })?;
-        let fresh = Integrator::starting_at(Arc::clone(self.acc.plant()), dt, Some(&x));
-        self.acc = match self.acc.moments().is_empty() {
-            true => fresh,
-            false => fresh.with_moments(),
+        Ok((hello, x))
+    }
+
+    /// The world left: lost, or away if it may come back.
+    fn left(&mut self, why: String) {
+        match self.rejoin {
+            Some(_) => self.go_away(why),
+            None => self.lose(why),
+        }
+    }
+
+    /// The world left and its supervisor may restart it: the plant holds still (the actuator
+    /// safe, `world-lost`) until another world comes ([`ExternalWorld::rejoin`]).
+    fn go_away(&mut self, why: String) {
+        let now = Instant::now();
+        self.away = Some((now, now));
+        self.trouble = Some(Trouble::Away(why));
+        self.before = (self.report.states_published, self.report.inputs_read);
+        self.last_seq = None;
+        self.held.clear();
+        (self.first_free, self.last_free, self.latency_seq) = (None, None, None);
+    }
+
+    /// Away: is another world there? In lockstep (plant time waits) wait for it; in realtime
+    /// look every 20 ms, the loop going on meanwhile. When one comes, meet it and go on from
+    /// its state (a restarted simulator's reset state: the books jump there), its step 0 at
+    /// the plant's step now; in realtime the steps without a world are booked at the last
+    /// state. True when the world is there; the world lost if none came within `rejoin`.
+    fn rejoin(&mut self) -> bool {
+        let Some((since, looked)) = self.away else {
+            return true;
         };
-        self.hello = (hello.step, x);
-        // Answers to the hello's repeats are not steps.
-        self.settle_hello()
+        let (Some(limit), Some(scope)) = (self.rejoin, self.scope.clone()) else {
+            return false;
+        };
+        if self.wall_per_plant.is_none() {
+            let left = limit.saturating_sub(since.elapsed());
+            if kairos_link::wait_until("another world", left, || Ok(self.there(&scope))).is_err() {
+                self.lose(format!(
+                    "it left, and no world came back within {:.0} s",
+                    limit.as_secs_f64()
+                ));
+                return false;
+            }
+        } else if looked.elapsed() < Duration::from_millis(20) {
+            return false;
+        } else if !self.there(&scope) {
+            if since.elapsed() > limit {
+                self.lose(format!(
+                    "it left, and no world came back within {:.0} s",
+                    limit.as_secs_f64()
+                ));
+            }
+            self.away = Some((since, Instant::now()));
+            return false;
+        }
+        while let Ok(Some(_)) = self.states.next() {} // the dead world's last states
+        let (hello, x) = match self.meet(&scope, Instant::now(), Duration::from_secs(2)) {
+            Ok(h) => h,
+            Err(e) => {
+                self.lose(format!("the world that came back: {e}"));
+                return false;
+            }
+        };
+        if let (Some(epoch), Some(_)) = (self.epoch_ns, self.wall_per_plant) {
+            let now_step = kairos_link::clock::now_ns().saturating_sub(epoch) / self.wall_ns(1).max(1);
+            while self.acc.step() < now_step {
+                self.acc.take_step(None, &[0.0; MAX_M][..self.m]);
+                self.report.steps_without_world += 1;
+            }
+        }
+        let mut st = self.acc.snapshot();
+        st.x = x;
+        self.acc.restore(&st);
+        self.base = self.acc.step().saturating_sub(hello.step);
+        self.away = None;
+        self.report.restarts += 1;
+        true
     }
 
     /// The hello: input 0 asks for no step; its answer is the world's state where it is (step
-    /// 0 for a world that starts with the run). Sent again every 200 ms until answered (a world
+    /// 0 for a world that starts with the run). Sent again every 20 ms until answered (a world
     /// that connected its input port just after we looked would miss the first), until
     /// `startup` has passed since `t0`.
     fn hello(&mut self, t0: Instant, startup: Duration) -> Result<WorldState, LinkError> {
         let mut last_send: Option<Instant> = None;
+        let seq = self.inputs.sent();
         loop {
-            if last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
-                self.send(0, 0, &[0.0; MAX_M], 0)?;
+            if last_send.is_none_or(|t| t.elapsed() > Duration::from_millis(20)) {
+                self.send(seq, 0, &[0.0; MAX_M], 0)?;
                 last_send = Some(Instant::now());
             }
             if let Some(s) = self.states.next()? {
                 self.count(&s);
-                if s.input_seq == 0 {
+                if s.input_seq == seq {
                     return Ok(s);
                 }
                 continue;
@@ -223,7 +340,7 @@ impl<S: Transport> ExternalWorld<S> {
         let mut uu = [0.0; MAX_M];
         uu[..u.len().min(MAX_M)].copy_from_slice(&u[..u.len().min(MAX_M)]);
         let r = self.wall_per_plant.unwrap_or(1.0);
-        let due_ns = self.epoch_ns.map_or(0, |e| e + self.wall_ns(to_step));
+        let due_ns = self.epoch_ns.map_or(0, |e| e + self.wall_ns(to_step + self.base));
         self.inputs.send(
             WorldInput {
                 seq,
@@ -244,8 +361,8 @@ impl<S: Transport> ExternalWorld<S> {
 
     fn count(&mut self, s: &WorldState) {
         self.report.states_received += 1;
-        self.report.states_published = self.report.states_published.max(s.seq + 1);
-        self.report.inputs_read = self.report.inputs_read.max(s.inputs_read);
+        self.report.states_published = self.report.states_published.max(self.before.0 + s.seq + 1);
+        self.report.inputs_read = self.report.inputs_read.max(self.before.1 + s.inputs_read);
     }
 
     /// The state of `s` if it is the model's dimension and finite.
@@ -275,6 +392,11 @@ impl<S: Transport> ExternalWorld<S> {
             match self.states.next() {
                 Ok(Some(s)) => {
                     *last = Instant::now();
+                    if self.last_seq.is_some_and(|l| s.seq <= l) {
+                        self.left(format!("another world answered at plant time {:.3} s", self.acc.t_s()));
+                        return None;
+                    }
+                    self.last_seq = Some(s.seq);
                     self.count(&s);
                     return Some(s);
                 }
@@ -291,11 +413,12 @@ impl<S: Transport> ExternalWorld<S> {
                 }
             }
             // A dead world's publisher stays registered until its node is cleaned; its claim
-            // goes with the process.
+            // goes with the process (and a restarted world's claim has another pid).
             let quiet = last.elapsed() > Duration::from_millis(20);
-            let gone = quiet && self.scope.as_ref().is_some_and(|sc| sc.held_claim(WORLD).is_none());
+            let pid = |sc: &RunScope| sc.held_claim(WORLD).and_then(|c| c["pid"].as_u64());
+            let gone = quiet && self.scope.as_ref().is_some_and(|sc| pid(sc) != self.report.pid);
             if self.states.publishers() == 0 || gone {
-                self.lose(format!("it left at plant time {:.3} s", self.acc.t_s()));
+                self.left(format!("it left at plant time {:.3} s", self.acc.t_s()));
                 return None;
             }
             if last.elapsed() > self.timeout {
@@ -336,7 +459,7 @@ impl<S: Transport> ExternalWorld<S> {
     fn chunk(&mut self, u: &[f64], steps: u64, trace: &mut Option<&mut StateTrace>) -> bool {
         let seq = self.inputs.sent();
         let to = self.acc.step() + steps;
-        if let Err(e) = self.send(seq, to, u, 0) {
+        if let Err(e) = self.send(seq, to - self.base, u, 0) {
             self.lose(format!("cannot send it an input: {e}"));
             return false;
         }
@@ -348,11 +471,11 @@ impl<S: Transport> ExternalWorld<S> {
             if s.input_seq != seq {
                 continue; // an answer to an earlier input (the hello's repeats)
             }
-            if s.step != self.acc.step() + 1 {
+            if s.step + self.base != self.acc.step() + 1 {
                 self.lose(format!(
                     "it answered step {} where step {} was due (off the protocol: docs/world.md)",
                     s.step,
-                    self.acc.step() + 1
+                    self.acc.step() + 1 - self.base
                 ));
                 return false;
             }
@@ -370,7 +493,7 @@ impl<S: Transport> ExternalWorld<S> {
     /// (the world lost) if it cannot be sent.
     fn send_free(&mut self, u: &[f64]) -> bool {
         let seq = self.inputs.sent();
-        if let Err(e) = self.send(seq, self.acc.step(), u, WORLD_FREE) {
+        if let Err(e) = self.send(seq, self.acc.step() - self.base, u, WORLD_FREE) {
             self.lose(format!("cannot send it an input: {e}"));
             return false;
         }
@@ -403,23 +526,27 @@ impl<S: Transport> ExternalWorld<S> {
             let Some(s) = self.next_state(&mut last) else {
                 return false;
             };
-            if s.input_seq < first || s.step <= self.acc.step() {
+            let step = s.step + self.base;
+            if s.input_seq < first || step <= self.acc.step() {
                 continue; // an answer to the hello, or a step already booked
             }
             while self.held.len() > 1 && self.held[0].0 < s.input_seq {
                 self.held.pop_front();
             }
             let Some(&(_, held)) = self.held.iter().find(|(q, _)| *q == s.input_seq) else {
-                self.lose(format!("its state at step {} answers input {}, never sent", s.step, s.input_seq));
+                self.lose(format!(
+                    "its state at step {} answers input {}, never sent",
+                    s.step, s.input_seq
+                ));
                 return false;
             };
             let held = &held[..u.len()];
-            let missed = s.step - self.acc.step() - 1;
+            let missed = step - self.acc.step() - 1;
             self.report.states_missed += missed;
             for _ in 0..missed {
                 self.acc.take_step(None, held);
             }
-            if s.t_pub_ns > epoch + self.wall_ns(s.step) + step_ns {
+            if s.t_pub_ns > epoch + self.wall_ns(step) + step_ns {
                 self.report.overruns += 1;
             }
             if let (Some(q), Some(t)) = (self.latency_seq, self.input_from_ns) {
@@ -438,7 +565,7 @@ impl<S: Transport> ExternalWorld<S> {
     /// The run is over: tell the world (it may leave).
     pub fn end(&mut self) {
         let seq = self.inputs.sent();
-        let step = self.acc.step();
+        let step = self.acc.step() - self.base;
         let _ = self.send(seq, step, &[0.0; MAX_M], WORLD_END);
     }
 
@@ -485,9 +612,13 @@ impl<S: Transport> Physics for ExternalWorld<S> {
     /// Realtime (once the loop's clock is anchored): the world paces itself, and its states
     /// are taken as plant time passes ([`ExternalWorld::hold_free`]).
     fn hold(&mut self, u: &[f64], steps: u64, mut trace: Option<&mut StateTrace>) -> bool {
-        if self.lost {
+        // A world that came back is at the plant's step now (realtime): the hold is to the
+        // step it was asked for, not as many steps again.
+        let target = self.acc.step() + steps;
+        if self.lost || !self.rejoin() {
             return false;
         }
+        let steps = target.saturating_sub(self.acc.step());
         if let (Some(_), Some(epoch)) = (self.wall_per_plant, self.epoch_ns) {
             return self.hold_free(u, steps, epoch, &mut trace);
         }
@@ -530,6 +661,9 @@ impl<S: Transport> Physics for ExternalWorld<S> {
     fn input_from(&mut self, t_sample_pub_ns: u64) {
         self.input_from_ns = Some(t_sample_pub_ns);
         self.latency_seq = None;
+    }
+    fn present(&self) -> bool {
+        self.away.is_none() && !self.lost
     }
     fn anchor(&mut self, epoch_ns: u64) {
         self.epoch_ns.get_or_insert(epoch_ns);

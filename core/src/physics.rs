@@ -51,6 +51,11 @@ pub trait Physics {
     /// The input held from now on answers the sample published at `t_sample_pub_ns` (wall ns):
     /// an external world measures sample → input applied in the world from it.
     fn input_from(&mut self, _t_sample_pub_ns: u64) {}
+    /// Whether the world is there to take an input (an external world may be away, between
+    /// its death and its restart). The built-in world: always.
+    fn present(&self) -> bool {
+        true
+    }
     /// Realtime: plant time 0 is the wall instant `epoch_ns` (CLOCK_MONOTONIC); an external
     /// world paces itself from it.
     fn anchor(&mut self, _epoch_ns: u64) {}
@@ -64,6 +69,9 @@ pub enum Trouble {
     Refused,
     /// It is gone, or stopped answering: the plant can no longer move.
     Lost(String),
+    /// It is gone and may come back (its supervisor restarts it): the plant holds still
+    /// until it does ([`Physics::present`]).
+    Away(String),
     /// A termination request came while waiting for it.
     Terminated,
 }

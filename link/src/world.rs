@@ -15,9 +15,9 @@ use kairos_core::{MAX_M, MAX_N};
 
 use crate::channel::{Qos, Rx, Tx, Waiter, Wake};
 use crate::clock::now_ns;
-use crate::os::sleep_until_ns;
 use crate::error::LinkError;
 use crate::membership::Claim;
+use crate::os::sleep_until_ns;
 use crate::payload::{WorldInput, WorldState, WORLD_END, WORLD_FREE, WORLD_FREE_HOLD_MS};
 use crate::{names, Ipc, RunScope};
 
@@ -149,6 +149,7 @@ fn serve_in(scope: &RunScope, world: &mut dyn World, idle: Duration) -> Result<S
         x: world.reset(),
         step: 0,
         free: None,
+        greeted: false,
     };
     let mut seen = false;
     let mut quiet = Instant::now();
@@ -172,6 +173,9 @@ fn serve_in(scope: &RunScope, world: &mut dyn World, idle: Duration) -> Result<S
             return Ok(done(&port, true));
         }
         let applied = now_ns();
+        if !w.greeted && (input.flags & WORLD_FREE != 0 || input.to_step > w.step) {
+            continue; // an actuator that has not met this world (it came back after one died)
+        }
         if input.flags & WORLD_FREE != 0 {
             // The same u again (the actuator's keep-alive) keeps its first read's stamp.
             let applied = match &w.free {
@@ -189,6 +193,7 @@ fn serve_in(scope: &RunScope, world: &mut dyn World, idle: Duration) -> Result<S
         let u = &input.u[..(input.m as usize).min(MAX_M)];
         if input.to_step <= w.step {
             port.publish(&input, w.step, &w.x, m, applied)?;
+            w.greeted = true;
             continue;
         }
         while w.step < input.to_step {
@@ -204,6 +209,9 @@ struct Serving {
     x: Vec<f64>,
     step: u64,
     free: Option<Free>,
+    /// Whether it answered a hello: until then it takes no step (the inputs of an actuator
+    /// that met a world before this one are not this world's).
+    greeted: bool,
 }
 
 /// A [`WORLD_FREE`] input in force, and when the world first read its u.

@@ -132,11 +132,6 @@ fn check_world_cmd(cfg: &mut RunConfig, how: &How) -> Result<()> {
             "--world-cmd: not with --hosts 2 (the world runs beside the actuator, on one host)",
         ));
     }
-    if how.restart == Restart::OnFailure {
-        return Err(user_msg(
-            "--restart: not with --world-cmd (a world is not restarted, and a restarted actuator does not rejoin its world yet: docs/world.md)",
-        ));
-    }
     // The program must be there (a path, or a name on PATH); a shell's quoting is left to it.
     let found = |p: &Path| {
         use std::os::unix::fs::PermissionsExt;

@@ -205,7 +205,6 @@ impl Watch<'_> {
         if role == Role::World {
             // What its `sh` or a wrapper script left running goes with it.
             super::spawn::signal_world(&l.children[k].1, libc::SIGKILL);
-            self.world_gone_at.get_or_insert_with(Instant::now);
         }
         if role == Role::Actuator && status.code() == Some(2) {
             // Refused (its world has other dimensions or another step): the run cannot start.
@@ -231,10 +230,9 @@ impl Watch<'_> {
             self.records[i].supervisor_detected_at_s = now_s;
         }
         let ri = Role::ALL.iter().position(|r| *r == role).unwrap_or(3);
-        // A world process is not restarted: it would start again from its reset state, and
-        // the actuator has lost it (docs/world.md).
-        let restartable = role != Role::World;
-        if !status.success() && restartable && self.restart == Restart::OnFailure && self.restarts_of[ri] < 3 {
+        // A restarted world starts again from its reset state; the actuator waits for it,
+        // safe, and goes on from there (actuator/src/world.rs `rejoin`).
+        if !status.success() && self.restart == Restart::OnFailure && self.restarts_of[ri] < 3 {
             // Dead-node detection: clean what the dead process left, then restart it; it
             // resumes from its checkpoint.
             let cleaned = self.scope.remove_dead_nodes();
@@ -251,6 +249,9 @@ impl Watch<'_> {
                 }
                 Err(e) => self.errors.push(format!("restart of the {} failed: {e}", role.name())),
             }
+        }
+        if role == Role::World {
+            self.world_gone_at.get_or_insert_with(Instant::now);
         }
         self.done[k] = true;
         // A process killed by an injected fault is expected to be dead.
