@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use kairos_core::integrate::{rk4_step, Rk4Scratch};
 use kairos_core::plant::Plant;
-use kairos_link::world::{serve, World};
+use kairos_link::world::{exit_code, serve, World};
 
 struct Rk4World {
     plant: Arc<Plant>,
@@ -73,21 +73,5 @@ fn main() -> ExitCode {
         step_us: number("--step-us").unwrap_or(0),
         scratch: Rk4Scratch::default(),
     };
-    match serve(run_id, &PathBuf::from(root), &mut w, Duration::from_secs(30)) {
-        Ok(s) => {
-            eprintln!(
-                "world: {} inputs read, {} states published",
-                s.inputs_read, s.states_published
-            );
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("world: {e}");
-            ExitCode::from(if matches!(e, kairos_link::LinkError::Taken { .. }) {
-                2
-            } else {
-                1
-            })
-        }
-    }
+    exit_code(serve(run_id, &PathBuf::from(root), &mut w, Duration::from_secs(30)))
 }

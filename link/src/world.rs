@@ -265,6 +265,28 @@ impl Serving {
     }
 }
 
+/// A world process's exit once it has served: 0, or one line on stderr and 2 when it was
+/// refused (the run has a world, a bad id, root or dimension), 1 when it failed.
+pub fn exit_code(served: Result<Served, LinkError>) -> std::process::ExitCode {
+    match served {
+        Ok(s) => {
+            eprintln!(
+                "world: {} inputs read, {} states published",
+                s.inputs_read, s.states_published
+            );
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("world: {e}");
+            let refused = matches!(
+                e,
+                LinkError::Taken { .. } | LinkError::Net(_) | LinkError::BadRunId(_) | LinkError::BadRoot(_)
+            );
+            std::process::ExitCode::from(if refused { 2 } else { 1 })
+        }
+    }
+}
+
 fn done(port: &WorldPort, ended: bool) -> Served {
     let (inputs_read, states_published) = port.counts();
     Served {
