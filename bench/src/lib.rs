@@ -22,6 +22,7 @@ pub mod measure;
 pub mod modes;
 pub mod procs;
 mod role;
+pub mod timer;
 pub mod uds;
 
 use std::io::IsTerminal;
@@ -268,7 +269,16 @@ impl Plan {
     /// Roughly how long it takes, s.
     pub fn estimate_s(&self) -> f64 {
         let per = self.main.expected().as_secs_f64() + self.dense.map_or(0.0, |d| d.expected().as_secs_f64());
-        (per + 0.5) * self.transports.len() as f64
+        // The timer floor: the same runs at two priorities.
+        (per + 0.5) * self.transports.len() as f64 + 2.0 * per
+    }
+
+    /// The timer floor's runs (interval ms, wake-ups): at the loop's interval and the dense one.
+    pub fn timer_specs(&self) -> Vec<(f64, u64)> {
+        std::iter::once(&self.main)
+            .chain(&self.dense)
+            .map(|s| (s.interval_ms, s.samples))
+            .collect()
     }
 }
 
@@ -314,6 +324,8 @@ impl Floor {
 pub struct Floors {
     /// In the plan's order.
     pub runs: Vec<Floor>,
+    /// The timer floor (bench/src/timer.rs), measured first.
+    pub timer: Option<timer::TimerFloors>,
 }
 
 impl Floors {
@@ -330,6 +342,9 @@ impl Floors {
                 m.insert(t.name().into(), f.json());
             }
         }
+        if let Some(t) = &self.timer {
+            m.insert("timer".into(), t.json());
+        }
         Value::Object(m)
     }
 
@@ -340,7 +355,8 @@ impl Floors {
 
     /// The table rows, in the plan's order.
     pub fn rows(&self) -> Vec<String> {
-        self.runs.iter().flat_map(Floor::rows).collect()
+        let timer = self.timer.iter().flat_map(timer::TimerFloors::rows);
+        timer.chain(self.runs.iter().flat_map(Floor::rows)).collect()
     }
 
     /// Files any run left behind after its cleanup (should be none).
@@ -544,7 +560,40 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
         put(format!("best_kairos_{q}_over_uds"), r, n, 1.0, true);
     }
     tail_targets(floors, modes, &mut out);
+    if let Some(t) = &floors.timer {
+        timer_targets(t, modes, &mut out);
+    }
     Value::Object(out)
+}
+
+/// Against the timer floor at the same interval and normal priority (the roles' own, until
+/// they can run at another): the sensor's wake jitter p99 ≤ 1.5× the floor's p99 (the
+/// periodic modes, whose sensor sleeps to the floor's interval); the pre-woken loop's max
+/// ≤ 2× the floor's max, and its p99.9 ≤ 2× the floor's where both have 10⁵ values.
+fn timer_targets(t: &timer::TimerFloors, modes: &Map<String, Value>, out: &mut Map<String, Value>) {
+    let floor = |m: &str| t.at(timer::Priority::Normal, modes::interval_ms(m));
+    let q = |v: &Value, k: &str| v[k].as_f64().zip(v["count"].as_u64());
+    let ratio = |a: Option<(f64, u64)>, b: Option<(f64, u64)>| a.zip(b).map(|((a, n), (b, k))| (a / b, n.min(k)));
+    for m in ["periodic", "prewake", "prewake-pin", "prewake-1ms", "prewake-1ms-b10"] {
+        let (Some(v), Some(f)) = (modes.get(m), floor(m)) else {
+            continue;
+        };
+        let fl = serde_json::to_value(&f.latency).unwrap_or_default();
+        let jitter = ratio(q(&v["wake_jitter_us"], "p99"), q(&fl, "p99"));
+        put_target(
+            out,
+            format!("{m}_wake_jitter_p99_over_timer_floor_p99"),
+            jitter,
+            1.5,
+            true,
+        );
+        if m.starts_with("prewake") {
+            let max = ratio(q(&v["latency_us"], "max"), q(&fl, "max"));
+            put_target(out, format!("{m}_max_over_timer_floor_max"), max, 2.0, true);
+            let p999 = ratio(q(&v["latency_us"], "p999"), q(&fl, "p999"));
+            put_target(out, format!("{m}_p999_over_timer_floor_p999"), p999, 2.0, true);
+        }
+    }
 }
 
 /// The pre-woken loop's tail (the issue of tails, docs/tails.md), against the floors measured
@@ -724,7 +773,10 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
             machine_line(&m)
         );
     }
-    let floors = run_floors(&plan, &spawn, progress)?;
+    // The timer floor first, on a machine nothing of the bench loads yet.
+    let timer = timer::TimerFloors::measure(&plan.timer_specs(), plan.main.warmup, progress);
+    let mut floors = run_floors(&plan, &spawn, progress)?;
+    floors.timer = Some(timer);
     let modes = mode_runs.measure(&spawn, progress)?;
     let left = floors.leftovers();
     if !left.is_empty() {
@@ -810,7 +862,7 @@ mod tests {
         let mut modes = Map::new();
         modes.insert("periodic".into(), mode(60, 0.1));
         modes.insert("paper".into(), mode(7, 0.05));
-        let t = targets(&Floors { runs: Vec::new() }, &modes);
+        let t = targets(&Floors::default(), &modes);
         let r = &t["paper_sensor_cpu_over_periodic"];
         assert_eq!(r["count"], 7, "{r}");
         assert_eq!(r["judged"], false, "{r}");
@@ -825,7 +877,7 @@ mod tests {
         modes.insert("periodic".into(), mode(1000, 0.1));
         modes.insert("paper".into(), mode(104, 0.05));
         modes.insert("predictive".into(), mode(120, 0.01));
-        let t = targets(&Floors { runs: Vec::new() }, &modes);
+        let t = targets(&Floors::default(), &modes);
         let paper = &t["paper_sensor_cpu_over_periodic"];
         assert_eq!(
             (paper["count"].as_u64(), paper["judged"].as_bool()),
@@ -848,7 +900,7 @@ mod tests {
         v["cpu_s"] = json!({"sensor": 0.5, "controller": 0.4, "actuator": 0.2});
         v["duration_s"] = json!(10.0);
         m.insert("prewake-1ms".into(), v);
-        let t = targets(&Floors { runs: Vec::new() }, &m);
+        let t = targets(&Floors::default(), &m);
         let c = &t["prewake-1ms_controller_cpu_share"];
         assert!((c["value"].as_f64().unwrap() - 0.04).abs() < 1e-12, "{c}");
         assert_eq!(c["met"], false, "{c}");
@@ -875,5 +927,60 @@ mod tests {
             let e = parse_mode_seconds(bad).expect_err(bad);
             assert!(bad.is_empty() || bad == "x" || e.contains("[0.1, 3600]"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn timer_targets_are_ratios_to_the_floor_at_the_same_interval_and_count_the_fewest() {
+        use crate::timer::{TimerFloors, TimerRun};
+        use kairos_link::stats::Percentiles;
+        let p = |count: u64, p99: f64, max: f64| Percentiles {
+            count,
+            p50: p99 / 2.0,
+            p90: p99 * 0.9,
+            p99,
+            p999: None,
+            max,
+        };
+        let floors = Floors {
+            runs: Vec::new(),
+            timer: Some(TimerFloors {
+                normal: vec![
+                    TimerRun {
+                        interval_ms: 50.0,
+                        latency: p(1000, 100.0, 1000.0),
+                    },
+                    TimerRun {
+                        interval_ms: 1.0,
+                        latency: p(100_000, 80.0, 4000.0),
+                    },
+                ],
+                rt: Err("refused".into()),
+            }),
+        };
+        let mut modes = Map::new();
+        modes.insert(
+            "periodic".into(),
+            json!({"wake_jitter_us": {"count": 900, "p99": 120.0}, "latency_us": {"count": 900, "max": 9.0}}),
+        );
+        modes.insert(
+            "prewake-1ms".into(),
+            json!({"wake_jitter_us": {"count": 50_000, "p99": 200.0}, "latency_us": {"count": 50_000, "max": 6000.0}}),
+        );
+        let t = targets(&floors, &modes);
+        let j = &t["periodic_wake_jitter_p99_over_timer_floor_p99"];
+        assert_eq!(j["value"], 1.2, "{t}");
+        assert_eq!(j["count"], 900);
+        assert_eq!(j["met"], true);
+        // The 1 ms mode against the 1 ms floor, not the 50 ms one.
+        let j = &t["prewake-1ms_wake_jitter_p99_over_timer_floor_p99"];
+        assert_eq!(j["value"], 2.5, "{t}");
+        assert_eq!(j["met"], false);
+        let m = &t["prewake-1ms_max_over_timer_floor_max"];
+        assert_eq!(m["value"], 1.5, "{t}");
+        assert_eq!(m["count"], 50_000);
+        // No p99.9 on either side: no target, rather than a ratio of nothing.
+        assert!(t.get("prewake-1ms_p999_over_timer_floor_p999").is_none(), "{t}");
+        // periodic is not pre-woken: no max target.
+        assert!(t.get("periodic_max_over_timer_floor_max").is_none(), "{t}");
     }
 }
