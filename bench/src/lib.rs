@@ -578,7 +578,7 @@ fn timer_targets(t: &timer::TimerFloors, modes: &Map<String, Value>, out: &mut M
         let (Some(v), Some(f)) = (modes.get(m), floor(m)) else {
             continue;
         };
-        let fl = serde_json::to_value(&f.latency).unwrap_or_default();
+        let fl = serde_json::to_value(f.latency).unwrap_or_default();
         let jitter = ratio(q(&v["wake_jitter_us"], "p99"), q(&fl, "p99"));
         put_target(
             out,
