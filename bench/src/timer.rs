@@ -48,7 +48,7 @@ pub fn measure(interval: Duration, count: u64, warmup: u64, prio: Priority) -> R
     let step = interval.as_nanos().max(1) as u64;
     let t = std::thread::spawn(move || -> Result<Percentiles, String> {
         if let Priority::Fifo(p) = prio {
-            set_fifo(p)?;
+            kairos_link::os::fifo_this_thread(p)?;
         }
         let mut h = DurationHistogram::default();
         let mut next = now_ns() + step;
@@ -67,31 +67,6 @@ pub fn measure(interval: Duration, count: u64, warmup: u64, prio: Priority) -> R
         interval_ms: interval.as_secs_f64() * 1e3,
         latency,
     })
-}
-
-/// This thread to SCHED_FIFO `prio` with a 1 ns timer slack; the refusal names the limit.
-fn set_fifo(prio: i32) -> Result<(), String> {
-    let param = libc::sched_param { sched_priority: prio };
-    // SAFETY: the calling thread's own handle and a valid sched_param.
-    let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if r != 0 {
-        let mut lim = libc::rlimit {
-            rlim_cur: 0,
-            rlim_max: 0,
-        };
-        // SAFETY: a valid rlimit to fill.
-        unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) };
-        return Err(format!(
-            "SCHED_FIFO {prio}: {} (RLIMIT_RTPRIO {}, uid {}; needs root, CAP_SYS_NICE or ulimit -r ≥ {prio})",
-            std::io::Error::from_raw_os_error(r),
-            lim.rlim_cur,
-            // SAFETY: no arguments, cannot fail.
-            unsafe { libc::getuid() }
-        ));
-    }
-    // SAFETY: prctl with an integer argument.
-    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
-    Ok(())
 }
 
 /// The floors of a bench run: at the loop's interval and at the dense one (when the run has

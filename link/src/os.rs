@@ -95,6 +95,53 @@ pub fn realtime_priority(priority: i32) -> bool {
     unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
 }
 
+/// This thread at SCHED_FIFO `prio` with a 1 ns timer slack (`prctl(PR_SET_TIMERSLACK)`):
+/// threads it starts later inherit both. The refusal names the limit that refused it.
+pub fn fifo_this_thread(prio: i32) -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: prio };
+    // SAFETY: the calling thread's own handle and a valid sched_param.
+    let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if r != 0 {
+        let mut lim = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        // SAFETY: a valid rlimit to fill.
+        unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) };
+        return Err(format!(
+            "SCHED_FIFO {prio} refused: {} (RLIMIT_RTPRIO {}, uid {}; needs root, CAP_SYS_NICE or `ulimit -r` ≥ {prio})",
+            std::io::Error::from_raw_os_error(r),
+            lim.rlim_cur,
+            // SAFETY: no arguments, cannot fail.
+            unsafe { libc::getuid() }
+        ));
+    }
+    // SAFETY: prctl with an integer argument.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+    Ok(())
+}
+
+/// Whether this process may run a thread at SCHED_FIFO `prio` (tried in a thread that ends at
+/// once; this one is left as it is). The refusal names the limit.
+pub fn may_fifo(prio: i32) -> Result<(), String> {
+    std::thread::spawn(move || fifo_this_thread(prio))
+        .join()
+        .unwrap_or_else(|_| Err("the probe thread panicked".into()))
+}
+
+/// `--rt PRIO` in a role: its loop thread (this one) at SCHED_FIFO `prio`, timer slack 1 ns,
+/// and the process's memory locked, current and future (`mlockall`): no page fault on the
+/// loop's path. Returns what was granted, for the report's layout; the refusal names why.
+pub fn enter_realtime(prio: i32) -> Result<String, String> {
+    // SAFETY: flags only.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        let e = std::io::Error::last_os_error();
+        return Err(format!("mlockall refused: {e} (RLIMIT_MEMLOCK; needs root or CAP_IPC_LOCK)"));
+    }
+    fifo_this_thread(prio)?;
+    Ok(format!("SCHED_FIFO {prio}, mlockall, timer slack 1 ns"))
+}
+
 /// Whether SIGINT or SIGTERM arrived since the last call (iceoryx2's handler, the one its
 /// WaitSet answers to; the first call installs it). Roles call it at start-up, so that a
 /// termination request before their first wait is a clean exit rather than the default death.
