@@ -66,6 +66,12 @@ pub struct LoopArgs {
     /// the loop flags).
     #[arg(long, hide = true)]
     pub loop_options: Option<String>,
+    /// Real-time scheduling: each role's loop thread at SCHED_FIFO PRIO (default 80), its
+    /// memory locked (mlockall), timer slack 1 ns; the supervisor and the world stay normal.
+    /// Refused (exit 2, naming the limit) where the process may not (RLIMIT_RTPRIO, not root).
+    #[arg(long, value_name = "PRIO", num_args = 0..=1, default_missing_value = "80",
+          value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub rt: Option<i32>,
     /// Pin the processes: one role per CPU with three or more (the sensor at SCHED_FIFO 10
     /// when allowed); with two, sensor and controller on the first, the actuator on the
     /// second. The report says which layout ran.

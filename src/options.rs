@@ -84,8 +84,13 @@ pub fn loop_options(lp: &LoopArgs, t_end_s: f64) -> Result<LoopOptions> {
             .prewake_budget
             .map_or(kairos_link::prewake::DEFAULT_BUDGET, |pct| pct / 100.0),
         trace: false,
+        rt: lp.rt,
     };
     o.validate().map_err(user_msg)?;
+    if let Some(p) = o.rt {
+        // Before anything starts: may this process's roles run at that priority at all?
+        kairos_link::os::may_fifo(p).map_err(|e| user_msg(format!("--rt: {e}")))?;
+    }
     Ok(o)
 }
 

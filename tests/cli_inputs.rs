@@ -420,3 +420,46 @@ fn the_demo_banner_names_the_baseline_only_when_it_runs() {
     let status = text.iter().find(|l| l.trim_start().starts_with("status")).unwrap();
     assert!(status.trim_end().ends_with('-'), "{status}");
 }
+
+#[test]
+fn rt_out_of_range_on_the_virtual_clock_or_on_a_fleet_is_refused() {
+    use common::refused;
+    refused(&["demo", "--rt", "0"], &["--rt", "1..=99"]);
+    refused(&["demo", "--rt", "100"], &["--rt", "1..=99"]);
+    refused(&["demo", "--rt", "x"], &["--rt"]);
+    refused(&["demo", "--rt", "--clock", "virtual"], &["--rt", "--clock realtime"]);
+    refused(&["sensor", "--rt", "--clock", "virtual"], &["--rt", "--clock realtime"]);
+    refused(&["fleet", "--loops", "2", "--rt"], &["--rt", "fleet"]);
+}
+
+/// `--rt` where the process may not use SCHED_FIFO (not root, RLIMIT_RTPRIO 0): one line
+/// naming the limit, nothing started, nothing under the run's root. Needs root (to become
+/// another user, with setpriv); elsewhere the refusal is the process's own and says so.
+#[test]
+fn rt_where_sched_fifo_is_not_permitted_is_refused_naming_the_limit() {
+    // SAFETY: no arguments, cannot fail.
+    let root_user = unsafe { libc::geteuid() } == 0;
+    let setpriv = Path::new("/usr/bin/setpriv");
+    let exe = env!("CARGO_BIN_EXE_kairos");
+    let id = run_id("rtp");
+    let dir = root(&id);
+    let dir_s = dir.display().to_string();
+    let mut cmd = if root_user && setpriv.exists() {
+        let mut c = std::process::Command::new(setpriv);
+        c.args(["--reuid", "65534", "--regid", "65534", "--clear-groups", exe]);
+        c
+    } else {
+        std::process::Command::new(exe)
+    };
+    let args = ["demo", "--rt", "--run-id", &id, "--root", &dir_s, "--t-end", "1"];
+    cmd.args(args).env_remove("KAIROS_SUPERVISOR");
+    let out = common::Group::spawn_command(cmd, format!("{args:?}")).wait(REFUSED_WITHIN);
+    if !(root_user && setpriv.exists()) && out.status.success() {
+        eprintln!("skipped: this process may use SCHED_FIFO and cannot become another user");
+        return;
+    }
+    assert_refused(&args, &out, &["--rt", "SCHED_FIFO 80 refused", "RLIMIT_RTPRIO"]);
+    assert!(tree(&dir).is_empty(), "{:?}", tree(&dir));
+    assert!(leftovers(&id, &dir).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -26,6 +26,7 @@ fn opts() -> LoopOptions {
         startup_timeout: Duration::from_secs(20),
         peer_timeout: Duration::from_secs(20),
         trace: false,
+        rt: None,
     }
 }
 

@@ -83,7 +83,8 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 10)]
     pub warmup: u64,
     /// Plant (= wall) seconds each loop mode runs: periodic, paper, predictive, prewake,
-    /// prewake-paper, prewake-pin, prewake-1ms, prewake-1ms-b10, each a real `kairos demo` at speed 1: 0 (skip the modes) or
+    /// prewake-paper, prewake-pin, prewake-1ms, prewake-1ms-b10, periodic-rt, paper-rt,
+    /// prewake-rt, prewake-1ms-rt, each a real `kairos demo` at speed 1: 0 (skip the modes) or
     /// in [0.1, 3600] (default 50, --quick 3).
     #[arg(long, allow_negative_numbers = true, value_parser = parse_mode_seconds)]
     pub mode_seconds: Option<f64>,
@@ -91,7 +92,8 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "event,spin,uds")]
     pub transports: Vec<Transport>,
     /// Which loop modes to run (comma-separated) [default: all: periodic, paper, predictive,
-    /// prewake, prewake-paper, prewake-pin, prewake-1ms, prewake-1ms-b10].
+    /// prewake, prewake-paper, prewake-pin, prewake-1ms, prewake-1ms-b10, periodic-rt,
+    /// paper-rt, prewake-rt, prewake-1ms-rt (the `-rt` ones skipped where SCHED_FIFO is refused)].
     #[arg(long, value_delimiter = ',', value_parser = parse_mode)]
     pub modes: Vec<String>,
     /// The role this process plays in one measured loop (internal: set by `kairos bench`).
@@ -566,15 +568,38 @@ pub fn targets(floors: &Floors, modes: &Map<String, Value>) -> Value {
     Value::Object(out)
 }
 
-/// Against the timer floor at the same interval and normal priority (the roles' own, until
-/// they can run at another): the sensor's wake jitter p99 ≤ 1.5× the floor's p99 (the
-/// periodic modes, whose sensor sleeps to the floor's interval); the pre-woken loop's max
-/// ≤ 2× the floor's max, and its p99.9 ≤ 2× the floor's where both have 10⁵ values.
+/// Against the timer floor at the same interval and the mode's priority (normal, or SCHED_FIFO
+/// for the `-rt` modes): the sensor's wake jitter p99 ≤ 1.5× the floor's p99 (the periodic
+/// modes, whose sensor sleeps to the floor's interval); the pre-woken loop's max ≤ 2× the
+/// floor's max, and its p99.9 ≤ 2× the floor's where both have 10⁵ values; and the event-driven
+/// loop's p50 with `--rt` ≤ 0.6× its p50 without.
 fn timer_targets(t: &timer::TimerFloors, modes: &Map<String, Value>, out: &mut Map<String, Value>) {
-    let floor = |m: &str| t.at(timer::Priority::Normal, modes::interval_ms(m));
+    let floor = |m: &str| {
+        let prio = match modes::is_rt(m) {
+            true => timer::Priority::Fifo(timer::RT_PRIO),
+            false => timer::Priority::Normal,
+        };
+        t.at(prio, modes::interval_ms(m))
+    };
     let q = |v: &Value, k: &str| v[k].as_f64().zip(v["count"].as_u64());
     let ratio = |a: Option<(f64, u64)>, b: Option<(f64, u64)>| a.zip(b).map(|((a, n), (b, k))| (a / b, n.min(k)));
-    for m in ["periodic", "prewake", "prewake-pin", "prewake-1ms", "prewake-1ms-b10"] {
+    for m in ["periodic", "paper"] {
+        let (Some(rt), Some(normal)) = (modes.get(&format!("{m}-rt")), modes.get(m)) else {
+            continue;
+        };
+        let r = ratio(q(&rt["latency_us"], "p50"), q(&normal["latency_us"], "p50"));
+        put_target(out, format!("{m}-rt_p50_over_{m}_p50"), r, 0.6, true);
+    }
+    for m in [
+        "periodic",
+        "prewake",
+        "prewake-pin",
+        "prewake-1ms",
+        "prewake-1ms-b10",
+        "periodic-rt",
+        "prewake-rt",
+        "prewake-1ms-rt",
+    ] {
         let (Some(v), Some(f)) = (modes.get(m), floor(m)) else {
             continue;
         };
@@ -609,7 +634,14 @@ fn tail_targets(floors: &Floors, modes: &Map<String, Value>, out: &mut Map<Strin
             .chain(&f.dense)
             .find(|r| (r.spec.interval_ms - interval_ms).abs() < 1e-9)
     };
-    for m in ["prewake", "prewake-pin", "prewake-1ms", "prewake-1ms-b10"] {
+    for m in [
+        "prewake",
+        "prewake-pin",
+        "prewake-1ms",
+        "prewake-1ms-b10",
+        "prewake-rt",
+        "prewake-1ms-rt",
+    ] {
         let Some(v) = modes.get(m) else { continue };
         let n = v["latency_us"]["count"].as_u64();
         let interval = modes::interval_ms(m);
@@ -729,13 +761,17 @@ impl ModeRuns {
 
     /// Run each mode as a real `kairos demo`: `{mode name: its JSON}` (empty when they do not
     /// run). With `progress`, one line per mode goes to stderr before it starts.
-    fn measure(&self, spawn: &Spawn, progress: bool) -> Result<Map<String, Value>> {
+    fn measure(&self, spawn: &Spawn, progress: bool, rt_refused: Option<&str>) -> Result<Map<String, Value>> {
         let mut out = Map::new();
         if !self.run {
             return Ok(out);
         }
         let t_end = self.t_end;
         for (i, mode) in self.chosen.iter().enumerate() {
+            if let (true, Some(why)) = (modes::is_rt(mode.name), rt_refused) {
+                out.insert(mode.name.into(), json!({"skipped": why}));
+                continue;
+            }
             if progress {
                 eprintln!("kairos bench: loop mode {} ({t_end} s)", mode.name);
             }
@@ -777,7 +813,8 @@ pub fn cmd_bench(args: BenchArgs) -> Result<ExitCode> {
     let timer = timer::TimerFloors::measure(&plan.timer_specs(), plan.main.warmup, progress);
     let mut floors = run_floors(&plan, &spawn, progress)?;
     floors.timer = Some(timer);
-    let modes = mode_runs.measure(&spawn, progress)?;
+    let rt_refused = floors.timer.as_ref().and_then(|t| t.rt.as_ref().err()).cloned();
+    let modes = mode_runs.measure(&spawn, progress, rt_refused.as_deref())?;
     let left = floors.leftovers();
     if !left.is_empty() {
         eprintln!(

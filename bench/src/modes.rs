@@ -64,7 +64,34 @@ pub const MODES: &[Mode] = &[
             "10",
         ],
     },
+    // The same loops with every role's loop thread at SCHED_FIFO 80 (`--rt`), against the
+    // timer floor at that priority (docs/tails.md, "Real-time priority"); skipped where the
+    // process may not.
+    Mode {
+        name: "periodic-rt",
+        flags: &["--trigger", "periodic", "--rt"],
+    },
+    Mode {
+        name: "paper-rt",
+        flags: &["--trigger", "paper", "--rt"],
+    },
+    Mode {
+        name: "prewake-rt",
+        flags: &["--trigger", "periodic", "--prewake", "--rt"],
+    },
+    Mode {
+        name: "prewake-1ms-rt",
+        flags: &["--trigger", "periodic", "--period", "0.001", "--prewake", "--rt"],
+    },
 ];
+
+/// Whether a mode runs at a real-time priority.
+pub fn is_rt(mode: &str) -> bool {
+    MODES
+        .iter()
+        .find(|m| m.name == mode)
+        .is_some_and(|m| m.flags.contains(&"--rt"))
+}
 
 /// The interval of a mode's loop, ms (its `--period`; the demo's default is 50 ms).
 pub fn interval_ms(mode: &str) -> f64 {

@@ -85,6 +85,10 @@ pub struct LoopOptions {
     /// [`RunScope::trace_path`]: crate::RunScope::trace_path
     #[serde(default)]
     pub trace: bool,
+    /// `--rt PRIO`: each role's loop thread at SCHED_FIFO PRIO, its memory locked, timer
+    /// slack 1 ns (link/src/os.rs `enter_realtime`); None: normal priority.
+    #[serde(default)]
+    pub rt: Option<i32>,
 }
 
 fn default_budget() -> f64 {
@@ -123,6 +127,14 @@ impl LoopOptions {
                 "--prewake-budget: must be in (0, 50] % of the interval, got {}",
                 kairos_core::error::shown(b)
             ));
+        }
+        if let Some(p) = self.rt {
+            if !(1..=99).contains(&p) {
+                return Err(format!("--rt: a SCHED_FIFO priority in 1..=99, got {p}"));
+            }
+            if self.clock == ClockMode::Virtual {
+                return Err("--rt: needs --clock realtime (the virtual clock has no deadlines to meet)".into());
+            }
         }
         if self.prewake && self.clock == ClockMode::Virtual {
             return Err(

@@ -136,7 +136,9 @@ pub fn enter_realtime(prio: i32) -> Result<String, String> {
     // SAFETY: flags only.
     if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
         let e = std::io::Error::last_os_error();
-        return Err(format!("mlockall refused: {e} (RLIMIT_MEMLOCK; needs root or CAP_IPC_LOCK)"));
+        return Err(format!(
+            "mlockall refused: {e} (RLIMIT_MEMLOCK; needs root or CAP_IPC_LOCK)"
+        ));
     }
     fifo_this_thread(prio)?;
     Ok(format!("SCHED_FIFO {prio}, mlockall, timer slack 1 ns"))

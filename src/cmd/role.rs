@@ -164,7 +164,17 @@ pub fn cmd_role(role: Role, run: &RunArgs, lp: &LoopArgs) -> Result<ExitCode> {
             return Err(link_err(e));
         }
     };
-    let layout = if lp.pin { pin(role) } else { "unpinned".to_string() };
+    let mut layout = if lp.pin { pin(role) } else { "unpinned".to_string() };
+    if let Some(p) = opts.rt {
+        match kairos_link::os::enter_realtime(p) {
+            Ok(granted) => layout = format!("{layout}, {granted}"),
+            Err(e) => {
+                drop(claim);
+                leave_run(&scope);
+                return Err(user_msg(format!("--rt: {e}")));
+            }
+        }
+    }
     let out = match role {
         Role::Sensor => kairos_sensor::run(&scope, &setup, opts).map(|r| line(r.error.clone(), &r, &layout)),
         Role::Controller => kairos_controller::run(&scope, &setup, opts).map(|r| line(r.error.clone(), &r, &layout)),

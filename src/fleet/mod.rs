@@ -83,6 +83,9 @@ fn refuse_loop_flags(lp: &LoopArgs) -> Result<()> {
         (lp.supervised, "--supervised"),
         (lp.prewake, "--prewake"),
         (lp.pin, "--pin"),
+        // Not yet: a fleet's many processes at SCHED_FIFO on two cores would starve the
+        // supervisor and each other (docs/tails.md, "Real-time priority").
+        (lp.rt.is_some(), "--rt"),
         (lp.run_config.is_some(), "--run-config"),
         (lp.loop_options.is_some(), "--loop-options"),
     ] {

@@ -101,8 +101,14 @@ pub struct Group {
 
 impl Group {
     pub fn spawn(args: &[&str]) -> Group {
-        let child = Command::new(env!("CARGO_BIN_EXE_kairos"))
-            .args(args)
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_kairos"));
+        cmd.args(args);
+        Group::spawn_command(cmd, format!("kairos {args:?}"))
+    }
+
+    /// Start `cmd` (a wrapper of kairos: setpriv, prlimit…) in a process group of its own.
+    pub fn spawn_command(mut cmd: Command, what: String) -> Group {
+        let child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -112,7 +118,7 @@ impl Group {
         Group {
             pgid: child.id() as i32,
             child: Some(child),
-            what: format!("kairos {args:?}"),
+            what,
         }
     }
 
