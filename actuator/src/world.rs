@@ -516,6 +516,10 @@ impl<S: Transport> ExternalWorld<S> {
     fn hold_free(&mut self, u: &[f64], steps: u64, epoch: u64, trace: &mut Option<&mut StateTrace>) -> bool {
         let to = self.acc.step() + steps;
         let new_u = self.held.back().is_none_or(|(_, h)| h[..u.len()] != *u);
+        if !new_u && self.latency_seq.is_none() {
+            // A command that kept the input in force applied nothing new: no sample → applied.
+            self.input_from_ns = None;
+        }
         if (new_u || self.last_free.is_none_or(|t| t.elapsed() > KEEP_ALIVE)) && !self.send_free(u) {
             return false;
         }
