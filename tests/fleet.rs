@@ -133,6 +133,10 @@ fn bad_fleet_flags_exit_2_naming_the_flag() {
         (&["--find-max", "--trigger", "periodic"], "--trigger"),
         (&["--find-max", "--max-p99-ms", "-1"], "--max-p99-ms"),
         (&["--find-max", "--max-p99-ms", "NaN"], "--max-p99-ms"),
+        (&["--find-max", "--max-p99-over-alone", "0.5"], "--max-p99-over-alone"),
+        (&["--find-max", "--max-p99-over-alone", "NaN"], "--max-p99-over-alone"),
+        (&["--find-max", "--max-p99-over-alone", "1e9"], "--max-p99-over-alone"),
+        (&["--loops", "2", "--max-p99-over-alone", "3"], "--find-max"),
         (&[], "--loops"),
         (&["--loops", "2", "--speed", "-1"], "--speed"),
         (&["--loops", "abc"], "--loops"),
@@ -398,10 +402,63 @@ fn find_max_reports_the_largest_fleet_that_held() {
             }
         }
     }
+    assert_eq!(r["bound"]["kind"], "absolute");
+    assert_eq!(r["bound"]["max_p99_us"][0], 2000.0);
     // The figure's input is there.
     let saved: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("find_max.json")).unwrap()).unwrap();
     assert_eq!(saved["max_loops"], r["max_loops"]);
     let _ = std::fs::remove_dir_all(&dir);
+    assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// `--find-max --max-p99-over-alone K`: each search's bound is K × the p99 of its own first
+/// probe, one loop alone, in the same run; every probe that held is within it.
+#[test]
+fn find_max_relative_to_one_loop_alone_takes_its_bound_from_the_first_probe() {
+    let _s = serial();
+    let id = run_id("frel");
+    let root = root(&id);
+    let root_s = root.to_str().unwrap().to_string();
+    let args = [
+        "fleet",
+        "--find-max",
+        "--max-loops",
+        "2",
+        "--t-end",
+        "2",
+        "--speed",
+        "4",
+        "--json",
+        "--max-p99-over-alone",
+        "50",
+        "--run-id",
+        &id,
+        "--root",
+        &root_s,
+    ];
+    let out = kairos(&args, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r = json(&out);
+    let b = &r["bound"];
+    assert_eq!(b["kind"], "relative", "{r}");
+    assert_eq!(b["multiple"], 50.0);
+    let probes = r["probes"].as_array().unwrap();
+    for (i, trigger) in ["paper", "periodic"].iter().enumerate() {
+        let mine: Vec<&Value> = probes.iter().filter(|p| p["trigger"] == *trigger).collect();
+        assert_eq!(mine[0]["loops"], 1, "{trigger}");
+        if mine[0]["held"] != true {
+            assert!(b["alone_p99_us"][i].is_null(), "{r}");
+            continue;
+        }
+        let alone = mine[0]["p99_us"].as_f64().unwrap();
+        assert_eq!(b["alone_p99_us"][i].as_f64(), Some(alone), "{r}");
+        let bound = b["max_p99_us"][i].as_f64().unwrap();
+        assert!((bound - 50.0 * alone).abs() < 1e-9 * bound, "{r}");
+        for p in mine.iter().filter(|p| p["held"] == true) {
+            assert!(p["p99_us"].as_f64().unwrap() <= bound, "{p}");
+        }
+    }
     assert!(leftovers(&id, &root).is_empty(), "{:?}", leftovers(&id, &root));
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -68,8 +68,10 @@ pub struct FindMax {
     pub stopped: [String; 2],
     /// The search's ceiling and what set it.
     pub ceiling: (usize, String),
-    /// The bound on the pooled p99, ms.
+    /// The bound on the pooled p99, ms (absolute: `--max-p99-ms`).
     pub max_p99_ms: f64,
+    /// The bound each search used: absolute, or relative to one loop alone.
+    pub bound: Bound,
     /// Plant seconds per wall second.
     pub speed: f64,
     /// Plant seconds each probe ran.
@@ -80,6 +82,20 @@ pub struct FindMax {
     /// fleets that held among the probes that finished (a search not started is 0, its
     /// `stopped` says so; the ratio is null).
     pub status: String,
+}
+
+/// The latency bound of a search: `--max-p99-ms`, or `--max-p99-over-alone K` × the p99 of
+/// one loop alone (the search's first probe), per trigger [self-triggered, periodic].
+#[derive(Debug, Clone, Serialize)]
+pub struct Bound {
+    /// "absolute" or "relative".
+    pub kind: String,
+    /// K (relative).
+    pub multiple: Option<f64>,
+    /// One loop's pooled p99 alone, µs (relative; null where that probe did not hold).
+    pub alone_p99_us: [Option<f64>; 2],
+    /// The bound the search used, µs.
+    pub max_p99_us: [Option<f64>; 2],
 }
 
 /// Why a fleet did not hold (None: it held).
@@ -128,12 +144,22 @@ fn search(
     seed: u64,
     ceiling: usize,
     probes: &mut Vec<Probe>,
-) -> Result<(usize, String)> {
-    let max_p99_us = fa.max_p99_ms * 1e3;
-    let try_n = |n: usize, probes: &mut Vec<Probe>| -> Result<Option<String>> {
+) -> Result<(usize, String, Option<f64>, f64)> {
+    // Relative: the first probe (one loop) sets the bound, and holds unless it missed a
+    // deadline, lost messages or failed.
+    let mut max_p99_us = match fa.max_p99_over_alone {
+        Some(_) => f64::INFINITY,
+        None => fa.max_p99_ms * 1e3,
+    };
+    let mut alone = None;
+    let mut try_n = |n: usize, probes: &mut Vec<Probe>| -> Result<Option<String>> {
         let p = plan.with_loops(n, seed, fa.sync);
         let r = run::run_fleet(&p, periodic)?;
         let why = verdict(&r, max_p99_us);
+        if let (Some(k), None, 1) = (fa.max_p99_over_alone, alone, n) {
+            alone = r.latency_us.map(|l| l.p99).filter(|_| why.is_none());
+            max_p99_us = alone.map_or(0.0, |a| k * a);
+        }
         let pr = probe(&r, why.clone());
         eprintln!(
             "  {:<10} {:>5} loops: {}",
@@ -162,7 +188,7 @@ fn search(
         n = (n * 2).min(ceiling);
     }
     let Some(mut hi) = bad else {
-        return Ok((good, format!("the ceiling ({ceiling} loops) held")));
+        return Ok((good, format!("the ceiling ({ceiling} loops) held"), alone, max_p99_us));
     };
     while hi - good > (good / 16).max(1) {
         let mid = good + (hi - good) / 2;
@@ -174,12 +200,20 @@ fn search(
             }
         }
     }
-    Ok((good, why_bad))
+    Ok((good, why_bad, alone, max_p99_us))
 }
 
 /// `--max-p99-ms` and the search's ceiling (`--max-loops`, else what the system allows),
 /// checked before anything starts.
 fn check_bounds(fa: &FleetArgs) -> Result<(usize, String)> {
+    if let Some(k) = fa.max_p99_over_alone {
+        if !(k.is_finite() && (1.0..=1000.0).contains(&k)) {
+            return Err(user_msg(format!(
+                "--max-p99-over-alone: must be in [1, 1000], got {}",
+                kairos_core::error::shown(k)
+            )));
+        }
+    }
     if !(fa.max_p99_ms.is_finite() && fa.max_p99_ms > 0.0 && fa.max_p99_ms <= 60_000.0) {
         return Err(user_msg(format!(
             "--max-p99-ms: must be in (0, 60000] ms, got {}",
@@ -228,11 +262,23 @@ pub fn cmd(
     let out_dir = out.map(|d| crate::cmd::sim::OutDir::prepare("--out", &d)).transpose()?;
     crate::demo::supervisor::catch_signals();
     let mut probes = Vec::new();
-    let (st, why_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
+    let (st, why_st, alone_st, bound_st) = search(&plan, false, fa, run.seed, ceiling.0, &mut probes)?;
     // Interrupted, it still says what it measured (the probes that finished).
-    let (pe, why_pe) = match interrupted() {
+    let (pe, why_pe, alone_pe, bound_pe) = match interrupted() {
         None => search(&plan, true, fa, run.seed, ceiling.0, &mut probes)?,
-        Some(_) => (0, "not searched: interrupted".into()),
+        Some(_) => (0, "not searched: interrupted".into(), None, f64::NAN),
+    };
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let bound = Bound {
+        kind: if fa.max_p99_over_alone.is_some() {
+            "relative"
+        } else {
+            "absolute"
+        }
+        .into(),
+        multiple: fa.max_p99_over_alone,
+        alone_p99_us: [alone_st, alone_pe],
+        max_p99_us: [finite(bound_st), finite(bound_pe)],
     };
     let code = interrupted();
     let out = FindMax {
@@ -246,6 +292,7 @@ pub fn cmd(
         stopped: [why_st, why_pe],
         ceiling,
         max_p99_ms: fa.max_p99_ms,
+        bound,
         speed: plan.opts.speed,
         t_end_s: plan.setup.sim.t_end_s,
         probes,
@@ -269,9 +316,22 @@ fn print_text(out: &FindMax) {
     if out.status != "ok" {
         println!("INTERRUPTED: what the probes that finished measured (the largest that held so far)");
     }
+    let b = &out.bound;
+    let bound = match b.multiple {
+        None => format!("pooled p99 ≤ {} ms", out.max_p99_ms),
+        Some(k) => {
+            let us = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
+            format!(
+                "pooled p99 ≤ {k} × one loop's alone: {} µs × {k} for {}, {} µs × {k} for periodic",
+                us(b.alone_p99_us[0]),
+                out.trigger,
+                us(b.alone_p99_us[1])
+            )
+        }
+    };
     println!(
-        "largest fleet at period {} s (no deadline miss, pooled p99 ≤ {} ms): {} {} loops, periodic {} loops",
-        m.period_s, out.max_p99_ms, out.trigger, m.self_triggered, m.periodic
+        "largest fleet at period {} s (no deadline miss, {bound}): {} {} loops, periodic {} loops",
+        m.period_s, out.trigger, m.self_triggered, m.periodic
     );
     println!("  {} stopped at {}", out.trigger, out.stopped[0]);
     println!("  periodic stopped at {}", out.stopped[1]);

@@ -50,6 +50,11 @@ pub struct FleetArgs {
     /// The latency bound of --find-max, wall ms.
     #[arg(long, allow_negative_numbers = true, default_value_t = 2.0)]
     pub max_p99_ms: f64,
+    /// --find-max's latency bound relative to the machine: the pooled p99 at most K × the p99
+    /// of one loop alone, measured first (the search's one-loop probe) in the same run for each
+    /// trigger; replaces --max-p99-ms (K in [1, 1000]).
+    #[arg(long, value_name = "K", allow_negative_numbers = true, requires = "find_max")]
+    pub max_p99_over_alone: Option<f64>,
 }
 
 /// A fleet checked before anything starts.
