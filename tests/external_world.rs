@@ -179,7 +179,8 @@ fn a_killed_world_restarted_by_the_demo_is_rejoined_and_the_loop_goes_on() {
     assert!(u(w, &["steps_without_world"]) > 0, "{w}");
     assert!(u(w, &["states_received"]) <= u(w, &["states_published"]), "{w}");
     // Safe from the kill (at the plant time the world last reached) to the first command
-    // after the new world's hello: within two periods of its restart.
+    // after the new world's hello: within 0.6 s of its restart (two periods and the time a
+    // new world takes to start and answer, at 5x).
     let ev: Vec<&Value> = r["safe_events"]
         .as_array()
         .unwrap()
