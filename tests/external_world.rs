@@ -179,8 +179,9 @@ fn a_killed_world_restarted_by_the_demo_is_rejoined_and_the_loop_goes_on() {
     assert!(u(w, &["steps_without_world"]) > 0, "{w}");
     assert!(u(w, &["states_received"]) <= u(w, &["states_published"]), "{w}");
     // Safe from the kill (at the plant time the world last reached) to the first command
-    // after the new world's hello: within 0.6 s of its restart (two periods and the time a
-    // new world takes to start and answer, at 5x).
+    // after the new world's hello: after its restart, and within 2 s of it (the new world's
+    // start-up — exec, iceoryx2 node, ports, hello — took 0.1–0.6 s of plant time at 5x here;
+    // a run that never rejoined stays safe to its end, 6 s on).
     let ev: Vec<&Value> = r["safe_events"]
         .as_array()
         .unwrap()
@@ -194,7 +195,7 @@ fn a_killed_world_restarted_by_the_demo_is_rejoined_and_the_loop_goes_on() {
     );
     assert!((from - at).abs() < 0.1, "killed at {at}, safe at {from}: {r}");
     assert!(
-        until >= back - 0.05 && until < back + 2.0 * 0.05 + 0.5,
+        until >= back - 0.05 && until < back + 2.0,
         "back at {back}, safe until {until}: {r}"
     );
     // The run went on to its end (10 000 steps), each step a state received, one the queue
