@@ -239,6 +239,10 @@ impl Watch<'_> {
             match self.sp.spawn(role, true) {
                 Ok(child) => {
                     l.replace(k, child);
+                    if role == Role::World {
+                        // The new world has a pid of its own: stalls are watched on it.
+                        self.world_pid = None;
+                    }
                     self.restarts_of[ri] += 1;
                     self.restarts += 1;
                     if let Some(i) = rec {
