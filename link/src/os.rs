@@ -86,39 +86,42 @@ pub fn pin_to_cpu(cpu: usize) -> bool {
     }
 }
 
-/// Ask for SCHED_FIFO at `priority` (needs CAP_SYS_NICE or root). Returns whether granted.
+/// Ask for SCHED_FIFO at `priority` for this thread (needs CAP_SYS_NICE or root). Returns
+/// whether granted.
 pub fn realtime_priority(priority: i32) -> bool {
-    let p = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: valid sched_param; pid 0 is this process.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
+    set_fifo(priority).is_ok()
 }
 
 /// This thread at SCHED_FIFO `prio` with a 1 ns timer slack (`prctl(PR_SET_TIMERSLACK)`):
 /// threads it starts later inherit both. The refusal names the limit that refused it.
 pub fn fifo_this_thread(prio: i32) -> Result<(), String> {
-    let param = libc::sched_param { sched_priority: prio };
-    // SAFETY: the calling thread's own handle and a valid sched_param.
-    let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-    if r != 0 {
-        let mut lim = libc::rlimit {
-            rlim_cur: 0,
-            rlim_max: 0,
-        };
-        // SAFETY: a valid rlimit to fill.
-        unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) };
-        return Err(format!(
-            "SCHED_FIFO {prio} refused: {} (RLIMIT_RTPRIO {}, uid {}; needs root, CAP_SYS_NICE or `ulimit -r` ≥ {prio})",
-            std::io::Error::from_raw_os_error(r),
-            lim.rlim_cur,
-            // SAFETY: no arguments, cannot fail.
-            unsafe { libc::getuid() }
-        ));
-    }
+    set_fifo(prio)?;
     // SAFETY: prctl with an integer argument.
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
     Ok(())
+}
+
+/// This thread at SCHED_FIFO `prio`; the refusal names the limit that refused it.
+fn set_fifo(prio: i32) -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: prio };
+    // SAFETY: the calling thread's own handle and a valid sched_param.
+    let r = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if r == 0 {
+        return Ok(());
+    }
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: a valid rlimit to fill.
+    unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) };
+    Err(format!(
+        "SCHED_FIFO {prio} refused: {} (RLIMIT_RTPRIO {}, uid {}; needs root, CAP_SYS_NICE or `ulimit -r` ≥ {prio})",
+        std::io::Error::from_raw_os_error(r),
+        lim.rlim_cur,
+        // SAFETY: no arguments, cannot fail.
+        unsafe { libc::getuid() }
+    ))
 }
 
 /// Whether this process may run a thread at SCHED_FIFO `prio` (tried in a thread that ends at
