@@ -241,23 +241,18 @@ impl<S: Transport> ExternalWorld<S> {
         let (Some(limit), Some(scope)) = (self.rejoin, self.scope.clone()) else {
             return false;
         };
+        let never = || format!("it left, and no world came back within {:.0} s", limit.as_secs_f64());
         if self.wall_per_plant.is_none() {
             let left = limit.saturating_sub(since.elapsed());
             if kairos_link::wait_until("another world", left, || Ok(self.there(&scope))).is_err() {
-                self.lose(format!(
-                    "it left, and no world came back within {:.0} s",
-                    limit.as_secs_f64()
-                ));
+                self.lose(never());
                 return false;
             }
         } else if looked.elapsed() < Duration::from_millis(20) {
             return false;
         } else if !self.there(&scope) {
             if since.elapsed() > limit {
-                self.lose(format!(
-                    "it left, and no world came back within {:.0} s",
-                    limit.as_secs_f64()
-                ));
+                self.lose(never());
             }
             self.away = Some((since, Instant::now()));
             return false;

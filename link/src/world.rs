@@ -172,35 +172,7 @@ fn serve_in(scope: &RunScope, world: &mut dyn World, idle: Duration) -> Result<S
         if input.flags & WORLD_END != 0 {
             return Ok(done(&port, true));
         }
-        let applied = now_ns();
-        if !w.greeted && (input.flags & WORLD_FREE != 0 || input.to_step > w.step) {
-            continue; // an actuator that has not met this world (it came back after one died)
-        }
-        if input.flags & WORLD_FREE != 0 {
-            // The same u again (the actuator's keep-alive) keeps its first read's stamp.
-            let applied = match &w.free {
-                Some(f) if f.input.u == input.u => f.applied_ns,
-                _ => applied,
-            };
-            w.free = Some(Free {
-                input,
-                applied_ns: applied,
-            });
-            w.pace(&port, world, m)?;
-            continue;
-        }
-        w.free = None;
-        let u = &input.u[..(input.m as usize).min(MAX_M)];
-        if input.to_step <= w.step {
-            port.publish(&input, w.step, &w.x, m, applied)?;
-            w.greeted = true;
-            continue;
-        }
-        while w.step < input.to_step {
-            w.x = world.step(u, input.dt);
-            w.step += 1;
-            port.publish(&input, w.step, &w.x, m, applied)?;
-        }
+        w.take(input, &port, world, m)?;
     }
 }
 
@@ -247,6 +219,41 @@ impl Serving {
         }
         sleep_until_ns(due);
         port.inputs.next()
+    }
+
+    /// Answer an input (not the run's end): hold a self-paced one and take what is due; in
+    /// lockstep, step to its `to_step`, publishing each state, or answer with the state where
+    /// the world is (a hello).
+    fn take(&mut self, input: WorldInput, port: &WorldPort, world: &mut dyn World, m: usize) -> Result<(), LinkError> {
+        let applied = now_ns();
+        let free = input.flags & WORLD_FREE != 0;
+        if !self.greeted && (free || input.to_step > self.step) {
+            return Ok(()); // an actuator that has not met this world (it came back after one died)
+        }
+        if free {
+            // The same u again (the actuator's keep-alive) keeps its first read's stamp.
+            let applied = match &self.free {
+                Some(f) if f.input.u == input.u => f.applied_ns,
+                _ => applied,
+            };
+            self.free = Some(Free {
+                input,
+                applied_ns: applied,
+            });
+            return self.pace(port, world, m);
+        }
+        self.free = None;
+        let u = &input.u[..(input.m as usize).min(MAX_M)];
+        if input.to_step <= self.step {
+            self.greeted = true;
+            return port.publish(&input, self.step, &self.x, m, applied);
+        }
+        while self.step < input.to_step {
+            self.x = world.step(u, input.dt);
+            self.step += 1;
+            port.publish(&input, self.step, &self.x, m, applied)?;
+        }
+        Ok(())
     }
 
     /// Take every step that is due (a world that fell behind catches up at once).
