@@ -114,23 +114,19 @@ fn a_world_that_publishes_nan_once_is_refused_and_the_plant_goes_safe_until_the_
     counts_agree(&r, 10_000);
 }
 
+/// A 10 s realtime demo at 5× through the example world, killed at 4 s (`kill-world@4`),
+/// with `extra` flags: its exit code and report (nothing left behind).
+fn killed_world_demo(tag: &str, extra: &[&str]) -> (Option<i32>, Value) {
+    let cmd = world_bin();
+    let mut args = vec!["--t-end", "10", "--speed", "5", "--no-baseline", "--world-cmd", &cmd];
+    args.extend_from_slice(&["--fault", "kill-world@4"]);
+    args.extend_from_slice(extra);
+    failing_demo(tag, &args)
+}
+
 #[test]
 fn a_killed_world_puts_the_plant_safe_and_the_run_fails_saying_so() {
-    let cmd = world_bin();
-    let (code, r) = failing_demo(
-        "wk",
-        &[
-            "--t-end",
-            "10",
-            "--speed",
-            "5",
-            "--no-baseline",
-            "--world-cmd",
-            &cmd,
-            "--fault",
-            "kill-world@4",
-        ],
-    );
+    let (code, r) = killed_world_demo("wk", &[]);
     assert_eq!(code, Some(1), "{r}");
     assert_eq!(r["status"], "failed", "{r}");
     let f = &r["faults"][0];
@@ -145,25 +141,7 @@ fn a_killed_world_puts_the_plant_safe_and_the_run_fails_saying_so() {
 
 #[test]
 fn a_killed_world_restarted_by_the_demo_is_rejoined_and_the_loop_goes_on() {
-    let cmd = world_bin();
-    let (code, r) = failing_demo(
-        "wr",
-        &[
-            "--t-end",
-            "10",
-            "--speed",
-            "5",
-            "--no-baseline",
-            "--trigger",
-            "periodic",
-            "--world-cmd",
-            &cmd,
-            "--restart",
-            "on-failure",
-            "--fault",
-            "kill-world@4",
-        ],
-    );
+    let (code, r) = killed_world_demo("wr", &["--trigger", "periodic", "--restart", "on-failure"]);
     assert_eq!(code, Some(0), "{r}");
     assert_eq!(r["status"], "ok", "{r}");
     assert_eq!(r["restarts"], 1, "{r}");

@@ -349,6 +349,27 @@ fn a_killed_sensor_fails_its_loop_only_and_a_stalled_controller_recovers() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// `kairos fleet --find-max` with a ceiling of 2 loops, 2 s probes at 4×, run `id` under
+/// `root`, and `extra`: its report (it must exit 0).
+fn small_find_max(id: &str, root: &str, extra: &[&str]) -> Value {
+    let mut args = vec![
+        "fleet",
+        "--find-max",
+        "--max-loops",
+        "2",
+        "--t-end",
+        "2",
+        "--speed",
+        "4",
+        "--json",
+    ];
+    args.extend_from_slice(&["--run-id", id, "--root", root]);
+    args.extend_from_slice(extra);
+    let out = kairos(&args, Duration::from_secs(120));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    json(&out)
+}
+
 /// `--find-max` under a small ceiling: the answer is the largest probe that held, every held
 /// probe met the bounds, and a probe that did not hold says why.
 #[test]
@@ -359,26 +380,7 @@ fn find_max_reports_the_largest_fleet_that_held() {
     let root_s = root.to_str().unwrap().to_string();
     let dir = root.join("out");
     let dir_s = dir.to_str().unwrap().to_string();
-    let args = [
-        "fleet",
-        "--find-max",
-        "--max-loops",
-        "2",
-        "--t-end",
-        "2",
-        "--speed",
-        "4",
-        "--json",
-        "--out",
-        &dir_s,
-        "--run-id",
-        &id,
-        "--root",
-        &root_s,
-    ];
-    let out = kairos(&args, Duration::from_secs(120));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let r = json(&out);
+    let r = small_find_max(&id, &root_s, &["--out", &dir_s]);
     assert_eq!(r["ceiling"][0], 2);
     let probes = r["probes"].as_array().unwrap();
     for (trigger, key) in [("paper", "self_triggered"), ("periodic", "periodic")] {
@@ -420,26 +422,7 @@ fn find_max_relative_to_one_loop_alone_takes_its_bound_from_the_first_probe() {
     let id = run_id("frel");
     let root = root(&id);
     let root_s = root.to_str().unwrap().to_string();
-    let args = [
-        "fleet",
-        "--find-max",
-        "--max-loops",
-        "2",
-        "--t-end",
-        "2",
-        "--speed",
-        "4",
-        "--json",
-        "--max-p99-over-alone",
-        "50",
-        "--run-id",
-        &id,
-        "--root",
-        &root_s,
-    ];
-    let out = kairos(&args, Duration::from_secs(120));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let r = json(&out);
+    let r = small_find_max(&id, &root_s, &["--max-p99-over-alone", "50"]);
     let b = &r["bound"];
     assert_eq!(b["kind"], "relative", "{r}");
     assert_eq!(b["multiple"], 50.0);
