@@ -15,9 +15,9 @@ below with ctypes, byte for byte as `link/src/payload.rs` lays them out, and the
 `link/tests/layout.rs` pins those sizes and offsets (and reads this file's `_fields_`), so the
 two cannot drift apart silently.
 
-The tap is a passive extra subscriber, as `kairos watch` is (src/cmd/watch.rs): it publishes
+The tap is a passive extra subscriber, as `kairos watch` is (src/cmd/watch/mod.rs): it publishes
 nothing, opens no event service, claims no role, and joins a service only when joining cannot
-make a role see a peer that is not there (see `_may_join`). A tap that stops reading does not
+change what a role does (see `_may_join`). A tap that stops reading does not
 hold the loop up (its publishers skip a full subscriber queue, link/src/channel.rs `Tx::open`):
 after 256 messages of one service it misses messages, which the `seq` gaps show. `follow()` and
 `poll()` read everything pending.
@@ -260,16 +260,21 @@ class Tap:
 
     @staticmethod
     def _may_join(name: str, subscribers: int) -> bool:
-        """Whether subscribing to `name` now leaves every role's start-up wait unchanged.
+        """Whether subscribing to `name` now leaves every role's start-up unchanged.
 
         Each role waits until its services have their peers (sensor/src/driver.rs
-        `connected`, controller and actuator `await_peers`) by counting subscribers. The
-        sample service is safe at once: the sensor also waits for the controller's schedule
-        publisher, which the controller opens after its sample subscriber. The others only
-        once their own consumer is there (the actuator on commands, the sensor on schedules
-        and the plant): before that, an extra subscriber would count as that role.
+        `connected`, controller and actuator `await_peers`) by counting subscribers, so an
+        early subscriber can end a role's wait sooner. For `sample`, `command` and `schedule`
+        that changes nothing: nothing is published on them before the sensor's first sample,
+        and the sensor sends it only once the controller's schedule publisher (opened after
+        its sample subscriber, controller/src/driver.rs `Ports::open`) and the actuator's plant
+        publisher (opened after its command subscriber, actuator/src/driver.rs `Ports::open`)
+        are there. So they are joined as soon as they exist, and the tap sees the first
+        command too (joined once the actuator was in, it could miss it: the first sample goes
+        within a millisecond of that). `plant` only once the sensor is on it: the actuator
+        starts stepping its plant when it sees a plant subscriber.
         """
-        return name == SAMPLE or subscribers >= 1
+        return name != PLANT or subscribers >= 1
 
     def _join(self) -> None:
         """Subscribe to every service it may join now (call again until all are joined)."""

@@ -7,12 +7,17 @@
 //!   checks read only the roles' claims, and the last role to leave cleans up as before;
 //! - it publishes nothing and opens no event service (no notifier, listener or publisher
 //!   count moves; it never wakes a role);
-//! - it joins a service only when joining cannot stand in for a missing role: the roles see
-//!   their peers by counting subscribers, so watch subscribes to `command`, `schedule` and
-//!   `plant` only once their own consumer is there ([`kairos_link::channel::Observer::join`]).
-//!   `sample` is joined at once, to see the first sample: the sensor also waits for the
-//!   controller's schedule publisher, which the controller opens after its sample subscriber
-//!   (controller/src/driver.rs `Ports::open`), so an early subscriber cannot start it sooner;
+//! - it joins a service only when joining cannot change what a role does: the roles see
+//!   their peers by counting subscribers, so an early subscriber can end a role's start-up
+//!   wait sooner. For `sample`, `command` and `schedule` that changes nothing: nothing is
+//!   published on them before the sensor's first sample, and the sensor sends it only once
+//!   the controller's schedule publisher (opened after its sample subscriber,
+//!   controller/src/driver.rs `Ports::open`) and the actuator's plant publisher (opened after
+//!   its command subscriber, actuator/src/driver.rs `Ports::open`) are there. Those three are
+//!   joined as soon as they exist, so watch sees the first command too (joined once the
+//!   actuator was in, it could miss it: the first sample goes within a millisecond of that).
+//!   `plant` only once its own consumer, the sensor, is there: the actuator starts stepping
+//!   its plant when it sees a plant subscriber ([`kairos_link::channel::Observer::join`]);
 //! - the services allow 4 subscribers each (link/src/channel.rs) and the roles use one: a
 //!   watch (and a Python tap) fit beside them.
 //!
@@ -253,7 +258,7 @@ fn join<T: kairos_link::Payload>(
     qos: Qos,
 ) -> Result<(), LinkError> {
     if slot.is_none() {
-        let needs_consumer = name != names::SAMPLE;
+        let needs_consumer = name == names::PLANT;
         match Observer::join(node, name, qos, needs_consumer)? {
             Ok(o) => *slot = Some(o),
             Err(NotYet::NoService | NotYet::NoConsumer | NotYet::Full) => {}
