@@ -253,6 +253,11 @@ pub struct RunArgs {
     /// training box Ω (Bellman-error extrapolation; `irl` replays its intervals instead).
     #[arg(long)]
     pub extrapolate: bool,
+    /// Where online `irl` takes the input map B from: auto (fitted to the recorded intervals
+    /// once they determine it, the model's g(0) until then; the default) | estimate (fitted;
+    /// no update until they determine it) | model (g(0) of the model).
+    #[arg(long)]
+    pub irl_b: Option<kairos_core::irl::InputMap>,
     /// The initial state V1,V2,… of the plant (default: the plant's x0; training boxes and
     /// the trigger's constants stay the plant's).
     #[arg(long, allow_hyphen_values = true, value_delimiter = ',')]
@@ -288,6 +293,7 @@ impl RunArgs {
         c.pushes = self.push.clone();
         c.guard_period_s = self.guard_period;
         c.extrapolate = self.extrapolate;
+        c.irl_b = self.irl_b;
         c.x0 = self.x0.clone();
         c.predict = self.predict;
         c.check_period_s = self.check_period;

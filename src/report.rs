@@ -30,7 +30,7 @@ fn region_states(setup: &Setup) -> Vec<Vec<f64>> {
 /// Where weights `w` stand against the Riccati solutions of the model's and the world's
 /// linearisations (relative distances ‖w − w*‖/‖w*‖), and the HJB residual on the world: the
 /// diagnostics of a learning critic (docs/learning.md).
-pub fn learning(setup: &Setup, w: &[f64]) -> Value {
+pub fn learning(setup: &Setup, w: &[f64], id: Option<&kairos_core::irl::Identification>) -> Value {
     let care = |p| kairos_core::train::care_weights(p, &setup.basis);
     let (model, world) = (care(&setup.plant), care(&setup.world.plant));
     let dist = |r: &Option<Vec<f64>>| r.as_ref().map(|r| kairos_core::linalg::rel_dist(w, r));
@@ -45,7 +45,20 @@ pub fn learning(setup: &Setup, w: &[f64]) -> Value {
         "error_vs_world_care": dist(&world),
         "hjb_residual_world": residual_world,
         "extrapolate": setup.controller.critic().extrapolation().map(|e| e.len()),
+        "input_map": id.map(|i| i.input_map),
+        "excitation": id.and_then(|i| i.excitation),
+        "updates_refused": id.map(|i| i.updates_refused),
+        "model_b_updates": id.map(|i| i.model_b_updates),
+        "b_estimate": id.and_then(|i| i.b_estimate.clone()),
+        "world_b": id.map(|_| g_at_origin(&setup.world.plant)),
     })
+}
+
+/// g(0) of `plant` (n × m, row-major).
+fn g_at_origin(plant: &kairos_core::Plant) -> Vec<f64> {
+    let mut g = [0.0; kairos_core::MAX_N * kairos_core::MAX_M];
+    plant.g(&vec![0.0; plant.n], &mut g);
+    g[..plant.n * plant.m].to_vec()
 }
 
 /// The `sim` JSON object (its keys: docs/traces.md).
@@ -97,7 +110,10 @@ pub fn sim_json(setup: &Setup, r: &SimReport) -> Value {
     obj.insert("band_min_s".into(), json!(lo));
     obj.insert("band_max_s".into(), json!(hi));
     obj.insert("hjb_residual".into(), json!(residual_of(setup, &r.weights)));
-    obj.insert("learning".into(), learning(setup, &r.weights));
+    obj.insert(
+        "learning".into(),
+        learning(setup, &r.weights, r.identification.as_ref()),
+    );
     if let Some(tr) = &setup.train {
         obj.insert(
             "train".into(),

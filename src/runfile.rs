@@ -42,7 +42,7 @@ pub fn table_of(cmd: &str, flag: &str) -> &'static str {
     match flag {
         "plant" | "basis" | "region" | "states" | "init" => "plant",
         "world" | "world-cmd" | "noise" | "seed" | "push" | "x0" | "mismatch" | "noises" => "world",
-        "critic" | "gain" | "extrapolate" | "u-max" => "critic",
+        "critic" | "gain" | "extrapolate" | "irl-b" | "u-max" => "critic",
         "trigger" | "predict" | "check-period" | "beta" | "theta" | "delta" | "lambda" | "period" | "sigma"
         | "cost-budget" | "epsilon" | "max-interval" | "min-interval" | "event-check" | "grid" | "no-grid"
         | "guard-period" | "deltas" | "sigmas" | "check-periods" | "betas" | "triggers" => "trigger",

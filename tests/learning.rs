@@ -11,7 +11,7 @@ use common::{demo, json, kairos};
 use serde_json::Value;
 
 const T: Duration = Duration::from_secs(120);
-/// A world whose f differs from the model's by 20 % (g, which online IRL is given, is the same).
+/// A world whose f differs from the model's by 20 % (g is the same).
 const HEAVIER_GRAVITY: &str = "pendulum:gravity*1.2";
 
 fn run(args: &[&str]) -> Value {
@@ -120,12 +120,11 @@ fn online_irl_converges_from_w0_in_one_self_triggered_run_to_the_worlds_care() {
         assert!(em >= 0.08, "{world}: only {em:.4} off the model's");
         assert!(v["settled"].as_bool().unwrap(), "{world}");
     }
-    // mass × 1.2 (g × 0.83) misses the 5 % target: 9.24 % off the world's CARE
-    // (docs/learning.md: the evaluation's B = g(0) of the model). This fences the present
-    // value, not the target.
+    // mass × 1.2 (g × 0.83): 9.24 % off the world's CARE with the model's B, 2.45 % with the
+    // estimated one (docs/learning.md, "Estimating B").
     let mass = sim("pendulum:mass*1.2");
     let ew = f(&mass, &["learning", "error_vs_world_care"]);
-    assert!(ew < 0.12, "mass × 1.2: {ew:.4} off the world's CARE (was 0.0924)");
+    assert!(ew <= 0.05, "mass × 1.2: {ew:.4} off the world's CARE");
     assert!(mass["settled"].as_bool().unwrap());
     // Its default trigger is predictive (the paper's is refused, see below), and a push or a
     // little noise does not stop it learning.
@@ -152,6 +151,153 @@ fn online_irl_converges_from_w0_in_one_self_triggered_run_to_the_worlds_care() {
     ]);
     let e = f(&crane, &["learning", "error_vs_world_care"]);
     assert!(e <= 0.05, "crane: {e:.4} off its CARE");
+}
+
+/// `sim --critic irl` on `plant` in world `world` (extra flags after), its JSON.
+fn irl_sim(plant: &str, world: &str, extra: &[&str]) -> Value {
+    let mut a = vec!["sim", "--json", "--critic", "irl", "--plant", plant, "--world", world];
+    a.extend_from_slice(extra);
+    run(&a)
+}
+
+/// The worlds ±20 % in each of `params` of `plant`.
+fn worlds(plant: &str, params: &[&str]) -> Vec<String> {
+    let mut v = Vec::new();
+    for p in params {
+        for k in ["0.8", "1.2"] {
+            v.push(format!("{plant}:{p}*{k}"));
+        }
+    }
+    v
+}
+
+/// The inverted pendulum's plant file with an admissible W0 (2 × its CARE's weights: online
+/// irl needs a stabilising initial policy, and the file has none).
+fn inverted_pendulum_with_w0() -> (std::path::PathBuf, tempfile_dir::Dir) {
+    let dir = tempfile_dir::Dir::new("irl-ip");
+    let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/plants/inverted-pendulum.toml")).unwrap();
+    let path = dir.0.join("ip.toml");
+    std::fs::write(&path, format!("{src}\n[critic]\nw0 = [8.5, 2.55, 0.35]\n")).unwrap();
+    (path, dir)
+}
+
+mod tempfile_dir {
+    /// A directory removed when dropped.
+    pub struct Dir(pub std::path::PathBuf);
+    impl Dir {
+        pub fn new(tag: &str) -> Dir {
+            let d = std::env::temp_dir().join(format!("kairos-{tag}-{}", std::process::id()));
+            std::fs::create_dir_all(&d).unwrap();
+            Dir(d)
+        }
+    }
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+#[test]
+fn online_irl_estimating_b_is_within_5_percent_of_every_20_percent_worlds_care() {
+    // The targets of docs/learning.md, "Estimating B": one 50 s run from W0 on every ±20 %
+    // world of the pendulum, the crane and the inverted pendulum file, the default `--irl-b
+    // auto` (measured worst: 4.19 %, 3.06 %, 0.02 %). The excitation is reported.
+    let pendulum = worlds("pendulum", &["mass", "length", "friction", "gravity"]);
+    let crane = worlds("crane", &["cart_mass", "load_mass", "length", "gravity"]);
+    let (ip, _dir) = inverted_pendulum_with_w0();
+    let ip = ip.to_str().unwrap().to_string();
+    let ip_worlds = worlds(&ip, &["mass", "length", "friction", "gravity"]);
+    let runs = pendulum
+        .iter()
+        .map(|w| ("pendulum", w.as_str(), vec![]))
+        .chain(crane.iter().map(|w| ("crane", w.as_str(), vec![])))
+        .chain(
+            ip_worlds
+                .iter()
+                .map(|w| (ip.as_str(), w.as_str(), vec!["--t-end", "50"])),
+        );
+    for (plant, world, extra) in runs {
+        let v = irl_sim(plant, world, &extra);
+        let e = f(&v, &["learning", "error_vs_world_care"]);
+        assert!(e <= 0.05, "{world}: {e:.4} off the world's CARE");
+        assert_eq!(v["learning"]["input_map"], "auto");
+        assert!(f(&v, &["learning", "excitation"]) >= 1e-4, "{world}: {}", v["learning"]);
+        assert!(v["settled"].as_bool().unwrap(), "{world}");
+    }
+    // The model's B misses where g differs: mass × 1.2 and length × 1.2 of the pendulum end
+    // more than 5 % off with it (9.24 %, 10.7 %), the crane's length × 0.8 19.9 %.
+    for (plant, world) in [
+        ("pendulum", "pendulum:mass*1.2"),
+        ("pendulum", "pendulum:length*1.2"),
+        ("crane", "crane:length*0.8"),
+    ] {
+        let model = irl_sim(plant, world, &["--irl-b", "model"]);
+        let e = f(&model, &["learning", "error_vs_world_care"]);
+        assert!(e > 0.05, "{world}: with the model's B only {e:.4} off");
+        assert_eq!(model["learning"]["excitation"], Value::Null);
+    }
+}
+
+#[test]
+fn irl_says_when_the_intervals_do_not_determine_b() {
+    // A generated stable plant from W0 = 0: u ≡ 0, so nothing tells B apart. `estimate`
+    // refuses every update (counted) with excitation 0; `auto` learns with the model's B.
+    let out = kairos(&["plant", "--linear", "4", "--seed", "1"], T);
+    assert!(out.status.success());
+    let dir = tempfile_dir::Dir::new("irl-lin");
+    let path = dir.0.join("lin4.toml");
+    std::fs::write(&path, &out.stdout).unwrap();
+    let p = path.to_str().unwrap();
+    let strict = irl_sim(p, p, &["--irl-b", "estimate", "--t-end", "50"]);
+    assert_eq!(
+        strict["learning"]["excitation"].as_f64(),
+        Some(0.0),
+        "{}",
+        strict["learning"]
+    );
+    assert!(strict["learning"]["updates_refused"].as_u64() > Some(0));
+    assert_eq!(strict["critic_updates"].as_u64(), Some(0));
+    // The periodic pendulum: 50 ms holds differ from the policy by too little to tell B from
+    // A (excitation ~1e-8): `estimate` refuses (200 times), `auto` starts with the model's B
+    // and learns (4.95 % off the CARE).
+    let periodic = |map: &str| irl_sim("pendulum", "pendulum", &["--trigger", "periodic", "--irl-b", map]);
+    let (strict, auto) = (periodic("estimate"), periodic("auto"));
+    assert_eq!(strict["critic_updates"].as_u64(), Some(0));
+    assert!(f(&strict, &["learning", "excitation"]) < 1e-4);
+    assert!(
+        strict["learning"]["updates_refused"].as_u64() > Some(100),
+        "{}",
+        strict["learning"]
+    );
+    assert!(
+        auto["learning"]["model_b_updates"].as_u64() >= Some(1),
+        "{}",
+        auto["learning"]
+    );
+    assert!(auto["critic_updates"].as_u64() > Some(0));
+    assert!(f(&auto, &["learning", "error_vs_world_care"]) <= 0.05);
+}
+
+#[test]
+fn with_noise_the_estimated_b_and_its_instrument_beat_the_models_b_but_miss_5_percent() {
+    // --noise 0.01, seeds 1–5: 4.34–8.29 % off the CARE with the estimated B and the
+    // instrumental-variable evaluation, 7.70–11.52 % with the model's B (docs/learning.md).
+    // The 5 % target is missed; this fences the present values.
+    for seed in ["1", "2", "3", "4", "5"] {
+        let flags = ["--noise", "0.01", "--seed", seed];
+        let auto = irl_sim("pendulum", "pendulum", &flags);
+        let mut m = flags.to_vec();
+        m.extend_from_slice(&["--irl-b", "model"]);
+        let model = irl_sim("pendulum", "pendulum", &m);
+        let (ea, em) = (
+            f(&auto, &["learning", "error_vs_world_care"]),
+            f(&model, &["learning", "error_vs_world_care"]),
+        );
+        assert!(ea < 0.09, "seed {seed}: {ea:.4} off");
+        assert!(ea < em, "seed {seed}: estimated {ea:.4}, model's B {em:.4}");
+        assert!(auto["settled"].as_bool().unwrap());
+    }
 }
 
 #[test]
@@ -198,6 +344,12 @@ fn learning_flags_that_do_not_apply_are_refused_naming_them() {
         (vec!["sim", "--critic", "pi", "--extrapolate"], "--extrapolate"),
         (vec!["sim", "--critic", "irl", "--extrapolate"], "--extrapolate"),
         (vec!["sim", "--critic", "fixed", "--extrapolate"], "--extrapolate"),
+        (vec!["sim", "--critic", "nested", "--irl-b", "model"], "--irl-b"),
+        (vec!["sim", "--critic", "irl", "--irl-b", "modle"], "modle"),
+        (
+            vec!["demo", "--critic", "pi", "--irl-b", "estimate", "--run-id", "lbadb"],
+            "--irl-b",
+        ),
         (vec!["train", "--critic", "nested"], "--critic"),
         (vec!["sim", "--critic", "irll"], "irl"),
         (vec!["sim", "--critic", "irl", "--trigger", "paper"], "--critic irl"),

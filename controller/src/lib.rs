@@ -69,6 +69,9 @@ pub struct ControllerReport {
     /// Critic updates that changed the weights (this process's).
     #[serde(default)]
     pub critic_updates: u64,
+    /// `irl`'s input map (kairos_core::irl::Identification).
+    #[serde(default)]
+    pub identification: Option<kairos_core::irl::Identification>,
     /// Pre-wake statistics (with --prewake).
     pub prewake: Option<PrewakeStats>,
     /// The first checkpoint that could not be written, if any (checkpoints on).
@@ -108,6 +111,11 @@ pub fn run_on<S: Transport>(
     let ckpt: Option<Checkpoint> = opts.resume.then(|| scope.read_checkpoint("controller")).flatten();
     let resumed = ckpt.is_some();
     let mut ctl = Controller::new(setup, ckpt);
+    if opts.clock == kairos_link::ClockMode::Realtime {
+        // The held input is u_k only once the command is applied (core/src/irl.rs).
+        let s = kairos_core::irl::REALTIME_MIN_ID_INTERVAL_WALL_S * opts.speed;
+        ctl.core_mut().critic_mut().set_min_id_interval(s);
+    }
     if opts.trace {
         ctl = ctl.with_samples();
     }
@@ -201,6 +209,7 @@ pub(crate) fn report<S: Transport>(
         step_us: driver.step_hist.percentiles(),
         prepared_used: ctl.core().prepared_used(),
         critic_updates: ctl.core().critic().updates(),
+        identification: ctl.core().critic().identification(),
         sensor_silent_at_s: ctl.sensor_silent_at_s().to_vec(),
         resumed: false,
         prewake: driver.prewake_stats(),

@@ -272,6 +272,11 @@ impl Controller {
         &self.ctl
     }
 
+    /// The core controller, to adjust.
+    pub fn core_mut(&mut self) -> &mut kairos_core::Controller {
+        &mut self.ctl
+    }
+
     /// The first refusal: (t, why).
     pub fn refused(&self) -> Option<&(f64, String)> {
         self.refused.as_ref()

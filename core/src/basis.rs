@@ -90,11 +90,21 @@ impl Basis {
 
     /// û(x) = −½ R⁻¹ g(x)ᵀ ∇σ(x)ᵀ W (eq. 23), into `u` (length m).
     pub fn control(&self, plant: &Plant, w: &[f64], x: &[f64], u: &mut [f64]) {
+        self.control_offset(plant, w, x, None, u)
+    }
+
+    /// [`Basis::control`] with `dg` (n × m, row-major) added to the model's g(x).
+    pub fn control_offset(&self, plant: &Plant, w: &[f64], x: &[f64], dg: Option<&[f64]>, u: &mut [f64]) {
         let (n, m) = (plant.n, plant.m);
         let mut dv = [0.0; MAX_N];
         let mut g = [0.0; MAX_N * MAX_M];
         self.grad_v(w, x, &mut dv);
         plant.g(x, &mut g);
+        if let Some(dg) = dg {
+            for (gi, d) in g.iter_mut().zip(dg) {
+                *gi += d;
+            }
+        }
         let mut gt_dv = [0.0; MAX_M];
         for (j, acc) in gt_dv.iter_mut().enumerate().take(m) {
             *acc = (0..n).map(|i| g[i * m + j] * dv[i]).sum();

@@ -78,6 +78,9 @@ pub struct RunConfig {
     pub guard_period_s: f64,
     /// Bellman-error extrapolation over points of Ω for the online model-based laws.
     pub extrapolate: bool,
+    /// Where online `irl` takes B from (core/src/irl.rs `InputMap`; None: the default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub irl_b: Option<crate::irl::InputMap>,
     /// The world's initial state (default: the plant's x0). Boxes and constants stay the
     /// plant's: a loop started elsewhere runs the same controller.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -177,6 +180,7 @@ impl RunConfig {
             pushes: Vec::new(),
             guard_period_s: DEFAULT_GUARD_PERIOD_S,
             extrapolate: false,
+            irl_b: None,
             x0: None,
             offline: false,
             predict: false,
@@ -711,6 +715,7 @@ impl Setup {
         let critic = Critic::new(basis.clone(), law, gains, w_start)
             .with_extrapolation(extrapolation_of(cfg, law, &region)?)
             .with_sensor_noise(cfg.noise)
+            .with_input_map(input_map_of(cfg, law)?)
             .with_gain(gain.as_ref().map(crate::linalg::row_major));
         let constants = PaperConstants::estimate(&plant, &critic, &x0_box, &d.n_band);
         let trigger = Trigger {
@@ -834,6 +839,17 @@ fn gain_of(cfg: &RunConfig, plant: &Plant) -> Result<nalgebra::DMatrix<f64>, Con
 
 /// The extrapolation points of `--extrapolate`: [`DEFAULT_POINTS`] of the box Ω, at
 /// [`EXTRAPOLATION_GAIN`]. Refused for the laws that do not learn online from the model.
+/// `--irl-b`: only for online `irl`.
+fn input_map_of(cfg: &RunConfig, law: CriticLaw) -> Result<crate::irl::InputMap, ConfigError> {
+    match cfg.irl_b {
+        Some(_) if law != CriticLaw::Irl || cfg.offline => Err(ConfigError::invalid(
+            "--irl-b",
+            format!("applies to the online irl critic, not --critic {}", law.name()),
+        )),
+        m => Ok(m.unwrap_or_default()),
+    }
+}
+
 fn extrapolation_of(cfg: &RunConfig, law: CriticLaw, region: &[f64]) -> Result<Option<Extrapolation>, ConfigError> {
     if !cfg.extrapolate {
         return Ok(None);

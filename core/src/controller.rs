@@ -112,6 +112,11 @@ impl Controller {
         &self.plant
     }
 
+    /// The critic, to adjust (a realtime loop's identification: `Critic::set_min_id_interval`).
+    pub fn critic_mut(&mut self) -> &mut Critic {
+        &mut self.critic
+    }
+
     /// The critic.
     pub fn critic(&self) -> &Critic {
         &self.critic
@@ -214,7 +219,16 @@ impl Controller {
                     .zip(self.last_reading.as_ref())
                     .and_then(|(r, r0)| r.moments_since(r0, n))
                 {
-                    Some(dm) => self.critic.learn_interval(plant, &x_prev[..n], x_k, &u_prev[..m], &dm),
+                    Some(dm) => self.critic.learn_interval(
+                        plant,
+                        crate::critic::IntervalData {
+                            x_k: &x_prev[..n],
+                            x_next: x_k,
+                            u: &u_prev[..m],
+                            dmom: &dm,
+                            dt_s: t_k_s - t_prev,
+                        },
+                    ),
                     None => !self.critic.diverged(),
                 }
             }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::basis::{Basis, MAX_L};
 use crate::extrapolate::Extrapolation;
-use crate::irl::Replay;
+use crate::irl::{InputMap, Replay};
 use crate::plant::{Plant, MAX_M, MAX_N};
 
 crate::names::named_enum! {
@@ -72,6 +72,27 @@ pub struct Critic {
     updates: u64,
     /// `gain`: K (m × n, row-major).
     gain: Option<Vec<f64>>,
+    /// `irl`: where its B comes from.
+    input_map: InputMap,
+    /// `irl` with an estimated B: B̂ − g(0) of the model (n × m, row-major), added to the
+    /// model's g(x) in the policy.
+    g_offset: Option<Vec<f64>>,
+}
+
+/// One interval `irl` learns from: its ends, the input held, the plant's moments' increments
+/// over it and its length.
+#[derive(Debug, Clone, Copy)]
+pub struct IntervalData<'a> {
+    /// x at its start (t_k).
+    pub x_k: &'a [f64],
+    /// x at its end (t_{k+1}).
+    pub x_next: &'a [f64],
+    /// The input held over it.
+    pub u: &'a [f64],
+    /// The increments of ∫x dt and ∫x xᵀ dt over it (crate::integrate::moments_len).
+    pub dmom: &'a [f64],
+    /// Its length, s.
+    pub dt_s: f64,
 }
 
 impl Critic {
@@ -88,7 +109,26 @@ impl Critic {
             replay: Replay::default(),
             updates: 0,
             gain: None,
+            input_map: InputMap::default(),
+            g_offset: None,
         }
+    }
+
+    /// The same critic taking `irl`'s B from `map`.
+    pub fn with_input_map(mut self, map: InputMap) -> Critic {
+        self.input_map = map;
+        self
+    }
+
+    /// `irl`: leave intervals shorter than `s` (plant time) out of the identification of B
+    /// (a realtime loop: crate::irl::REALTIME_MIN_ID_INTERVAL_WALL_S).
+    pub fn set_min_id_interval(&mut self, s: f64) {
+        self.replay.min_id_interval_s = s;
+    }
+
+    /// Where `irl`'s B comes from.
+    pub fn input_map(&self) -> InputMap {
+        self.input_map
     }
 
     /// The same critic computing u = K x (`--critic gain`; K m × n, row-major).
@@ -116,6 +156,19 @@ impl Critic {
         self
     }
 
+    /// `irl`'s input map: where it came from, the excitation of its last identification, the
+    /// samples it refused and the B of its last update (None for the other laws).
+    pub fn identification(&self) -> Option<crate::irl::Identification> {
+        let r = &self.replay;
+        (self.law == CriticLaw::Irl).then(|| crate::irl::Identification {
+            input_map: self.input_map,
+            excitation: r.excitation,
+            updates_refused: r.refused,
+            model_b_updates: r.model_b,
+            b_estimate: r.b_estimate.as_ref().map(|b| b.transpose().as_slice().to_vec()),
+        })
+    }
+
     /// The extrapolation, if any.
     pub fn extrapolation(&self) -> Option<&Extrapolation> {
         self.extrapolation.as_ref()
@@ -134,14 +187,21 @@ impl Critic {
     /// `irl`: record the interval from `x_k` to `x_next` under the held `u` (`dmom`: the
     /// plant's moments over it) and run policy iteration over every interval held. False
     /// (weights kept) when the result diverged.
-    pub fn learn_interval(&mut self, plant: &Plant, x_k: &[f64], x_next: &[f64], u: &[f64], dmom: &[f64]) -> bool {
+    pub fn learn_interval(&mut self, plant: &Plant, iv: IntervalData<'_>) -> bool {
         if self.law != CriticLaw::Irl || self.diverged {
             return !self.diverged;
         }
-        self.replay.record(x_k, x_next, u, dmom);
-        let Some(w) = self.replay.improve_given_b(plant, &self.basis, &self.w) else {
+        self.replay.record(iv.x_k, iv.x_next, iv.u, iv.dmom, iv.dt_s);
+        let Some(w) = self.replay.improve(plant, &self.basis, &self.w, self.input_map) else {
             return true;
         };
+        // The policy's g(x) follows the estimate: g(x) − g(0) of the model + B̂.
+        let g0 = crate::irl::input_map_at_origin(plant);
+        self.g_offset = self
+            .replay
+            .b_estimate
+            .as_ref()
+            .map(|b| (b - &g0).transpose().as_slice().to_vec());
         let mut r = Learned {
             w: [0.0; MAX_L],
             eps_m: self.eps_m,
@@ -197,7 +257,9 @@ impl Critic {
                     *ua = k[a * n..(a + 1) * n].iter().zip(x).map(|(kij, xj)| kij * xj).sum();
                 }
             }
-            None => self.basis.control(plant, &self.w, x, u),
+            None => self
+                .basis
+                .control_offset(plant, &self.w, x, self.g_offset.as_deref(), u),
         }
     }
 

@@ -77,7 +77,7 @@ pub fn irl_train(
             *ui += rng.uniform(-a, a);
         }
         let (x1, mom) = episode(world, x, &u[..m], steps, opts.dt_s).ok_or(TrainError::NonFinite(0))?;
-        replay.record(x, &x1[..n], &u[..m], &mom);
+        replay.record(x, &x1[..n], &u[..m], &mom, steps as f64 * opts.dt_s);
     }
     let mut k = match &policy {
         Policy::Linear(k) => k.clone(),
@@ -208,7 +208,64 @@ struct Interval {
     s: DVector<f64>,
     /// ∫x xᵀ dt over the interval.
     m: DMatrix<f64>,
+    /// Its length, s.
+    dt: f64,
 }
+
+crate::names::named_enum! {
+    /// Where the online critic's evaluation and improvement take the input map B = g(0) from
+    /// (`--irl-b`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+    #[serde(rename_all = "lowercase")]
+    pub enum InputMap ("input map") {
+        /// The estimate once the held intervals determine it, the model's g(0) until then
+        /// (and while they do not: counted in [`Identification::model_b_updates`]).
+        #[default]
+        Auto = "auto",
+        /// Estimated from the held intervals ([`Replay::identify`]); no update while they do
+        /// not determine it (counted in [`Identification::updates_refused`]).
+        Estimate = "estimate",
+        /// The model's g(0).
+        Model = "model",
+    }
+}
+
+/// The world's linearisation at the origin as estimated from the held intervals.
+#[derive(Debug, Clone)]
+pub struct Identified {
+    /// A (n × n).
+    pub a: DMatrix<f64>,
+    /// B (n × m).
+    pub b: DMatrix<f64>,
+    /// λ_min/λ_max of the normalised regressor matrix ([`Replay::identify`]).
+    pub excitation: f64,
+}
+
+/// What online `irl` reports of its input map (the `learning` object of sim and demo).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Identification {
+    /// Where B came from.
+    pub input_map: InputMap,
+    /// λ_min/λ_max of the last identification's normalised regressor matrix (None before
+    /// the first, and with the model's B).
+    pub excitation: Option<f64>,
+    /// Samples at which the intervals did not determine B, so the weights were kept.
+    pub updates_refused: u64,
+    /// Samples at which the intervals did not determine B and the model's was used (`auto`).
+    pub model_b_updates: u64,
+    /// B of the last update (n × m, row-major), when estimated.
+    pub b_estimate: Option<Vec<f64>>,
+}
+
+/// Shortest interval, in wall time, the identification of a realtime loop uses, s: the input
+/// held over an interval is u_k only once the command has reached the plant, and over a short
+/// interval the loop's latency (about 1 ms with a paced external world) is a large part of it
+/// (docs/learning.md, "Estimating B"). A simulated or virtual-clock loop holds u_k exactly.
+pub const REALTIME_MIN_ID_INTERVAL_WALL_S: f64 = 0.05;
+
+/// Smallest excitation at which the held intervals are taken to determine A and B
+/// ([`Replay::identify`]).
+pub const MIN_ID_EXCITATION: f64 = 1e-4;
 
 /// The online IRL critic's memory and its off-policy evaluation (Jiang and Jiang 2012, in the
 /// integral form of Vrabie and Lewis).
@@ -238,6 +295,16 @@ pub struct Replay {
     pub recorded: u64,
     /// Policy-iteration sweeps done over the replayed intervals.
     pub sweeps: u64,
+    /// The excitation of the last identification ([`Replay::identify`]).
+    pub excitation: Option<f64>,
+    /// Samples at which the intervals did not determine B, so the weights were not updated.
+    pub refused: u64,
+    /// Samples at which the intervals did not determine B and the model's stood in (`auto`).
+    pub model_b: u64,
+    /// Intervals shorter than this (plant time, s) are left out of the identification.
+    pub min_id_interval_s: f64,
+    /// The input map of the last update with [`InputMap::Estimate`] (n × m).
+    pub b_estimate: Option<DMatrix<f64>>,
 }
 
 impl Default for Replay {
@@ -260,6 +327,11 @@ impl Replay {
             pruned: 0,
             recorded: 0,
             sweeps: 0,
+            excitation: None,
+            refused: 0,
+            model_b: 0,
+            min_id_interval_s: 0.0,
+            b_estimate: None,
         }
     }
 
@@ -270,13 +342,15 @@ impl Replay {
         self
     }
 
-    /// Record the interval from `x0` to `x1` under the held `u`, with `dmom` the increment of
-    /// the plant's moments over it. Intervals starting at the origin or not finite are skipped.
-    pub fn record(&mut self, x0: &[f64], x1: &[f64], u: &[f64], dmom: &[f64]) {
+    /// Record the interval of length `dt` from `x0` to `x1` under the held `u`, with `dmom` the
+    /// increment of the plant's moments over it. Intervals starting at the origin or not finite
+    /// are skipped.
+    pub fn record(&mut self, x0: &[f64], x1: &[f64], u: &[f64], dmom: &[f64], dt: f64) {
         let n = x0.len();
         let finite = |v: &[f64]| v.iter().all(|a| a.is_finite());
         let nx: f64 = x0.iter().map(|v| v * v).sum();
-        if !(nx > 1e-300 && dmom.len() == crate::integrate::moments_len(n) && finite(x1) && finite(u) && finite(dmom)) {
+        let sized = dmom.len() == crate::integrate::moments_len(n) && dt.is_finite() && dt > 0.0;
+        if !(nx > 1e-300 && sized && finite(x1) && finite(u) && finite(dmom)) {
             return;
         }
         let mut m = DMatrix::zeros(n, n);
@@ -297,6 +371,7 @@ impl Replay {
             u: dvec(u),
             s: dvec(&dmom[..n]),
             m,
+            dt,
         });
         self.recorded += 1;
     }
@@ -319,7 +394,9 @@ impl Replay {
     }
 
     /// The equation of interval `iv` for policy K with the input map `b` known, scaled: the
-    /// coefficients of W and the right-hand side.
+    /// coefficients of W and the right-hand side; with `a_hat`, also the instrument (the
+    /// coefficients with x₁x₁ᵀ − x₀x₀ᵀ replaced by what a linear world of A = `a_hat` gives
+    /// for it from the exact integrators, Â M + M Âᵀ + B u sᵀ + s uᵀBᵀ).
     fn row_given_b(
         &self,
         iv: &Interval,
@@ -327,35 +404,65 @@ impl Replay {
         b: &DMatrix<f64>,
         k: &DMatrix<f64>,
         qk: &DMatrix<f64>,
-    ) -> (DVector<f64>, f64) {
+        a_hat: Option<&DMatrix<f64>>,
+    ) -> (DVector<f64>, f64, Option<DVector<f64>>) {
         let bu = b * &iv.u;
         let bkm = b * k * &iv.m;
-        let d = &iv.x1 * iv.x1.transpose()
-            - &iv.x0 * iv.x0.transpose()
-            - (&bu * iv.s.transpose() + &iv.s * bu.transpose())
-            - (&bkm + bkm.transpose());
+        let known = (&bu * iv.s.transpose() + &iv.s * bu.transpose()) + (&bkm + bkm.transpose());
+        let d = &iv.x1 * iv.x1.transpose() - &iv.x0 * iv.x0.transpose() - &known;
         let sc = self.scale(&iv.x0);
+        let instrument = a_hat.map(|a| {
+            let am = a * &iv.m;
+            let d_hat = &am + am.transpose() + (&bu * iv.s.transpose() + &iv.s * bu.transpose()) - &known;
+            DVector::from_vec(basis.trace_coeffs(&d_hat)) * sc
+        });
         (
             DVector::from_vec(basis.trace_coeffs(&d)) * sc,
             -(qk * &iv.m).trace() * sc,
+            instrument,
         )
     }
 
     /// Evaluate policy K (μ = −Kx) over every held interval with the input map `b` known: the
-    /// least-squares weights, None while the intervals do not determine them all.
-    fn evaluate_given_b(&self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, k: &DMatrix<f64>) -> Option<Vec<f64>> {
+    /// least-squares weights, None while the intervals do not determine them all. With
+    /// `a_hat`, the instrumental-variable estimate instead ([`Replay::row_given_b`]'s
+    /// instrument): the ends are read with noise and enter the coefficients quadratically, so
+    /// least squares is an errors-in-variables fit biased by the noise; an instrument
+    /// correlated with the coefficients and not with that noise makes it consistent
+    /// (Söderström and Stoica 1983).
+    fn evaluate_given_b(
+        &self,
+        plant: &Plant,
+        basis: &Basis,
+        b: &DMatrix<f64>,
+        k: &DMatrix<f64>,
+        a_hat: Option<&DMatrix<f64>>,
+    ) -> Option<Vec<f64>> {
         let l = basis.len();
         let qk = &plant.q + k.transpose() * &plant.r * k;
         let mut ata = DMatrix::<f64>::zeros(l, l);
         let mut atb = DVector::<f64>::zeros(l);
+        let mut zz = DMatrix::<f64>::zeros(l, l);
         for iv in &self.held {
-            let (c, rhs) = self.row_given_b(iv, basis, b, k, &qk);
-            ata += &c * c.transpose();
-            atb += &c * rhs;
+            let (c, rhs, z) = self.row_given_b(iv, basis, b, k, &qk, a_hat);
+            let z = z.unwrap_or_else(|| c.clone());
+            ata += &z * c.transpose();
+            atb += &z * rhs;
+            if a_hat.is_some() {
+                zz += &z * z.transpose();
+            }
         }
-        solve_normal(ata, atb, MIN_EXCITATION)
-            .ok()
-            .map(|w| w.iter().cloned().collect())
+        let w = match a_hat {
+            None => solve_normal(ata, atb, MIN_EXCITATION).ok()?,
+            Some(_) => {
+                let eig = crate::linalg::symmetric_eigenvalues(&zz);
+                if !(eig.min() >= MIN_EXCITATION * eig.max() && eig.max() > 0.0) {
+                    return None;
+                }
+                ata.lu().solve(&atb).filter(|w| w.iter().all(|v| v.is_finite()))?
+            }
+        };
+        Some(w.iter().cloned().collect())
     }
 
     /// Drop the intervals that no value satisfies: those whose residual under the weights in
@@ -372,7 +479,7 @@ impl Replay {
             .held
             .iter()
             .map(|iv| {
-                let (c, rhs) = self.row_given_b(iv, basis, b, &k, &qk);
+                let (c, rhs, _) = self.row_given_b(iv, basis, b, &k, &qk, None);
                 (c.dot(&wv) - rhs).abs()
             })
             .collect();
@@ -389,27 +496,44 @@ impl Replay {
     }
 
     /// The online critic's policy iteration over the held intervals from the policy of weights
-    /// `w`, with B = g(0) of the model, once [`MIN_INTERVALS_PER_TERM`] intervals per weight are
-    /// held: prune the intervals no value satisfies, then evaluate,
-    /// improve (K = R⁻¹BᵀP), until the weights move by less than 10⁻⁹ of their norm or
-    /// [`SWEEPS`]. Each evaluation must be positive definite (the value of a stabilising
-    /// policy is); the last one that is, is returned. None while nothing is determined.
-    pub fn improve_given_b(&mut self, plant: &Plant, basis: &Basis, w: &[f64]) -> Option<Vec<f64>> {
+    /// `w`, with B from `map`, once [`MIN_INTERVALS_PER_TERM`] intervals per weight are held:
+    /// prune the intervals no value satisfies, then evaluate, improve (K = R⁻¹BᵀP), until the
+    /// weights move by less than 10⁻⁹ of their norm or [`SWEEPS`]. Each evaluation must be
+    /// positive definite (the value of a stabilising policy is); the last one that is, is
+    /// returned. None while nothing is determined; with [`InputMap::Estimate`], also while
+    /// the intervals do not determine B (counted in [`Replay::refused`]).
+    pub fn improve(&mut self, plant: &Plant, basis: &Basis, w: &[f64], map: InputMap) -> Option<Vec<f64>> {
         if self.held.len() < MIN_INTERVALS_PER_TERM * basis.len() {
             return None;
         }
-        let b = input_map_at_origin(plant);
+        let model_b = input_map_at_origin(plant);
+        let (b, a_hat, estimated) = match map {
+            InputMap::Model => (model_b, None, false),
+            InputMap::Estimate | InputMap::Auto => match self.identify(&model_b) {
+                Some(id) => (id.b, (self.floor > 0.0).then_some(id.a), true),
+                None if map == InputMap::Auto => {
+                    self.model_b += 1;
+                    (model_b, None, false)
+                }
+                None => {
+                    self.refused += 1;
+                    return None;
+                }
+            },
+        };
         self.prune(plant, basis, &b, w);
         let gain = |w: &[f64]| gain_given_b(plant, basis, &b, w);
         let mut cur: Option<Vec<f64>> = None;
         let mut k = gain(w);
         for _ in 0..SWEEPS {
-            let Some(next) = self.evaluate_given_b(plant, basis, &b, &k) else {
+            let pd = |w: &Vec<f64>| crate::linalg::is_spd(&basis.p_of(w));
+            let iv = a_hat
+                .as_ref()
+                .and_then(|a| self.evaluate_given_b(plant, basis, &b, &k, Some(a)))
+                .filter(pd);
+            let Some(next) = iv.or_else(|| self.evaluate_given_b(plant, basis, &b, &k, None).filter(pd)) else {
                 break;
             };
-            if !crate::linalg::is_spd(&basis.p_of(&next)) {
-                break;
-            }
             self.sweeps += 1;
             let moved = cur.as_ref().map_or(f64::INFINITY, |c| {
                 c.iter().zip(&next).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt()
@@ -421,7 +545,65 @@ impl Replay {
                 break;
             }
         }
+        if cur.is_some() {
+            self.b_estimate = estimated.then_some(b);
+        }
         cur
+    }
+
+    /// The world's linearisation as the held intervals measure it: over each interval
+    /// x₁ − x₀ = ∫ẋ dt = A s + B u Δt for a linear world (s = ∫x dt, u held), so [A B] is the
+    /// least-squares fit of the ends' difference on z = [s; u Δt] — the integral form of
+    /// concurrent learning's identifier (Parikh, Kamalapurkar and Dixon 2019), whose rank
+    /// condition on the recorded regressors replaces persistent excitation. Each interval
+    /// weighs 1/(‖x₀‖² + κ²) as in the evaluation. The ends' noise enters only the fitted side,
+    /// so the fit is unbiased under it. Records the excitation (λ_min/λ_max of Σ z zᵀ with its
+    /// columns scaled to a unit diagonal, so units do not matter); None while it is below
+    /// [`MIN_ID_EXCITATION`] (the intervals do not tell B from A) or the fit is not finite.
+    pub fn identify(&mut self, b_model: &DMatrix<f64>) -> Option<Identified> {
+        let (n, m) = b_model.shape();
+        let q = n + m;
+        let mut zz = DMatrix::<f64>::zeros(q, q);
+        let mut yz = DMatrix::<f64>::zeros(n, q);
+        let mut z = DVector::<f64>::zeros(q);
+        for iv in self.held.iter().filter(|iv| iv.dt >= self.min_id_interval_s) {
+            z.rows_mut(0, n).copy_from(&iv.s);
+            z.rows_mut(n, m).copy_from(&(&iv.u * iv.dt));
+            let c = self.scale(&iv.x0);
+            zz += &z * z.transpose() * c;
+            yz += (&iv.x1 - &iv.x0) * z.transpose() * c;
+        }
+        let top = b_model.amax();
+        let (mut a, mut b) = (DMatrix::zeros(n, n), DMatrix::zeros(n, m));
+        let mut excitation = f64::INFINITY;
+        for i in 0..n {
+            // Row i of [A B]: A's row and the entries of B's row the model has (its structure).
+            let cols: Vec<usize> = (0..n)
+                .chain((0..m).filter(|&j| b_model[(i, j)].abs() > 1e-12 * top).map(|j| n + j))
+                .collect();
+            let g = zz.select_rows(&cols).select_columns(&cols);
+            let d = DMatrix::from_diagonal(&DVector::from_iterator(
+                cols.len(),
+                cols.iter().map(|&c| 1.0 / zz[(c, c)].max(f64::MIN_POSITIVE).sqrt()),
+            ));
+            let eig = crate::linalg::symmetric_eigenvalues(&(&d * &g * &d));
+            let e = (eig.min() / eig.max()).max(0.0);
+            excitation = excitation.min(if e.is_finite() { e } else { 0.0 });
+            let Some(th) = g.try_inverse().map(|gi| yz.row(i).select_columns(&cols) * gi) else {
+                self.excitation = Some(0.0);
+                return None;
+            };
+            for (k, &c) in cols.iter().enumerate() {
+                if c < n {
+                    a[(i, c)] = th[k];
+                } else {
+                    b[(i, c - n)] = th[k];
+                }
+            }
+        }
+        self.excitation = Some(excitation);
+        let finite = a.iter().chain(b.iter()).all(|v| v.is_finite());
+        (excitation >= MIN_ID_EXCITATION && finite).then_some(Identified { a, b, excitation })
     }
 
     /// Evaluate policy K (μ = −Kx) over every held interval and improve it in the same solve:
@@ -470,7 +652,7 @@ pub fn gain_of(plant: &Plant, basis: &Basis, w: &[f64]) -> DMatrix<f64> {
 }
 
 /// B = g(0) of `plant` (n × m).
-fn input_map_at_origin(plant: &Plant) -> DMatrix<f64> {
+pub(crate) fn input_map_at_origin(plant: &Plant) -> DMatrix<f64> {
     let n = plant.n;
     let mut g = [0.0; MAX_N * MAX_M];
     plant.g(&vec![0.0; n], &mut g);
@@ -553,9 +735,9 @@ mod tests {
             let u = [0.3 * (k as f64).sin() - 0.8 * x0[0]];
             integ.advance(&u, 150);
             let dm: Vec<f64> = integ.moments().iter().zip(&m0).map(|(a, b)| a - b).collect();
-            r.record(&x0, integ.x(), &u, &dm);
+            r.record(&x0, integ.x(), &u, &dm, 0.15);
         }
-        let w = r.improve_given_b(&p, &basis, &[0.502, -0.489, 0.012]).unwrap();
+        let w = r.improve(&p, &basis, &[0.502, -0.489, 0.012], InputMap::Model).unwrap();
         // The same intervals, model-free: the value and the gain of the CARE, without B.
         let (w_free, k) = r
             .evaluate(&p, &basis, &gain_of(&p, &basis, &w), MIN_EXCITATION)
@@ -570,5 +752,78 @@ mod tests {
         let rel = crate::linalg::vnorm(&w.iter().zip(&target).map(|(a, b)| a - b).collect::<Vec<_>>())
             / crate::linalg::vnorm(&target);
         assert!(rel < 1e-4, "{w:?} vs {target:?} ({rel:.2e})");
+    }
+
+    /// Intervals of the linear world ẋ = A x + B u under held inputs `u_of(k, x)`.
+    fn linear_replay(a: &DMatrix<f64>, b: &DMatrix<f64>, u_of: impl Fn(usize, &[f64]) -> f64) -> (Plant, Replay) {
+        let p = Plant::load("pendulum").unwrap();
+        let mut lin = Plant::custom(
+            "linear",
+            std::sync::Arc::new(crate::plant::Linear {
+                a: a.clone(),
+                b: b.clone(),
+            }),
+            p.x0.clone(),
+        )
+        .unwrap();
+        (lin.q, lin.r, lin.r_inv) = (p.q.clone(), p.r.clone(), p.r_inv.clone());
+        let mut integ = crate::Integrator::new(std::sync::Arc::new(lin), 1e-3).with_moments();
+        let mut r = Replay::default();
+        for k in 0..12 {
+            let x0 = integ.x().to_vec();
+            let m0 = integ.moments().to_vec();
+            let u = [u_of(k, &x0)];
+            integ.advance(&u, 150);
+            let dm: Vec<f64> = integ.moments().iter().zip(&m0).map(|(a, b)| a - b).collect();
+            r.record(&x0, integ.x(), &u, &dm, 0.15);
+        }
+        (p, r)
+    }
+
+    #[test]
+    fn the_held_intervals_identify_a_linear_worlds_a_and_b() {
+        // x₁ − x₀ = A s + B u Δt holds exactly on a linear world (up to RK4's error): the fit
+        // returns its A and B, B on the model's structure (its zero entry stays 0).
+        let p = Plant::load("pendulum").unwrap();
+        let (a, bm) = p.linearize();
+        let b_world = &bm * 1.2;
+        let (_, mut r) = linear_replay(&a, &b_world, |k, x| 0.3 * (k as f64).sin() - 0.8 * x[0]);
+        let id = r.identify(&bm).expect("determined");
+        assert!(
+            (&id.b - &b_world).norm() < 1e-6 * b_world.norm(),
+            "{} vs {b_world}",
+            id.b
+        );
+        assert!((&id.a - &a).norm() < 1e-6 * a.norm(), "{} vs {a}", id.a);
+        assert_eq!(id.b[(0, 0)], 0.0);
+        assert!(id.excitation >= MIN_ID_EXCITATION && r.excitation == Some(id.excitation));
+    }
+
+    #[test]
+    fn with_the_world_b_apart_from_the_models_only_the_estimate_reaches_the_worlds_care() {
+        // B of the world is 1.2 × the model's: replay with the model's B lands off the world's
+        // CARE, with the estimate on it; without any input, B is not determined and `estimate`
+        // refuses (counted), `auto` updates with the model's (counted).
+        let p = Plant::load("pendulum").unwrap();
+        let basis = Basis::quadratic(2);
+        let (a, bm) = p.linearize();
+        let b_world = &bm * 1.2;
+        let care = crate::riccati::care(&a, &b_world, &p.q, &p.r).unwrap();
+        let target = basis.weights_of(&care);
+        let w0 = [0.502, -0.489, 0.012];
+        let u_of = |k: usize, x: &[f64]| 0.3 * (k as f64).sin() - 0.8 * x[0];
+        let (_, mut r) = linear_replay(&a, &b_world, u_of);
+        let est = r.improve(&p, &basis, &w0, InputMap::Estimate).unwrap();
+        assert!(crate::linalg::rel_dist(&est, &target) < 1e-4, "{est:?} vs {target:?}");
+        let b = r.b_estimate.clone().unwrap();
+        assert!((&b - &b_world).norm() < 1e-6 * b_world.norm());
+        let model = r.improve(&p, &basis, &w0, InputMap::Model).unwrap();
+        assert!(crate::linalg::rel_dist(&model, &target) > 0.01, "{model:?}");
+        assert!(r.b_estimate.is_none(), "the model's B is not an estimate");
+        let (_, mut silent) = linear_replay(&a, &b_world, |_, _| 0.0);
+        assert!(silent.improve(&p, &basis, &w0, InputMap::Estimate).is_none());
+        assert_eq!((silent.refused, silent.excitation), (1, Some(0.0)));
+        assert!(silent.improve(&p, &basis, &w0, InputMap::Auto).is_some());
+        assert_eq!((silent.refused, silent.model_b), (1, 1));
     }
 }

@@ -79,6 +79,9 @@ pub struct SimReport {
     pub pushes: Vec<PushReport>,
     /// Critic updates that changed the weights.
     pub critic_updates: u64,
+    /// `irl`'s input map (into the report's `learning` object).
+    #[serde(skip)]
+    pub identification: Option<crate::irl::Identification>,
     /// Traces (not serialised into the JSON report).
     #[serde(skip)]
     pub traces: Option<Traces>,
@@ -267,6 +270,7 @@ fn report(
         guard_wakeups: guarded.then_some(side.looks),
         pushes: side.reactions.report(),
         critic_updates: controller.critic().updates(),
+        identification: controller.critic().identification(),
         traces,
     }
 }

@@ -82,7 +82,7 @@ fn irl(run: &TrainArgs, setup: &Setup, states: usize) -> Result<(TrainReport, Va
 
 /// The world and both Riccati solutions, with the distances of `w` from them.
 fn references(setup: &Setup, w: &[f64]) -> Value {
-    let l = crate::report::learning(setup, w);
+    let l = crate::report::learning(setup, w, None);
     json!({
         "world": setup.world.plant.name,
         "world_riccati_weights": l["world_riccati_weights"],

@@ -56,6 +56,7 @@ pub fn controller(c: kairos_controller::Checkpoint) -> ControllerReport {
         resumed: false,
         prepared_used: 0,
         critic_updates: 0,
+        identification: None,
         prewake: None,
         checkpoint_error: None,
         trace_error: None,

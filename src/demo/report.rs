@@ -242,6 +242,9 @@ pub struct RunReport {
     pub critic_prepared: Option<u64>,
     /// Critic updates that changed the weights (the last controller process's).
     pub critic_updates: Option<u64>,
+    /// `irl`'s input map, as the controller reported it (into the `learning` object).
+    #[serde(skip)]
+    pub identification: Option<kairos_core::irl::Identification>,
     /// How far the learned weights are from the Riccati solutions (crate::report::learning).
     pub learning: serde_json::Value,
     /// Per role, with `--prewake`; None without it.
@@ -423,7 +426,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
     let a = r.actuator.as_ref().map(|p| &p.report);
     let messages = messages(r);
     let weights = c.map(|c| c.weights.clone()).unwrap_or_default();
-    let learning = crate::report::learning(setup, &weights);
+    let learning = crate::report::learning(setup, &weights, c.and_then(|c| c.identification.as_ref()));
     let diverged_at = a.and_then(|a| a.diverged_at_s).or(c.and_then(|c| c.refused_at_s));
     let zeno_at = c.and_then(|c| c.zeno_at_s);
     let sim = simulate_world(&mut setup.controller.clone(), setup.sim, &setup.world);
@@ -489,6 +492,7 @@ pub fn build(setup: &Setup, sp: &super::spawn::Spawner, res: LoopResult, removed
         controller_step_us: c.map(|c| c.step_us),
         critic_prepared: c.map(|c| c.prepared_used),
         critic_updates: c.map(|c| c.critic_updates),
+        identification: c.and_then(|c| c.identification.clone()),
         learning,
         prewake: sp.opts.prewake.then(|| prewakes(r)),
         tail: a.and_then(|a| a.tail.clone()).filter(|_| !virt),

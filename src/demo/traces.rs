@@ -86,6 +86,7 @@ fn sim_form(r: &RunReport) -> SimReport {
         guard_wakeups: r.guard_wakeups,
         pushes: r.pushes.clone(),
         critic_updates: r.critic_updates.unwrap_or(0),
+        identification: r.identification.clone(),
         traces: None,
     }
 }
