@@ -49,6 +49,10 @@ pub fn learning(setup: &Setup, w: &[f64], id: Option<&kairos_core::irl::Identifi
         "excitation": id.and_then(|i| i.excitation),
         "updates_refused": id.map(|i| i.updates_refused),
         "model_b_updates": id.map(|i| i.model_b_updates),
+        "intervals_needed": id.map(|i| i.intervals_needed),
+        "intervals_held": id.map(|i| i.intervals_held),
+        "evaluations_undetermined": id.map(|i| i.evaluations_undetermined),
+        "value_excitation": id.and_then(|i| i.value_excitation),
         "b_estimate": id.and_then(|i| i.b_estimate.clone()),
         "world_b": id.map(|_| g_at_origin(&setup.world.plant)),
     })

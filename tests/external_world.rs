@@ -35,14 +35,18 @@ fn u(v: &Value, path: &[&str]) -> u64 {
     x.as_u64().unwrap_or_else(|| panic!("{path:?} missing in {v}"))
 }
 
-/// The world's counts agree with the actuator's: every state it published was received, it
-/// read every input but the last (the run's end, sent after its last state).
+/// The world's counts agree with the actuator's: every state it published was received, and
+/// it read every input but the run's end. `inputs_read` is what the world's last state said
+/// (actuator/src/world.rs): an input read after that state — a command's that came with the
+/// run's end, at a paced world's last step — is read but not reported, so the reported count
+/// may be one lower again (CI, once: 32 read of 34 sent).
 fn counts_agree(r: &Value, steps: u64) {
     let w = &r["world_process"];
     assert_eq!(u(w, &["states_published"]), u(w, &["states_received"]), "{w}");
     // One state per step, and one answering the hello (step 0).
     assert!(u(w, &["states_published"]) > steps, "{w}");
-    assert_eq!(u(w, &["inputs_read"]) + 1, u(w, &["inputs_sent"]), "{w}");
+    let (read, sent) = (u(w, &["inputs_read"]), u(w, &["inputs_sent"]));
+    assert!(read + 1 == sent || read + 2 == sent, "{w}");
     assert!(w["pid"].as_u64().is_some(), "{w}");
 }
 

@@ -241,23 +241,39 @@ fn online_irl_estimating_b_is_within_5_percent_of_every_20_percent_worlds_care()
 
 #[test]
 fn irl_says_when_the_intervals_do_not_determine_b() {
-    // A generated stable plant from W0 = 0: u ≡ 0, so nothing tells B apart. `estimate`
-    // refuses every update (counted) with excitation 0; `auto` learns with the model's B.
-    let out = kairos(&["plant", "--linear", "4", "--seed", "1"], T);
-    assert!(out.status.success());
+    // Generated linear plants from their file's W0 (twice the CARE's weights), 50 s: at n = 4
+    // irl lands on the CARE; at n = 8 its 79 intervals do not determine the 36 weights (the
+    // value's excitation ~5e-11, below 1e-6); at n = 16 it never holds the 272 intervals its
+    // 136 weights need. Each says so in `learning`, none diverges.
     let dir = tempfile_dir::Dir::new("irl-lin");
-    let path = dir.0.join("lin4.toml");
-    std::fs::write(&path, &out.stdout).unwrap();
-    let p = path.to_str().unwrap();
-    let strict = irl_sim(p, p, &["--irl-b", "estimate", "--t-end", "50"]);
-    assert_eq!(
-        strict["learning"]["excitation"].as_f64(),
-        Some(0.0),
+    let plant = |n: &str| {
+        let out = kairos(&["plant", "--linear", n, "--seed", "1"], T);
+        assert!(out.status.success());
+        let path = dir.0.join(format!("lin{n}.toml"));
+        std::fs::write(&path, &out.stdout).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let (p4, p8, p16) = (plant("4"), plant("8"), plant("16"));
+    let four = irl_sim(&p4, &p4, &["--t-end", "50"]);
+    assert!(
+        f(&four, &["learning", "error_vs_world_care"]) <= 0.05,
         "{}",
-        strict["learning"]
+        four["learning"]
     );
-    assert!(strict["learning"]["updates_refused"].as_u64() > Some(0));
-    assert_eq!(strict["critic_updates"].as_u64(), Some(0));
+    let eight = irl_sim(&p8, &p8, &["--t-end", "50"]);
+    let l = &eight["learning"];
+    assert_eq!(eight["critic_updates"].as_u64(), Some(0), "{l}");
+    assert!(l["evaluations_undetermined"].as_u64() > Some(0), "{l}");
+    assert!(f(&eight, &["learning", "value_excitation"]) < 1e-6, "{l}");
+    assert!(l["intervals_held"].as_u64() >= l["intervals_needed"].as_u64(), "{l}");
+    let sixteen = irl_sim(&p16, &p16, &["--t-end", "50"]);
+    let l = &sixteen["learning"];
+    assert_eq!(sixteen["critic_updates"].as_u64(), Some(0), "{l}");
+    assert!(l["intervals_held"].as_u64() < l["intervals_needed"].as_u64(), "{l}");
+    assert_eq!(l["intervals_needed"].as_u64(), Some(272));
+    for v in [&four, &eight, &sixteen] {
+        assert_eq!(v["status"], "ok", "{}", v["status_reason"]);
+    }
     // The periodic pendulum: 50 ms holds differ from the policy by too little to tell B from
     // A (excitation ~1e-8): `estimate` refuses (200 times), `auto` starts with the model's B
     // and learns (4.95 % off the CARE).

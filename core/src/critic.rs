@@ -165,6 +165,10 @@ impl Critic {
             excitation: r.excitation,
             updates_refused: r.refused,
             model_b_updates: r.model_b,
+            intervals_needed: (crate::irl::MIN_INTERVALS_PER_TERM * self.basis.len()) as u64,
+            intervals_held: r.len() as u64,
+            evaluations_undetermined: r.undetermined,
+            value_excitation: r.value_excitation,
             b_estimate: r.b_estimate.as_ref().map(|b| b.transpose().as_slice().to_vec()),
         })
     }

@@ -253,6 +253,15 @@ pub struct Identification {
     pub updates_refused: u64,
     /// Samples at which the intervals did not determine B and the model's was used (`auto`).
     pub model_b_updates: u64,
+    /// Intervals the evaluation needs before it runs ([`MIN_INTERVALS_PER_TERM`] per weight),
+    /// and those held at the end.
+    pub intervals_needed: u64,
+    /// Intervals held at the end.
+    pub intervals_held: u64,
+    /// Samples at which the held intervals did not determine the value.
+    pub evaluations_undetermined: u64,
+    /// λ_min/λ_max of the value's normal matrix at the last of them (determined from 10⁻⁶).
+    pub value_excitation: Option<f64>,
     /// B of the last update (n × m, row-major), when estimated.
     pub b_estimate: Option<Vec<f64>>,
 }
@@ -303,6 +312,13 @@ pub struct Replay {
     pub model_b: u64,
     /// Intervals shorter than this (plant time, s) are left out of the identification.
     pub min_id_interval_s: f64,
+    /// Samples at which fewer intervals were held than the evaluation needs.
+    pub too_few: u64,
+    /// Samples at which the held intervals did not determine the value (or it was not positive
+    /// definite), with the least-squares normal matrix's λ_min/λ_max of the last of them.
+    pub undetermined: u64,
+    /// That ratio (the value's excitation) at the last undetermined evaluation.
+    pub value_excitation: Option<f64>,
     /// The input map of the last update with [`InputMap::Estimate`] (n × m).
     pub b_estimate: Option<DMatrix<f64>>,
 }
@@ -331,6 +347,9 @@ impl Replay {
             refused: 0,
             model_b: 0,
             min_id_interval_s: 0.0,
+            too_few: 0,
+            undetermined: 0,
+            value_excitation: None,
             b_estimate: None,
         }
     }
@@ -465,6 +484,25 @@ impl Replay {
         Some(w.iter().cloned().collect())
     }
 
+    /// λ_min/λ_max of the least-squares normal matrix of the value of policy K over the held
+    /// intervals (below [`MIN_EXCITATION`] they do not determine every weight).
+    fn value_excitation_of(&self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, k: &DMatrix<f64>) -> f64 {
+        let l = basis.len();
+        let qk = &plant.q + k.transpose() * &plant.r * k;
+        let mut ata = DMatrix::<f64>::zeros(l, l);
+        for iv in &self.held {
+            let (c, _, _) = self.row_given_b(iv, basis, b, k, &qk, None);
+            ata += &c * c.transpose();
+        }
+        let eig = crate::linalg::symmetric_eigenvalues(&ata);
+        let r = eig.min() / eig.max();
+        if r.is_finite() {
+            r.max(0.0)
+        } else {
+            0.0
+        }
+    }
+
     /// Drop the intervals that no value satisfies: those whose residual under the weights in
     /// force `w` exceeds [`OUTLIER`] times the median (an interval the plant was pushed in, or
     /// one of noise), so that one bad interval cannot hold every later evaluation off.
@@ -504,6 +542,7 @@ impl Replay {
     /// the intervals do not determine B (counted in [`Replay::refused`]).
     pub fn improve(&mut self, plant: &Plant, basis: &Basis, w: &[f64], map: InputMap) -> Option<Vec<f64>> {
         if self.held.len() < MIN_INTERVALS_PER_TERM * basis.len() {
+            self.too_few += 1;
             return None;
         }
         let model_b = input_map_at_origin(plant);
@@ -547,6 +586,9 @@ impl Replay {
         }
         if cur.is_some() {
             self.b_estimate = estimated.then_some(b);
+        } else {
+            self.undetermined += 1;
+            self.value_excitation = Some(self.value_excitation_of(plant, basis, &b, &gain(w)));
         }
         cur
     }

@@ -114,6 +114,16 @@ impl LinearPlant {
         Ok(crate::linalg::spectral_abscissa(&closed))
     }
 
+    /// W0 = the quadratic basis's weights of 2P, P the CARE's (Q = I, R = I), rounded to 4
+    /// significant digits; None where the CARE does not solve.
+    fn admissible_w0(&self) -> Option<Vec<f64>> {
+        let (a, b) = self.matrices();
+        let (n, m) = (a.nrows(), b.ncols());
+        let p = crate::riccati::care(&a, &b, &DMatrix::identity(n, n), &DMatrix::identity(m, m)).ok()?;
+        let w = crate::basis::Basis::quadratic(n).weights_of(&(p * 2.0));
+        Some(w.into_iter().map(|v| format!("{v:.4e}").parse().unwrap_or(v)).collect())
+    }
+
     /// The `[linear]` plant file (docs: core/src/plant/file.rs) that [`Plant::from_toml`]
     /// reads back to exactly these coefficients.
     pub fn to_toml(&self) -> String {
@@ -130,6 +140,13 @@ impl LinearPlant {
                 .join("\n")
         };
         let n = self.a.len();
+        let w0 = self.admissible_w0().map_or(String::new(), |w| {
+            format!(
+                "\n# Twice the CARE's weights: an admissible start for the online critics (the gain 2K\n\
+                 # stabilises, the LQR's gain margin), not the optimum they learn.\n[critic]\nw0 = {}\n",
+                row(&w)
+            )
+        });
         format!(
             "# A generated linear test plant: `kairos plant --linear {n} --seed {seed}`\n\
              # (core/src/plant/linear_gen.rs). A is lower Hessenberg with its superdiagonal in\n\
@@ -139,7 +156,7 @@ impl LinearPlant {
              t_end = {t_end:?}\n\n\
              [linear]\n\
              a = [\n{a}\n]\n\
-             b = [\n{b}\n]\n",
+             b = [\n{b}\n]\n{w0}",
             seed = self.name.rsplit("-s").next().unwrap_or_default(),
             name = self.name,
             x0 = row(&self.x0),
