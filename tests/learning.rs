@@ -317,6 +317,37 @@ fn with_noise_the_estimated_b_and_its_instrument_beat_the_models_b_but_miss_5_pe
 }
 
 #[test]
+fn the_learning_critics_on_the_robustness_worlds() {
+    // `kairos robust --critic irl` and `--critic nested --extrapolate`: every self-trigger
+    // settles, ok, on the eight ±20 % pendulum worlds. The target — each at ≤ 1.10× periodic's
+    // cost with the same critic on the same world — is missed on some (measured worst: irl
+    // 1.230 at length × 0.8, extrapolated nested 1.154 at length × 0.8; docs/results.md): this
+    // fences those. The paper's row keeps its own critic, unextrapolated.
+    for (flags, worst) in [
+        (vec!["--critic", "irl"], 1.25),
+        (vec!["--critic", "nested", "--extrapolate"], 1.17),
+    ] {
+        let mut a = vec!["robust", "--json"];
+        a.extend_from_slice(&flags);
+        let v = run(&a);
+        let rows = v["rows"].as_array().expect("rows");
+        let mismatched: Vec<&Value> = rows
+            .iter()
+            .filter(|r| r["kind"] == "mismatch" && r["trigger"] != "paper")
+            .collect();
+        assert_eq!(mismatched.len(), 24, "{flags:?}: 3 triggers × 8 worlds");
+        for r in mismatched {
+            assert_eq!(r["status"], "ok", "{flags:?}: {r}");
+            assert!(r["settled"].as_bool().unwrap(), "{flags:?}: {r}");
+            assert!(f(r, &["cost_ratio"]) < worst, "{flags:?}: {r}");
+        }
+        let paper = rows.iter().find(|r| r["trigger"] == "paper").expect("a paper row");
+        assert_eq!(paper["critic"], "nested");
+        assert_eq!(paper["status"], "ok", "{paper}");
+    }
+}
+
+#[test]
 fn extrapolation_makes_the_nested_law_converge_from_w0_in_one_run() {
     let nested = |extra: &[&str]| {
         let mut a = vec!["sim", "--json", "--critic", "nested", "--trigger", "predictive"];
@@ -361,6 +392,7 @@ fn learning_flags_that_do_not_apply_are_refused_naming_them() {
         (vec!["sim", "--critic", "irl", "--extrapolate"], "--extrapolate"),
         (vec!["sim", "--critic", "fixed", "--extrapolate"], "--extrapolate"),
         (vec!["sim", "--critic", "nested", "--irl-b", "model"], "--irl-b"),
+        (vec!["sim", "--extrapolate", "--trigger", "paper"], "--extrapolate"),
         (vec!["sim", "--critic", "irl", "--irl-b", "modle"], "modle"),
         (
             vec!["demo", "--critic", "pi", "--irl-b", "estimate", "--run-id", "lbadb"],

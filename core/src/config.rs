@@ -800,12 +800,23 @@ fn law_and_trigger(cfg: &RunConfig, plant: &Plant) -> Result<(CriticLaw, Trigger
         }
         (c, _) => c.unwrap_or(if plant.preset { CriticLaw::Nested } else { CriticLaw::Pi }),
     };
-    // A preset's default trigger is the paper's, but not for irl (refused below).
-    let kind = cfg.trigger.unwrap_or(if plant.preset && law != CriticLaw::Irl {
-        TriggerKind::Paper
-    } else {
-        TriggerKind::Predictive
-    });
+    // A preset's default trigger is the paper's, but not for irl or an extrapolated critic
+    // (both refused with it below).
+    let kind = cfg
+        .trigger
+        .unwrap_or(if plant.preset && law != CriticLaw::Irl && !cfg.extrapolate {
+            TriggerKind::Paper
+        } else {
+            TriggerKind::Predictive
+        });
+    if cfg.extrapolate && kind == TriggerKind::Paper {
+        // Measured: `sim --extrapolate` with the paper's trigger diverged at 17.3 s on the
+        // pendulum and on every ±20 % world of `kairos robust` (docs/learning.md).
+        return Err(ConfigError::invalid(
+            "--extrapolate",
+            "does not run with --trigger paper (eq. 35 sizes its intervals for the nested law as the paper trains it, and with the extrapolated weights they lose the pendulum); use --trigger predictive, guarded, event or periodic",
+        ));
+    }
     if law == CriticLaw::Irl && kind == TriggerKind::Paper {
         // Eq. 35's intervals are sized for the paper's own critic: measured with irl's
         // learned gain they hold u for 0.6 s and the pendulum diverges (docs/learning.md).

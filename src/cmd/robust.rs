@@ -282,6 +282,14 @@ fn setup_with(run: &RunArgs, case: &Case, t: TriggerKind, critic: Option<CriticL
         cfg.cost_budget = None;
     }
     cfg.critic = critic;
+    // The paper's row runs with its own critic (critic_for): not extrapolated (refused with
+    // eq. 35, core/src/config.rs), and --irl-b is irl's only.
+    if t == TriggerKind::Paper {
+        cfg.extrapolate = false;
+    }
+    if critic != Some(CriticLaw::Irl) {
+        cfg.irl_b = None;
+    }
     cfg.world = Some(case.world.clone());
     cfg.noise = case.noise;
     cfg.pushes = case.pushes.clone();
