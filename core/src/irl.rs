@@ -312,14 +312,12 @@ pub struct Replay {
     pub model_b: u64,
     /// Intervals shorter than this (plant time, s) are left out of the identification.
     pub min_id_interval_s: f64,
-    /// Samples at which fewer intervals were held than the evaluation needs.
-    pub too_few: u64,
     /// Samples at which the held intervals did not determine the value (or it was not positive
     /// definite), with the least-squares normal matrix's λ_min/λ_max of the last of them.
     pub undetermined: u64,
     /// That ratio (the value's excitation) at the last undetermined evaluation.
     pub value_excitation: Option<f64>,
-    /// The input map of the last update with [`InputMap::Estimate`] (n × m).
+    /// The input map of the last update, when it was estimated (n × m).
     pub b_estimate: Option<DMatrix<f64>>,
 }
 
@@ -347,7 +345,6 @@ impl Replay {
             refused: 0,
             model_b: 0,
             min_id_interval_s: 0.0,
-            too_few: 0,
             undetermined: 0,
             value_excitation: None,
             b_estimate: None,
@@ -538,11 +535,13 @@ impl Replay {
     /// prune the intervals no value satisfies, then evaluate, improve (K = R⁻¹BᵀP), until the
     /// weights move by less than 10⁻⁹ of their norm or [`SWEEPS`]. Each evaluation must be
     /// positive definite (the value of a stabilising policy is); the last one that is, is
-    /// returned. None while nothing is determined; with [`InputMap::Estimate`], also while
-    /// the intervals do not determine B (counted in [`Replay::refused`]).
+    /// returned. With noise and B estimated, each sweep evaluates by the instrumental variable
+    /// ([`Replay::evaluate_given_b`]), by least squares where that is undetermined or not
+    /// positive definite. None while nothing is determined (counted in
+    /// [`Replay::undetermined`]); with [`InputMap::Estimate`], also while the intervals do not
+    /// determine B ([`Replay::refused`]).
     pub fn improve(&mut self, plant: &Plant, basis: &Basis, w: &[f64], map: InputMap) -> Option<Vec<f64>> {
         if self.held.len() < MIN_INTERVALS_PER_TERM * basis.len() {
-            self.too_few += 1;
             return None;
         }
         let model_b = input_map_at_origin(plant);
