@@ -54,15 +54,11 @@ pub fn learning(setup: &Setup, w: &[f64], id: Option<&kairos_core::irl::Identifi
         "evaluations_undetermined": id.map(|i| i.evaluations_undetermined),
         "value_excitation": id.and_then(|i| i.value_excitation),
         "b_estimate": id.and_then(|i| i.b_estimate.clone()),
-        "world_b": id.map(|_| g_at_origin(&setup.world.plant)),
+        "world_b": id.map(|_| {
+            let g = kairos_core::irl::input_map_at_origin(&setup.world.plant);
+            g.transpose().as_slice().to_vec()
+        }),
     })
-}
-
-/// g(0) of `plant` (n × m, row-major).
-fn g_at_origin(plant: &kairos_core::Plant) -> Vec<f64> {
-    let mut g = [0.0; kairos_core::MAX_N * kairos_core::MAX_M];
-    plant.g(&vec![0.0; plant.n], &mut g);
-    g[..plant.n * plant.m].to_vec()
 }
 
 /// The `sim` JSON object (its keys: docs/traces.md).

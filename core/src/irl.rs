@@ -159,6 +159,17 @@ fn solve_normal(ata: DMatrix<f64>, atb: DVector<f64>, min_excitation: f64) -> Re
     }
 }
 
+/// λ_min/λ_max of the symmetric `m`, 0 where it is not finite (a zero matrix).
+fn eigen_ratio(m: &DMatrix<f64>) -> f64 {
+    let eig = crate::linalg::symmetric_eigenvalues(m);
+    let r = eig.min() / eig.max();
+    if r.is_finite() {
+        r.max(0.0)
+    } else {
+        0.0
+    }
+}
+
 /// Most policy-iteration sweeps over the replayed intervals at one sample.
 pub const SWEEPS: usize = 30;
 
@@ -454,6 +465,30 @@ impl Replay {
         k: &DMatrix<f64>,
         a_hat: Option<&DMatrix<f64>>,
     ) -> Option<Vec<f64>> {
+        let (ata, atb, zz) = self.normal_equations(plant, basis, b, k, a_hat);
+        let w = match a_hat {
+            None => solve_normal(ata, atb, MIN_EXCITATION).ok()?,
+            Some(_) => {
+                if eigen_ratio(&zz) < MIN_EXCITATION {
+                    return None;
+                }
+                ata.lu().solve(&atb).filter(|w| w.iter().all(|v| v.is_finite()))?
+            }
+        };
+        Some(w.iter().cloned().collect())
+    }
+
+    /// The value's equations of policy K summed over the held intervals: Σ z cᵀ, Σ z·rhs and
+    /// Σ z zᵀ, with z the instrument when `a_hat` is given ([`Replay::row_given_b`]), else the
+    /// coefficients c themselves (the least-squares normal equations; Σ z zᵀ is then left 0).
+    fn normal_equations(
+        &self,
+        plant: &Plant,
+        basis: &Basis,
+        b: &DMatrix<f64>,
+        k: &DMatrix<f64>,
+        a_hat: Option<&DMatrix<f64>>,
+    ) -> (DMatrix<f64>, DVector<f64>, DMatrix<f64>) {
         let l = basis.len();
         let qk = &plant.q + k.transpose() * &plant.r * k;
         let mut ata = DMatrix::<f64>::zeros(l, l);
@@ -468,36 +503,13 @@ impl Replay {
                 zz += &z * z.transpose();
             }
         }
-        let w = match a_hat {
-            None => solve_normal(ata, atb, MIN_EXCITATION).ok()?,
-            Some(_) => {
-                let eig = crate::linalg::symmetric_eigenvalues(&zz);
-                if !(eig.min() >= MIN_EXCITATION * eig.max() && eig.max() > 0.0) {
-                    return None;
-                }
-                ata.lu().solve(&atb).filter(|w| w.iter().all(|v| v.is_finite()))?
-            }
-        };
-        Some(w.iter().cloned().collect())
+        (ata, atb, zz)
     }
 
     /// λ_min/λ_max of the least-squares normal matrix of the value of policy K over the held
     /// intervals (below [`MIN_EXCITATION`] they do not determine every weight).
     fn value_excitation_of(&self, plant: &Plant, basis: &Basis, b: &DMatrix<f64>, k: &DMatrix<f64>) -> f64 {
-        let l = basis.len();
-        let qk = &plant.q + k.transpose() * &plant.r * k;
-        let mut ata = DMatrix::<f64>::zeros(l, l);
-        for iv in &self.held {
-            let (c, _, _) = self.row_given_b(iv, basis, b, k, &qk, None);
-            ata += &c * c.transpose();
-        }
-        let eig = crate::linalg::symmetric_eigenvalues(&ata);
-        let r = eig.min() / eig.max();
-        if r.is_finite() {
-            r.max(0.0)
-        } else {
-            0.0
-        }
+        eigen_ratio(&self.normal_equations(plant, basis, b, k, None).0)
     }
 
     /// Drop the intervals that no value satisfies: those whose residual under the weights in
@@ -627,9 +639,7 @@ impl Replay {
                 cols.len(),
                 cols.iter().map(|&c| 1.0 / zz[(c, c)].max(f64::MIN_POSITIVE).sqrt()),
             ));
-            let eig = crate::linalg::symmetric_eigenvalues(&(&d * &g * &d));
-            let e = (eig.min() / eig.max()).max(0.0);
-            excitation = excitation.min(if e.is_finite() { e } else { 0.0 });
+            excitation = excitation.min(eigen_ratio(&(&d * &g * &d)));
             let Some(th) = g.try_inverse().map(|gi| yz.row(i).select_columns(&cols) * gi) else {
                 self.excitation = Some(0.0);
                 return None;
@@ -693,7 +703,7 @@ pub fn gain_of(plant: &Plant, basis: &Basis, w: &[f64]) -> DMatrix<f64> {
 }
 
 /// B = g(0) of `plant` (n × m).
-pub(crate) fn input_map_at_origin(plant: &Plant) -> DMatrix<f64> {
+pub fn input_map_at_origin(plant: &Plant) -> DMatrix<f64> {
     let n = plant.n;
     let mut g = [0.0; MAX_N * MAX_M];
     plant.g(&vec![0.0; n], &mut g);
@@ -758,26 +768,7 @@ mod tests {
         let (a, bm) = p.linearize();
         let care = crate::riccati::care(&a, &bm, &p.q, &p.r).unwrap();
         let basis = Basis::quadratic(2);
-        let mut lin = Plant::custom(
-            "linear",
-            std::sync::Arc::new(crate::plant::Linear {
-                a: a.clone(),
-                b: bm.clone(),
-            }),
-            p.x0.clone(),
-        )
-        .unwrap();
-        (lin.q, lin.r, lin.r_inv) = (p.q.clone(), p.r.clone(), p.r_inv.clone());
-        let mut integ = crate::Integrator::new(std::sync::Arc::new(lin), 1e-3).with_moments();
-        let mut r = Replay::default();
-        for k in 0..12 {
-            let x0 = integ.x().to_vec();
-            let m0 = integ.moments().to_vec();
-            let u = [0.3 * (k as f64).sin() - 0.8 * x0[0]];
-            integ.advance(&u, 150);
-            let dm: Vec<f64> = integ.moments().iter().zip(&m0).map(|(a, b)| a - b).collect();
-            r.record(&x0, integ.x(), &u, &dm, 0.15);
-        }
+        let mut r = linear_replay(&a, &bm, |k, x| 0.3 * (k as f64).sin() - 0.8 * x[0]);
         let w = r.improve(&p, &basis, &[0.502, -0.489, 0.012], InputMap::Model).unwrap();
         // The same intervals, model-free: the value and the gain of the CARE, without B.
         let (w_free, k) = r
@@ -796,7 +787,7 @@ mod tests {
     }
 
     /// Intervals of the linear world ẋ = A x + B u under held inputs `u_of(k, x)`.
-    fn linear_replay(a: &DMatrix<f64>, b: &DMatrix<f64>, u_of: impl Fn(usize, &[f64]) -> f64) -> (Plant, Replay) {
+    fn linear_replay(a: &DMatrix<f64>, b: &DMatrix<f64>, u_of: impl Fn(usize, &[f64]) -> f64) -> Replay {
         let p = Plant::load("pendulum").unwrap();
         let mut lin = Plant::custom(
             "linear",
@@ -818,7 +809,7 @@ mod tests {
             let dm: Vec<f64> = integ.moments().iter().zip(&m0).map(|(a, b)| a - b).collect();
             r.record(&x0, integ.x(), &u, &dm, 0.15);
         }
-        (p, r)
+        r
     }
 
     #[test]
@@ -828,7 +819,7 @@ mod tests {
         let p = Plant::load("pendulum").unwrap();
         let (a, bm) = p.linearize();
         let b_world = &bm * 1.2;
-        let (_, mut r) = linear_replay(&a, &b_world, |k, x| 0.3 * (k as f64).sin() - 0.8 * x[0]);
+        let mut r = linear_replay(&a, &b_world, |k, x| 0.3 * (k as f64).sin() - 0.8 * x[0]);
         let id = r.identify(&bm).expect("determined");
         assert!(
             (&id.b - &b_world).norm() < 1e-6 * b_world.norm(),
@@ -853,7 +844,7 @@ mod tests {
         let target = basis.weights_of(&care);
         let w0 = [0.502, -0.489, 0.012];
         let u_of = |k: usize, x: &[f64]| 0.3 * (k as f64).sin() - 0.8 * x[0];
-        let (_, mut r) = linear_replay(&a, &b_world, u_of);
+        let mut r = linear_replay(&a, &b_world, u_of);
         let est = r.improve(&p, &basis, &w0, InputMap::Estimate).unwrap();
         assert!(crate::linalg::rel_dist(&est, &target) < 1e-4, "{est:?} vs {target:?}");
         let b = r.b_estimate.clone().unwrap();
@@ -861,7 +852,7 @@ mod tests {
         let model = r.improve(&p, &basis, &w0, InputMap::Model).unwrap();
         assert!(crate::linalg::rel_dist(&model, &target) > 0.01, "{model:?}");
         assert!(r.b_estimate.is_none(), "the model's B is not an estimate");
-        let (_, mut silent) = linear_replay(&a, &b_world, |_, _| 0.0);
+        let mut silent = linear_replay(&a, &b_world, |_, _| 0.0);
         assert!(silent.improve(&p, &basis, &w0, InputMap::Estimate).is_none());
         assert_eq!((silent.refused, silent.excitation), (1, Some(0.0)));
         assert!(silent.improve(&p, &basis, &w0, InputMap::Auto).is_some());
